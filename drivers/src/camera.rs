@@ -1,0 +1,71 @@
+//! The high-speed camera and the trigger box that fires it.
+
+use crate::error::Result;
+use crate::units::{Hertz, RigTime};
+use serde::{Deserialize, Serialize};
+use std::future::Future;
+
+/// Moments of the horizontal (and, where known, vertical) velocity distribution in one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Moments {
+    /// Horizontal granular temperature T = (m/2) <vx^2 + vy^2>, in J.
+    pub temperature: f64,
+    /// Vertical temperature Tz = m <vz^2>, in J, when the source knows it (simulations).
+    pub tz: Option<f64>,
+    /// Kurtosis K = <(vx^2 + vy^2)^2> / <vx^2 + vy^2>^2, when the source measures it.
+    pub kurtosis: Option<f64>,
+}
+
+/// What a frame carries. The lab camera yields images; a simulated camera yields whatever its
+/// scene models, down to the moments themselves for the kinetic model, which has no particles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum FrameData {
+    Moments(Moments),
+}
+
+/// One frame, stamped by the camera's own clock.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Frame number from the trigger: 0 is the first frame exposed at or after it.
+    pub index: u64,
+    /// Seconds from the trigger to the middle of this frame's exposure, camera clock.
+    pub t: f64,
+    pub data: FrameData,
+}
+
+impl Frame {
+    /// The moments this frame yields without further processing.
+    pub fn moments(&self) -> Option<&Moments> {
+        match &self.data {
+            FrameData::Moments(m) => Some(m),
+        }
+    }
+}
+
+/// The frames of one recording.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Clip {
+    /// Frames per second the clip was recorded at.
+    pub fps: f64,
+    pub frames: Vec<Frame>,
+}
+
+/// The TTL trigger box wired to the camera and to the oscilloscope.
+pub trait CameraTrigger: Send {
+    /// Fires one TTL edge now. Returns the fire instant as the box reports it; the edge also
+    /// appears on the scope's [`crate::ScopeSignal::Trigger`] channel, which is the reference
+    /// the protocol times against.
+    fn fire(&mut self) -> impl Future<Output = Result<RigTime>> + Send;
+}
+
+/// The high-speed camera.
+pub trait Camera: Send {
+    /// Arms a recording at `fps`: frames are exposed from the next trigger on, stamped from it.
+    /// Returns once the camera is ready for the trigger.
+    fn start(&mut self, fps: Hertz) -> impl Future<Output = Result<()>> + Send;
+
+    /// Ends the recording and returns its frames, up to the current rig time. Fails with
+    /// `State` when no recording was started.
+    fn stop(&mut self) -> impl Future<Output = Result<Clip>> + Send;
+}

@@ -1,0 +1,304 @@
+//! Locating instants in scope traces, as the lab does by hand: the drive change and the
+//! camera trigger, each to a fraction of a sample.
+//!
+//! A level change is located by its onset: the instant the drive starts to move. The onset is
+//! extrapolated from the 20 % and 80 % crossings of the smoothed signal, which is exact for a
+//! linear ramp and for a jump, and insensitive to the noise on the flat levels, because the
+//! levels come from medians of many samples and the crossings sit on the steep part.
+
+use crate::oscilloscope::Trace;
+use crate::units::RigTime;
+use serde::Serialize;
+
+/// Why an instant could not be located.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EdgeError {
+    #[error("the search window [{from}, {to}] holds only {samples} samples of the trace")]
+    TooShort { from: f64, to: f64, samples: usize },
+    #[error(
+        "no clear level change between {from} s and {to} s: the step ({step:.3e} V) is not \
+         above {min_snr} times the noise ({noise:.3e} V)"
+    )]
+    NoTransition {
+        from: f64,
+        to: f64,
+        step: f64,
+        noise: f64,
+        min_snr: f64,
+    },
+}
+
+/// A located level change.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Transition {
+    /// When the level starts to change.
+    pub onset: RigTime,
+    /// When it is half way.
+    pub midpoint: RigTime,
+    /// How long the change takes from start to end, seconds (0 for a jump, to within a sample).
+    pub duration: f64,
+    /// Median levels before and after, volts.
+    pub before: f64,
+    pub after: f64,
+    /// Robust noise estimate of the flat parts, volts.
+    pub noise: f64,
+}
+
+/// The step must stand this many noise deviations above the noise to count.
+const MIN_SNR: f64 = 8.0;
+
+fn window(trace: &Trace, from: RigTime, to: RigTime) -> Result<(usize, usize), EdgeError> {
+    let n = trace.volts.len();
+    let idx = |t: RigTime| ((t - trace.t0) / trace.dt).clamp(0.0, n as f64);
+    let (a, b) = (idx(from).ceil() as usize, idx(to).floor() as usize);
+    let b = b.min(n);
+    if b <= a || b - a < 16 {
+        return Err(EdgeError::TooShort {
+            from: from.secs(),
+            to: to.secs(),
+            samples: b.saturating_sub(a),
+        });
+    }
+    Ok((a, b))
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    let mid = values.len() / 2;
+    let (_, m, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+/// Robust standard deviation from the median absolute deviation of successive differences,
+/// which a step does not inflate.
+fn noise_of(samples: &[f64]) -> f64 {
+    if samples.len() < 3 {
+        return 0.0;
+    }
+    let mut d: Vec<f64> = samples.windows(2).map(|w| w[1] - w[0]).collect();
+    let med = median(&mut d);
+    let mut dev: Vec<f64> = d.iter().map(|x| (x - med).abs()).collect();
+    // MAD -> sigma for a Gaussian is 1.4826; a difference of two samples has sqrt(2) sigma.
+    median(&mut dev) * 1.4826 / std::f64::consts::SQRT_2
+}
+
+/// Locates the one level change of `trace` between `from` and `to`.
+///
+/// The window must start and end on flat parts (a tenth of it on each side is used for the
+/// levels) and hold exactly one change.
+pub fn locate_transition(
+    trace: &Trace,
+    from: RigTime,
+    to: RigTime,
+) -> Result<Transition, EdgeError> {
+    let (a, b) = window(trace, from, to)?;
+    let raw: Vec<f64> = trace.volts[a..b].iter().map(|&v| f64::from(v)).collect();
+    let n = raw.len();
+    let edge = (n / 10).max(4);
+    let before = median(&mut raw[..edge].to_vec());
+    let after = median(&mut raw[n - edge..].to_vec());
+    let noise = noise_of(&raw);
+    let step = after - before;
+    if !(step.abs() > MIN_SNR * noise) || step == 0.0 {
+        return Err(EdgeError::NoTransition {
+            from: from.secs(),
+            to: to.secs(),
+            step: step.abs(),
+            noise,
+            min_snr: MIN_SNR,
+        });
+    }
+    // Smooth just enough that the noise cannot fake a crossing: a centred moving average whose
+    // width brings the noise to a twentieth of the step.
+    let ratio = 20.0 * noise / step.abs();
+    let half = ((ratio * ratio / 2.0).ceil() as usize).min(n / 8);
+    let smooth = moving_average(&raw, half);
+    // Progress of the signal from `before` (0) to `after` (1).
+    let p = |i: usize| (smooth[i] - before) / step;
+    let Some(i80) = (0..n).find(|&i| p(i) >= 0.8) else {
+        return Err(EdgeError::NoTransition {
+            from: from.secs(),
+            to: to.secs(),
+            step: step.abs(),
+            noise,
+            min_snr: MIN_SNR,
+        });
+    };
+    let cross = |level: f64, upto: usize| -> f64 {
+        // Last sample below `level` before `upto`, interpolated to the crossing.
+        let i = (0..upto).rev().find(|&i| p(i) < level).unwrap_or(0);
+        let (p0, p1) = (p(i), p(i + 1));
+        let frac = if p1 > p0 {
+            ((level - p0) / (p1 - p0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (a + i) as f64 + frac
+    };
+    let i20 = cross(0.2, i80);
+    let i50 = cross(0.5, i80);
+    let i80f = cross(0.8, i80 + 1);
+    let span = (i80f - i20).max(0.0);
+    // A moving average of width 2 half + 1 stretches a jump into a ramp of that width, and a
+    // ramp by the same amount: take it back out of the duration, never out of the midpoint.
+    let width = (2 * half + 1) as f64;
+    let duration_samples = (span / 0.6 - width).max(0.0);
+    let onset = i50 - duration_samples / 2.0 - 0.5;
+    Ok(Transition {
+        onset: trace.time_of(onset),
+        midpoint: trace.time_of(i50 - 0.5),
+        duration: duration_samples * trace.dt,
+        before,
+        after,
+        noise,
+    })
+}
+
+fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
+    if half == 0 {
+        return x.to_vec();
+    }
+    let n = x.len();
+    let mut prefix = Vec::with_capacity(n + 1);
+    prefix.push(0.0);
+    for v in x {
+        prefix.push(prefix.last().unwrap() + v);
+    }
+    (0..n)
+        .map(|i| {
+            let lo = i.saturating_sub(half);
+            let hi = (i + half + 1).min(n);
+            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
+        })
+        .collect()
+}
+
+/// Locates the first rising edge of a logic signal (the camera trigger) between `from` and
+/// `to`: the crossing of the half-way level, interpolated between samples.
+pub fn locate_rising_edge(trace: &Trace, from: RigTime, to: RigTime) -> Result<RigTime, EdgeError> {
+    let (a, b) = window(trace, from, to)?;
+    let v = &trace.volts[a..b];
+    let (lo, hi) = v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+        (lo.min(x), hi.max(x))
+    });
+    let noise = noise_of(&v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
+    let step = f64::from(hi - lo);
+    if !(step > MIN_SNR * noise) || step == 0.0 {
+        return Err(EdgeError::NoTransition {
+            from: from.secs(),
+            to: to.secs(),
+            step,
+            noise,
+            min_snr: MIN_SNR,
+        });
+    }
+    let mid = f64::from(lo) + step / 2.0;
+    let i = v
+        .windows(2)
+        .position(|w| f64::from(w[0]) < mid && f64::from(w[1]) >= mid)
+        .ok_or(EdgeError::NoTransition {
+            from: from.secs(),
+            to: to.secs(),
+            step,
+            noise,
+            min_snr: MIN_SNR,
+        })?;
+    let (v0, v1) = (f64::from(v[i]), f64::from(v[i + 1]));
+    let frac = (mid - v0) / (v1 - v0);
+    Ok(trace.time_of((a + i) as f64 + frac))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::oscilloscope::ScopeSignal;
+
+    /// A deterministic, roughly Gaussian noise source (sum of uniforms), so the tests do not
+    /// depend on a random-number crate.
+    fn noise(seed: &mut u64) -> f64 {
+        let mut s = 0.0;
+        for _ in 0..12 {
+            *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s += (*seed >> 11) as f64 / (1u64 << 53) as f64;
+        }
+        s - 6.0
+    }
+
+    /// A level trace that changes from `v0` to `v1` starting at `onset`, linearly over `ramp`
+    /// seconds, each sample the average of the signal over its interval (as a band-limited
+    /// scope front end sees it, approximately).
+    fn ramp_trace(onset: f64, ramp: f64, v0: f64, v1: f64, sigma: f64, seed: u64) -> Trace {
+        let dt = 1e-4;
+        let mut seed = seed;
+        let level = |t: f64| {
+            if t <= onset {
+                v0
+            } else if ramp == 0.0 || t >= onset + ramp {
+                v1
+            } else {
+                v0 + (v1 - v0) * (t - onset) / ramp
+            }
+        };
+        let volts = (0..4000)
+            .map(|i| {
+                let t = i as f64 * dt;
+                (level(t) + sigma * noise(&mut seed)) as f32
+            })
+            .collect();
+        Trace {
+            signal: ScopeSignal::Drive,
+            t0: RigTime::from_secs(0.0),
+            dt,
+            volts,
+        }
+    }
+
+    #[test]
+    fn jump_is_located_to_a_sample() {
+        let tr = ramp_trace(0.123456, 0.0, 5.0, 2.0, 0.0, 1);
+        let x = locate_transition(&tr, tr.t0, tr.end()).unwrap();
+        assert!((x.onset.secs() - 0.123456).abs() < 1e-4, "{x:?}");
+        assert!(x.duration < 2e-4);
+    }
+
+    #[test]
+    fn noisy_ramp_onset_is_located_well_below_a_frame() {
+        for seed in 1..20 {
+            let onset = 0.1 + 0.0137 * seed as f64;
+            let tr = ramp_trace(onset, 0.02, 1.0, 3.0, 0.02, seed);
+            let x = locate_transition(&tr, tr.t0, tr.end()).unwrap();
+            // One camera frame at 1000 fps is 1e-3 s.
+            assert!((x.onset.secs() - onset).abs() < 3e-4, "seed {seed}: {x:?}");
+            assert!((x.duration - 0.02).abs() < 1e-3, "seed {seed}: {x:?}");
+        }
+    }
+
+    #[test]
+    fn flat_trace_is_refused() {
+        let tr = ramp_trace(0.2, 0.0, 1.0, 1.0, 0.01, 3);
+        let e = locate_transition(&tr, tr.t0, tr.end()).unwrap_err();
+        assert!(matches!(e, EdgeError::NoTransition { .. }), "{e}");
+    }
+
+    #[test]
+    fn window_picks_one_of_two_changes() {
+        let mut tr = ramp_trace(0.1, 0.0, 4.0, 1.0, 0.01, 5);
+        let second = ramp_trace(0.3, 0.005, 0.0, 1.5, 0.0, 6);
+        for (v, s) in tr.volts.iter_mut().zip(&second.volts) {
+            *v += *s;
+        }
+        let a = locate_transition(&tr, tr.t0, RigTime::from_secs(0.25)).unwrap();
+        let b = locate_transition(&tr, RigTime::from_secs(0.25), tr.end()).unwrap();
+        assert!((a.onset.secs() - 0.1).abs() < 2e-4, "{a:?}");
+        assert!((b.onset.secs() - 0.3).abs() < 2e-4, "{b:?}");
+    }
+
+    #[test]
+    fn trigger_edge_is_interpolated() {
+        let mut tr = ramp_trace(0.05, 0.0, 0.0, 5.0, 0.0, 1);
+        // A real edge has a finite rise: put the crossing between two samples.
+        let i = (0.05f64 / tr.dt).floor() as usize + 1;
+        tr.volts[i] = 2.5 + 1.25;
+        let t = locate_rising_edge(&tr, tr.t0, tr.end()).unwrap();
+        assert!(t.secs() > (i - 1) as f64 * tr.dt && t.secs() < i as f64 * tr.dt);
+    }
+}
