@@ -1,1 +1,4 @@
+//! The Kovacs rig daemon: protocols generic over the rig, their analysis, and the MCAP
+//! recorder that logs every run.
 
+pub mod recorder;

@@ -1,1 +1,1 @@
-
+//! (kinetic model: being written)

@@ -1,0 +1,1 @@
+//! (ODE integrators: being written)
