@@ -1,4 +1,7 @@
 //! The Kovacs rig daemon: protocols generic over the rig, their analysis, and the MCAP
 //! recorder that logs every run.
 
+pub mod analysis;
+pub mod protocol;
 pub mod recorder;
+pub mod results;

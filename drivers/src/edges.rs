@@ -177,9 +177,11 @@ fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
 pub fn locate_rising_edge(trace: &Trace, from: RigTime, to: RigTime) -> Result<RigTime, EdgeError> {
     let (a, b) = window(trace, from, to)?;
     let v = &trace.volts[a..b];
-    let (lo, hi) = v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
-        (lo.min(x), hi.max(x))
-    });
+    let (lo, hi) = v
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        });
     let noise = noise_of(&v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
     let step = f64::from(hi - lo);
     if !(step > MIN_SNR * noise) || step == 0.0 {
@@ -217,7 +219,9 @@ mod tests {
     fn noise(seed: &mut u64) -> f64 {
         let mut s = 0.0;
         for _ in 0..12 {
-            *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            *seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             s += (*seed >> 11) as f64 / (1u64 << 53) as f64;
         }
         s - 6.0

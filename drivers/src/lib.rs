@@ -18,7 +18,7 @@ pub mod rig;
 pub mod shaker;
 pub mod units;
 
-pub use accelerometer::{Accelerometer, AccelReading};
+pub use accelerometer::{AccelReading, Accelerometer};
 pub use camera::{Camera, CameraTrigger, Clip, Frame, FrameData, Moments};
 pub use clock::Clock;
 pub use error::{DriverError, ErrorKind, Instrument};

@@ -2,10 +2,16 @@
 //! tests and for planning.
 //!
 //! A [`scene`] says what is modelled: the physics engine (the kinetic two-temperature model of
-//! the paper's Theory section, or particles) and each instrument's fidelity. The simulated
-//! instruments implement the `kovacs-drivers` traits over one shared [`world`], whose clock
+//! the paper's Theory section) and each instrument's fidelity. The simulated instruments of
+//! [`rig`] implement the `kovacs-drivers` traits over one shared world per rig, whose clock
 //! moves only when a protocol waits.
 
 pub mod kinetic;
 mod math;
 pub mod ode;
+pub mod rig;
+pub mod scene;
+pub mod world;
+
+pub use rig::{Sim, SimPool, build_rig};
+pub use scene::Scene;

@@ -1,1 +1,7 @@
-fn main() {}
+//! End-to-end tests: the daemon's protocol against the simulated rig, and what it records.
+//! One binary, modules by purpose.
+
+mod common;
+mod mcap_file;
+mod protocol;
+mod switch_location;

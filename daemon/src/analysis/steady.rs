@@ -1,0 +1,124 @@
+//! Statistical steady-state detection: no fixed waits.
+//!
+//! The protocol records successive windows of frames. A window agrees with the one before when
+//! their means differ by less than `rel_tol` of the mean, or by less than `z` standard errors
+//! of the difference: either the drift is below what matters, or it is below what the data can
+//! resolve. The state is steady once `consecutive` successive windows agree. A relaxation with
+//! time constant tau seen through windows of length W drifts by about W/tau of its remaining
+//! distance per window, so `rel_tol` and `window` together bound how far from the final value
+//! detection can fire; the protocol then records a separate averaging window for the value.
+
+use super::stats::WindowStats;
+use crate::protocol::config::SteadyCriteria;
+
+/// What the detector says after a window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SteadyVerdict {
+    /// Not yet: keep recording. Carries the last relative drift between windows.
+    Drifting { relative_drift: f64 },
+    /// Steady from the latest window on.
+    Steady,
+}
+
+/// Feeds on window statistics and decides when the state is steady.
+#[derive(Debug, Clone)]
+pub struct SteadyDetector {
+    criteria: SteadyCriteria,
+    previous: Option<WindowStats>,
+    agreeing: u32,
+    pub windows: u32,
+}
+
+impl SteadyDetector {
+    pub fn new(criteria: SteadyCriteria) -> Self {
+        SteadyDetector {
+            criteria,
+            previous: None,
+            agreeing: 0,
+            windows: 0,
+        }
+    }
+
+    pub fn push(&mut self, w: WindowStats) -> SteadyVerdict {
+        self.windows += 1;
+        let verdict = match self.previous {
+            None => SteadyVerdict::Drifting {
+                relative_drift: f64::INFINITY,
+            },
+            Some(p) => {
+                let diff = (w.mean - p.mean).abs();
+                let resolution = self.criteria.z * (w.stderr.powi(2) + p.stderr.powi(2)).sqrt();
+                let agrees = diff <= self.criteria.rel_tol * w.mean.abs() || diff <= resolution;
+                self.agreeing = if agrees { self.agreeing + 1 } else { 0 };
+                if self.agreeing >= self.criteria.consecutive {
+                    SteadyVerdict::Steady
+                } else {
+                    SteadyVerdict::Drifting {
+                        relative_drift: diff / w.mean.abs(),
+                    }
+                }
+            }
+        };
+        self.previous = Some(w);
+        verdict
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn criteria() -> SteadyCriteria {
+        SteadyCriteria {
+            window: 0.1,
+            rel_tol: 1e-3,
+            z: 3.0,
+            consecutive: 2,
+            max_wait: 10.0,
+            average: 0.1,
+            level_cycles: 10,
+            level_tolerance: 0.05,
+        }
+    }
+
+    fn window(f: impl Fn(f64) -> f64, from: f64, len: f64) -> WindowStats {
+        let x: Vec<f64> = (0..100)
+            .map(|i| f(from + len * f64::from(i) / 100.0))
+            .collect();
+        WindowStats::of(&x)
+    }
+
+    #[test]
+    fn exponential_approach_is_steady_only_near_the_end() {
+        // T(t) = 1 + exp(-t / 0.5): drift per 0.1 s window ~ 0.18 of the remaining distance.
+        let f = |t: f64| 1.0 + (-t / 0.5f64).exp();
+        let mut d = SteadyDetector::new(criteria());
+        let mut t = 0.0;
+        loop {
+            if d.push(window(f, t, 0.1)) == SteadyVerdict::Steady {
+                break;
+            }
+            t += 0.1;
+            assert!(t < 20.0);
+        }
+        let remaining = (-t / 0.5f64).exp();
+        // Drift below 1e-3 needs remaining distance below ~ 1e-3 / 0.18.
+        assert!(remaining < 1e-2, "fired at t = {t}, remaining {remaining}");
+        assert!(remaining > 1e-4, "fired late at t = {t}");
+    }
+
+    #[test]
+    fn noise_dominated_windows_agree_through_their_errors() {
+        let mut d = SteadyDetector::new(criteria());
+        let w = |m: f64| WindowStats {
+            mean: m,
+            stderr: 0.01,
+            n: 100,
+        };
+        assert!(matches!(d.push(w(1.0)), SteadyVerdict::Drifting { .. }));
+        assert!(matches!(d.push(w(1.02)), SteadyVerdict::Drifting { .. }));
+        assert_eq!(d.push(w(1.01)), SteadyVerdict::Steady);
+        // A jump well beyond the errors resets the count.
+        assert!(matches!(d.push(w(1.2)), SteadyVerdict::Drifting { .. }));
+    }
+}

@@ -1,0 +1,383 @@
+//! What one realization does on one rig. Every function here leaves the shaker driven as the
+//! protocol needs it; stopping it on every way out is the sequencer's job.
+
+use super::config::Protocol;
+use super::sequencer::{Ctx, RunError};
+use crate::analysis::{SteadyDetector, SteadyVerdict, WindowStats};
+use crate::recorder::Topic;
+use kovacs_drivers::edges::{locate_rising_edge, locate_transition};
+use kovacs_drivers::{
+    Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, Gamma, Oscilloscope, Rig, RigKind,
+    RigTime, ScopeSignal, Shaker,
+};
+use serde::Serialize;
+use std::time::Duration;
+
+/// Seconds the scope keeps recording after the last switch: the level must be flat again in
+/// the last tenth of the window around each switch, so a ramp must end within it.
+pub const SCOPE_AFTER_SWITCH: f64 = 0.1;
+
+/// Seconds the scope records before the camera trigger fires, so that the trigger edge has a
+/// low level before it to be located against.
+pub const SCOPE_BEFORE_TRIGGER: f64 = 2e-3;
+
+/// A steady state as measured on one rig.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SteadyValue {
+    pub gamma: f64,
+    /// Horizontal temperature T, J, and its standard error.
+    pub temperature: f64,
+    pub temperature_err: f64,
+    /// Vertical temperature Tz, J, where frames carry it.
+    pub tz: Option<f64>,
+    /// Kurtosis K, where frames carry it.
+    pub kurtosis: Option<f64>,
+    /// Rig seconds from the drive command to detection.
+    pub detected_after: f64,
+    /// Test windows it took.
+    pub windows: u32,
+}
+
+/// The per-frame series of one realization, the time axis zeroed at its last switch as
+/// located in the scope trace.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Series {
+    pub t: Vec<f64>,
+    pub temperature: Vec<f64>,
+    /// Empty when the frames lack Tz (or K).
+    pub tz: Vec<f64>,
+    pub kurtosis: Vec<f64>,
+    /// The located switch instants, seconds after the located trigger edge.
+    pub switches: Vec<f64>,
+    /// Durations of the located changes, s.
+    pub ramps: Vec<f64>,
+}
+
+impl Series {
+    /// Seconds between the first and the last located switch (the realized t_w).
+    pub fn span_between_switches(&self) -> Option<f64> {
+        match self.switches.as_slice() {
+            [first, .., last] => Some(last - first),
+            _ => None,
+        }
+    }
+}
+
+fn drive(p: &Protocol, gamma: Gamma) -> Drive {
+    Drive {
+        frequency: p.frequency,
+        gamma,
+    }
+}
+
+#[derive(Serialize)]
+struct ShakerCommand<'a> {
+    step: &'a str,
+    realization: u32,
+    gamma: f64,
+    frequency: f64,
+    accepted_at: f64,
+}
+
+/// Commands a level and records the command.
+pub async fn set_level<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    gamma: Gamma,
+) -> Result<RigTime, RunError> {
+    let at = rig.shaker.set_drive(drive(&ctx.protocol, gamma)).await?;
+    ctx.recorder
+        .json(
+            Topic::ShakerCommand,
+            at,
+            &ShakerCommand {
+                step,
+                realization,
+                gamma: gamma.value(),
+                frequency: ctx.protocol.frequency.value(),
+                accepted_at: at.secs(),
+            },
+        )
+        .await;
+    Ok(at)
+}
+
+#[derive(Serialize)]
+struct AccelRecord<'a> {
+    step: &'a str,
+    realization: u32,
+    commanded: f64,
+    gamma: f64,
+    horizontal: [f64; 2],
+}
+
+/// Waits for the controller to finish a ramp, then checks with the accelerometer that the
+/// plate receives the commanded level, as the lab confirms every change.
+pub async fn confirm_level<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    gamma: Gamma,
+) -> Result<(), RunError> {
+    let p = &ctx.protocol;
+    let poll = Duration::from_secs_f64(p.frequency.period() * 8.0);
+    let give_up = rig.clock.now() + p.steady.max_wait;
+    while rig.shaker.status().await?.ramping {
+        if rig.clock.now() > give_up {
+            return Err(RunError::Level {
+                commanded: gamma.value(),
+                measured: f64::NAN,
+                message: "the controller is still ramping after steady.max_wait".into(),
+            });
+        }
+        rig.clock.sleep(poll).await?;
+    }
+    let reading = rig
+        .accelerometer
+        .read(p.frequency, p.steady.level_cycles)
+        .await?;
+    ctx.recorder
+        .json(
+            Topic::Accel,
+            reading.at,
+            &AccelRecord {
+                step,
+                realization,
+                commanded: gamma.value(),
+                gamma: reading.gamma.value(),
+                horizontal: reading.horizontal,
+            },
+        )
+        .await;
+    let rel = (reading.gamma.value() - gamma.value()).abs() / gamma.value().max(1e-12);
+    if rel > p.steady.level_tolerance {
+        return Err(RunError::Level {
+            commanded: gamma.value(),
+            measured: reading.gamma.value(),
+            message: format!(
+                "the accelerometer reads {:.3} for a commanded {:.3} (tolerance {})",
+                reading.gamma.value(),
+                gamma.value(),
+                p.steady.level_tolerance
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Records a clip of `duration` (camera armed, trigger fired, wait, stop) and logs its frames.
+async fn record_clip<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    duration: f64,
+) -> Result<Clip, RunError> {
+    rig.camera.start(ctx.protocol.camera_fps).await?;
+    let fired = rig.trigger.fire().await?;
+    rig.clock.sleep(Duration::from_secs_f64(duration)).await?;
+    let clip = rig.camera.stop().await?;
+    ctx.recorder
+        .frames_at(realization, step, fired, &clip.frames)
+        .await;
+    Ok(clip)
+}
+
+fn temperatures(clip: &Clip) -> Vec<f64> {
+    clip.frames
+        .iter()
+        .filter_map(|f| f.moments().map(|m| m.temperature))
+        .collect()
+}
+
+#[derive(Serialize)]
+struct SteadyEvent<'a> {
+    step: &'a str,
+    event: &'static str,
+    realization: u32,
+    gamma: f64,
+    temperature: f64,
+    windows: u32,
+    detected_after: f64,
+}
+
+/// Drives at `gamma` and records test windows until the layer is statistically steady.
+/// Returns the rig seconds it took and the windows used.
+pub async fn prepare_steady<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    gamma: Gamma,
+) -> Result<(f64, u32), RunError> {
+    let p = ctx.protocol.clone();
+    let start = set_level(rig, ctx, step, realization, gamma).await?;
+    confirm_level(rig, ctx, step, realization, gamma).await?;
+    let mut detector = SteadyDetector::new(p.steady);
+    let mut last = f64::NAN;
+    loop {
+        let elapsed = rig.clock.now() - start;
+        if elapsed > p.steady.max_wait {
+            return Err(RunError::NotSteady {
+                gamma: gamma.value(),
+                waited: elapsed,
+                relative_drift: last,
+            });
+        }
+        let clip = record_clip(rig, ctx, step, realization, p.steady.window).await?;
+        let stats = WindowStats::of(&temperatures(&clip));
+        match detector.push(stats) {
+            SteadyVerdict::Steady => {
+                let detected_after = rig.clock.now() - start;
+                ctx.recorder
+                    .json(
+                        Topic::ProtocolEvents,
+                        rig.clock.now(),
+                        &SteadyEvent {
+                            step,
+                            event: "steady",
+                            realization,
+                            gamma: gamma.value(),
+                            temperature: stats.mean,
+                            windows: detector.windows,
+                            detected_after,
+                        },
+                    )
+                    .await;
+                return Ok((detected_after, detector.windows));
+            }
+            SteadyVerdict::Drifting { relative_drift } => last = relative_drift,
+        }
+    }
+}
+
+/// Steps 1 and 2: a steady state, detected and then averaged over `steady.average`.
+pub async fn measure_steady<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    gamma: Gamma,
+) -> Result<SteadyValue, RunError> {
+    let (detected_after, windows) = prepare_steady(rig, ctx, step, realization, gamma).await?;
+    let clip = record_clip(rig, ctx, step, realization, ctx.protocol.steady.average).await?;
+    let stats = WindowStats::of(&temperatures(&clip));
+    let mean_of = |f: &dyn Fn(&kovacs_drivers::Moments) -> Option<f64>| {
+        let v: Vec<f64> = clip
+            .frames
+            .iter()
+            .filter_map(|fr| fr.moments().and_then(f))
+            .collect();
+        (!v.is_empty() && v.len() == clip.frames.len()).then(|| WindowStats::of(&v).mean)
+    };
+    Ok(SteadyValue {
+        gamma: gamma.value(),
+        temperature: stats.mean,
+        temperature_err: stats.stderr,
+        tz: mean_of(&|m| m.tz),
+        kurtosis: mean_of(&|m| m.kurtosis),
+        detected_after,
+        windows,
+    })
+}
+
+/// Steps 3 and 5: from a freshly prepared steady state at Gamma_0, records `pre` seconds,
+/// then applies each `(delay, gamma)` switch `delay` seconds after the previous one, and
+/// records `post` seconds after the last. The instants of the trigger and of every switch are
+/// located in the scope trace, and the frames' time axis is zeroed at the last switch.
+pub async fn record_switches<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    switches: &[(f64, Gamma)],
+    pre: f64,
+    post: f64,
+) -> Result<Series, RunError> {
+    let p = ctx.protocol.clone();
+    prepare_steady(rig, ctx, step, realization, p.gamma_0).await?;
+    let total_delay: f64 = switches.iter().map(|s| s.0).sum();
+    rig.scope
+        .arm(Duration::from_secs_f64(
+            SCOPE_BEFORE_TRIGGER + pre + total_delay + SCOPE_AFTER_SWITCH,
+        ))
+        .await?;
+    rig.camera.start(p.camera_fps).await?;
+    rig.clock
+        .sleep(Duration::from_secs_f64(SCOPE_BEFORE_TRIGGER))
+        .await?;
+    let fired = rig.trigger.fire().await?;
+    let mut at = rig.clock.now() + pre;
+    let mut commanded = Vec::with_capacity(switches.len());
+    for (i, &(delay, gamma)) in switches.iter().enumerate() {
+        if i > 0 {
+            at = at + delay;
+        }
+        rig.clock.sleep_until(at).await?;
+        commanded.push(set_level(rig, ctx, step, realization, gamma).await?);
+    }
+    let last = *commanded
+        .last()
+        .ok_or(RunError::Internal("no switch to record"))?;
+    rig.clock.sleep_until(last + post).await?;
+    let clip = rig.camera.stop().await?;
+    ctx.recorder
+        .frames_at(realization, step, fired, &clip.frames)
+        .await;
+    let drive_trace = rig.scope.fetch(ScopeSignal::Drive).await?;
+    let trigger_trace = rig.scope.fetch(ScopeSignal::Trigger).await?;
+    ctx.recorder.trace(realization, step, &drive_trace).await;
+    ctx.recorder.trace(realization, step, &trigger_trace).await;
+
+    let trigger = locate_rising_edge(
+        &trigger_trace,
+        trigger_trace.t0,
+        trigger_trace.t0 + SCOPE_BEFORE_TRIGGER + pre,
+    )
+    .map_err(|e| RunError::Locate {
+        what: "the camera trigger".into(),
+        source: e,
+    })?;
+    let mut series = Series::default();
+    for (i, &c) in commanded.iter().enumerate() {
+        let from = if i == 0 {
+            drive_trace.t0
+        } else {
+            // Half way back to the previous command, at most `pre`.
+            c + (-(pre.min((c - commanded[i - 1]) / 2.0)))
+        };
+        let to = match commanded.get(i + 1) {
+            Some(&next) => c + SCOPE_AFTER_SWITCH.min((next - c) / 2.0),
+            None => drive_trace.end(),
+        };
+        let x = locate_transition(&drive_trace, from, to).map_err(|e| RunError::Locate {
+            what: format!("switch {} to Gamma = {}", i + 1, switches[i].1.value()),
+            source: e,
+        })?;
+        series.switches.push(x.onset - trigger);
+        series.ramps.push(x.duration);
+    }
+    let zero = *series.switches.last().expect("one switch at least");
+    let frames = &clip.frames;
+    let all_tz = frames
+        .iter()
+        .all(|f| f.moments().is_some_and(|m| m.tz.is_some()));
+    let all_k = frames
+        .iter()
+        .all(|f| f.moments().is_some_and(|m| m.kurtosis.is_some()));
+    for f in frames {
+        let Some(m) = f.moments() else { continue };
+        series.t.push(f.t - zero);
+        series.temperature.push(m.temperature);
+        if all_tz {
+            series.tz.push(m.tz.unwrap_or(f64::NAN));
+        }
+        if all_k {
+            series.kurtosis.push(m.kurtosis.unwrap_or(f64::NAN));
+        }
+    }
+    Ok(series)
+}

@@ -1,0 +1,266 @@
+//! The recording's topic tree and the schema of every topic.
+//!
+//! Low-rate topics are JSON with a permissive JSON Schema: the schema names the message kind
+//! and the fields every reader may rely on (`realization`, `step`), and leaves the rest to the
+//! producer's `serde` types, which change more often than readers care. High-rate topics use
+//! the ROS 2 `ros2msg` schema encoding with `cdr` messages (see [`super::cdr`]), which Foxglove,
+//! the `mcap` CLI and the Python `mcap-ros2-support` package all decode without help.
+
+use serde_json::json;
+use std::fmt;
+
+/// A low-rate topic recorded as JSON, by [`super::Recorder::json`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    /// `/protocol/events`: step starts and ends, aborts, the instants the protocol located.
+    ProtocolEvents,
+    /// `/shaker/command`: every drive command sent to the shaker, after the limit checks.
+    ShakerCommand,
+    /// `/shaker/status`: the shaker's own report (running, setpoint, alarms).
+    ShakerStatus,
+    /// `/accel`: accelerometer readings.
+    Accel,
+    /// `/analysis/curves`: temperature curves averaged over realizations.
+    AnalysisCurve,
+    /// `/analysis/results`: the derived numbers (H_min, t_min, ...).
+    AnalysisResults,
+    /// `/log`: the daemon's own tracing events, by [`super::LogLayer`].
+    Log,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 7] = [
+        Topic::ProtocolEvents,
+        Topic::ShakerCommand,
+        Topic::ShakerStatus,
+        Topic::Accel,
+        Topic::AnalysisCurve,
+        Topic::AnalysisResults,
+        Topic::Log,
+    ];
+
+    /// The MCAP topic name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::ProtocolEvents => "/protocol/events",
+            Topic::ShakerCommand => "/shaker/command",
+            Topic::ShakerStatus => "/shaker/status",
+            Topic::Accel => "/accel",
+            Topic::AnalysisCurve => "/analysis/curves",
+            Topic::AnalysisResults => "/analysis/results",
+            Topic::Log => "/log",
+        }
+    }
+
+    /// The name of the topic's JSON Schema, as MCAP readers list it.
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            Topic::ProtocolEvents => "kovacs/ProtocolEvent",
+            Topic::ShakerCommand => "kovacs/ShakerCommand",
+            Topic::ShakerStatus => "kovacs/ShakerStatus",
+            Topic::Accel => "kovacs/AccelReading",
+            Topic::AnalysisCurve => "kovacs/AnalysisCurve",
+            Topic::AnalysisResults => "kovacs/AnalysisResults",
+            Topic::Log => "kovacs/LogEntry",
+        }
+    }
+
+    fn description(self) -> &'static str {
+        match self {
+            Topic::ProtocolEvents => {
+                "A protocol event: a step started or ended, an abort, a located instant."
+            }
+            Topic::ShakerCommand => "A drive command sent to the shaker after the limit checks.",
+            Topic::ShakerStatus => "The shaker's status report.",
+            Topic::Accel => "An accelerometer reading at the plate.",
+            Topic::AnalysisCurve => {
+                "A curve of the analysis, e.g. T(t) averaged over realizations."
+            }
+            Topic::AnalysisResults => "Numbers derived by the analysis.",
+            Topic::Log => "A tracing event of the daemon.",
+        }
+    }
+
+    /// The topic's JSON Schema document.
+    pub(crate) fn json_schema(self) -> String {
+        let mut properties = json!({
+            "realization": {
+                "type": "integer",
+                "minimum": 0,
+                "description": "Realization the message belongs to; log times of different realizations overlap."
+            },
+            "step": { "type": "string", "description": "Protocol step the message belongs to." }
+        });
+        if self == Topic::Log {
+            let extra = json!({
+                "level": { "type": "string", "enum": ["TRACE", "DEBUG", "INFO", "WARN", "ERROR"] },
+                "target": { "type": "string" },
+                "message": { "type": "string" },
+                "fields": { "type": "object", "description": "The event's other fields, formatted." },
+                "spans": { "type": "array", "items": { "type": "string" }, "description": "Enclosing spans, outermost first." }
+            });
+            if let (Some(p), Some(e)) = (properties.as_object_mut(), extra.as_object()) {
+                p.extend(e.clone());
+            }
+        }
+        let mut schema = json!({
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": self.schema_name(),
+            "description": self.description(),
+            "type": "object",
+            "properties": properties,
+            "additionalProperties": true
+        });
+        if self == Topic::Log {
+            schema["required"] = json!(["level", "target", "message"]);
+        }
+        schema.to_string()
+    }
+}
+
+impl fmt::Display for Topic {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `/camera/frames`: one `kovacs/CameraFrame` per frame.
+pub const CAMERA_FRAMES: &str = "/camera/frames";
+/// `/scope/drive`: one `kovacs/ScopeTrace` per captured drive trace.
+pub const SCOPE_DRIVE: &str = "/scope/drive";
+/// `/scope/trigger`: one `kovacs/ScopeTrace` per captured trigger trace.
+pub const SCOPE_TRIGGER: &str = "/scope/trigger";
+
+/// Schema name of the camera frames.
+pub const CAMERA_FRAME_SCHEMA: &str = "kovacs/CameraFrame";
+/// Schema name of the scope traces.
+pub const SCOPE_TRACE_SCHEMA: &str = "kovacs/ScopeTrace";
+
+/// The `ros2msg` definition of `kovacs/CameraFrame`; [`super::cdr::encode_camera_frame`] writes
+/// these fields in this order.
+pub const CAMERA_FRAME_MSG: &str = "\
+# One camera frame's moments. t is camera time from the trigger; the MCAP log time is rig time.
+uint32 realization
+string step
+uint64 index
+# Seconds from the trigger to the middle of the exposure, camera clock.
+float64 t
+# Horizontal granular temperature, J.
+float64 temperature
+# Vertical temperature, J; NaN when the source does not know it.
+float64 tz
+# Kurtosis of the horizontal velocities; NaN when not measured.
+float64 kurtosis
+";
+
+/// The `ros2msg` definition of `kovacs/ScopeTrace`; [`super::cdr::encode_scope_trace`] writes
+/// these fields in this order.
+pub const SCOPE_TRACE_MSG: &str = "\
+# One oscilloscope capture: sample i was taken at t0 + i * dt (rig time, s).
+uint32 realization
+string step
+# drive or trigger
+string signal
+float64 t0
+float64 dt
+float32[] volts
+";
+
+/// Every channel the recorder may open: the JSON topics and the three binary ones. Channels are
+/// opened on their first message, so a file lists only the topics its run produced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stream {
+    Json(Topic),
+    CameraFrames,
+    ScopeDrive,
+    ScopeTrigger,
+}
+
+/// How many [`Stream`]s there are, for per-stream tables.
+pub(crate) const STREAMS: usize = Topic::ALL.len() + 3;
+
+/// What a channel is declared with.
+pub(crate) struct ChannelSpec {
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema_encoding: &'static str,
+    pub schema_data: Vec<u8>,
+    pub message_encoding: &'static str,
+}
+
+impl Stream {
+    pub(crate) fn index(self) -> usize {
+        match self {
+            Stream::Json(t) => t as usize,
+            Stream::CameraFrames => Topic::ALL.len(),
+            Stream::ScopeDrive => Topic::ALL.len() + 1,
+            Stream::ScopeTrigger => Topic::ALL.len() + 2,
+        }
+    }
+
+    pub(crate) fn topic(self) -> &'static str {
+        match self {
+            Stream::Json(t) => t.name(),
+            Stream::CameraFrames => CAMERA_FRAMES,
+            Stream::ScopeDrive => SCOPE_DRIVE,
+            Stream::ScopeTrigger => SCOPE_TRIGGER,
+        }
+    }
+
+    pub(crate) fn spec(self) -> ChannelSpec {
+        match self {
+            Stream::Json(t) => ChannelSpec {
+                topic: t.name(),
+                schema_name: t.schema_name(),
+                schema_encoding: "jsonschema",
+                schema_data: t.json_schema().into_bytes(),
+                message_encoding: "json",
+            },
+            Stream::CameraFrames => ChannelSpec {
+                topic: CAMERA_FRAMES,
+                schema_name: CAMERA_FRAME_SCHEMA,
+                schema_encoding: "ros2msg",
+                schema_data: CAMERA_FRAME_MSG.as_bytes().to_vec(),
+                message_encoding: "cdr",
+            },
+            Stream::ScopeDrive | Stream::ScopeTrigger => ChannelSpec {
+                topic: self.topic(),
+                schema_name: SCOPE_TRACE_SCHEMA,
+                schema_encoding: "ros2msg",
+                schema_data: SCOPE_TRACE_MSG.as_bytes().to_vec(),
+                message_encoding: "cdr",
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stream_indexes_are_distinct_and_dense() {
+        let mut streams: Vec<Stream> = Topic::ALL.iter().map(|&t| Stream::Json(t)).collect();
+        streams.extend([
+            Stream::CameraFrames,
+            Stream::ScopeDrive,
+            Stream::ScopeTrigger,
+        ]);
+        let mut seen = [false; STREAMS];
+        for s in streams {
+            assert!(!seen[s.index()], "{s:?} shares an index");
+            seen[s.index()] = true;
+        }
+        assert!(seen.iter().all(|&b| b));
+    }
+
+    #[test]
+    fn json_schemas_are_valid_json_with_their_title() {
+        for t in Topic::ALL {
+            let v: serde_json::Value = serde_json::from_str(&t.json_schema()).unwrap();
+            assert_eq!(v["title"], t.schema_name());
+            assert_eq!(v["type"], "object");
+            assert!(t.name().starts_with('/'));
+        }
+    }
+}

@@ -1,0 +1,162 @@
+//! What a Kovacs run produces, as written to `results.json`. Every quantity that was not
+//! measured is `null`, never a made-up number; the units are stated in the file itself.
+
+use crate::analysis::AveragedCurve;
+use crate::protocol::measure::SteadyValue;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Results {
+    /// The run's name; its MCAP file is `mcap`.
+    pub run_id: String,
+    pub mcap: String,
+    pub units: BTreeMap<&'static str, &'static str>,
+    pub protocol: String,
+    pub scene: String,
+    pub software_version: String,
+    pub realizations: u32,
+    /// Steps 1 and 2.
+    pub steady: Vec<SteadyEntry>,
+    /// Step 4.
+    pub waiting_times: Vec<WaitingTime>,
+    /// Step 5.
+    pub kovacs: Vec<KovacsEntry>,
+    /// The averaged curves: the relaxation of step 3 and the Kovacs runs of step 5.
+    pub curves: Curves,
+}
+
+pub fn units() -> BTreeMap<&'static str, &'static str> {
+    BTreeMap::from([
+        ("gamma", "peak plate acceleration / g (dimensionless)"),
+        (
+            "T",
+            "J (horizontal granular temperature (m/2)<vx^2 + vy^2>)",
+        ),
+        ("Tz", "J (vertical temperature m<vz^2>)"),
+        (
+            "K",
+            "dimensionless (kurtosis <v^4>/<v^2>^2 of the horizontal velocity)",
+        ),
+        ("t", "s from the located switch instant"),
+        (
+            "t_w",
+            "s from the located quench to Gamma_s to the switch to Gamma_w",
+        ),
+        ("H_min", "dimensionless (T_min / T_s* - 1)"),
+        ("t_min", "s from the located switch to Gamma_w"),
+        ("t_m", "s from the located switch to Gamma_w"),
+    ])
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SteadyEntry {
+    /// "gamma_0", "gamma_s" or "gamma_w".
+    pub role: &'static str,
+    pub gamma: f64,
+    #[serde(rename = "T")]
+    pub temperature: f64,
+    #[serde(rename = "T_err")]
+    pub temperature_err: f64,
+    #[serde(rename = "Tz")]
+    pub tz: Option<f64>,
+    #[serde(rename = "K")]
+    pub kurtosis: Option<f64>,
+    /// Rig seconds from the drive command to steady-state detection.
+    pub detected_after: f64,
+}
+
+impl SteadyEntry {
+    pub fn new(role: &'static str, v: &SteadyValue) -> Self {
+        SteadyEntry {
+            role,
+            gamma: v.gamma,
+            temperature: v.temperature,
+            temperature_err: v.temperature_err,
+            tz: v.tz,
+            kurtosis: v.kurtosis,
+            detected_after: v.detected_after,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WaitingTime {
+    pub gamma_w: f64,
+    /// Where the averaged relaxation crosses T_s*(Gamma_w).
+    pub t_w: f64,
+    #[serde(rename = "T_s_star")]
+    pub t_s_star: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct KovacsEntry {
+    pub gamma_w: f64,
+    /// The waiting time the protocol aimed at (step 4).
+    pub t_w: f64,
+    /// The waiting time between the two switches as located in the scope traces, averaged
+    /// over realizations.
+    pub t_w_located: f64,
+    #[serde(rename = "T_s_star")]
+    pub t_s_star: f64,
+    /// The averaged temperature at the switch to Gamma_w.
+    #[serde(rename = "T_at_switch")]
+    pub t_at_switch: f64,
+    /// T(t_w)/T_s* - 1: how well the switch met its target.
+    pub switch_mismatch: f64,
+    /// The tolerance `switch_mismatch` is held to, from the steady-state criteria.
+    pub switch_tolerance: f64,
+    #[serde(rename = "H_min")]
+    pub h_min: f64,
+    #[serde(rename = "H_min_err")]
+    pub h_min_err: f64,
+    pub t_min: f64,
+    /// When the kurtosis becomes stationary; null when the frames carry no kurtosis.
+    pub t_m: Option<f64>,
+    /// The final H at the end of the record (close to 0 when T_s* was reached).
+    #[serde(rename = "H_end")]
+    pub h_end: f64,
+    pub realizations: u32,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Curves {
+    /// Step 3: T and, where measured, Tz and K against t from the quench.
+    pub relaxation: BTreeMap<String, AveragedCurve>,
+    /// Step 5: per Gamma_w, H(t) and, where measured, Tz and K against t from the switch.
+    pub kovacs: Vec<KovacsCurves>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct KovacsCurves {
+    pub gamma_w: f64,
+    pub curves: BTreeMap<String, AveragedCurve>,
+}
+
+impl Results {
+    /// The results table as the CLI prints it.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        s.push_str(&format!(
+            "Kovacs humps: protocol {}, scene {}, {} realizations per curve\n",
+            self.protocol, self.scene, self.realizations
+        ));
+        s.push_str(
+            "  Gamma_w     T_s* (J)     t_w (s)   T(t_w)/T_s*-1      H_min     ±err   t_min (s)   t_m (s)\n",
+        );
+        for k in &self.kovacs {
+            s.push_str(&format!(
+                "  {:>7.2}  {:>11.4e}  {:>10.5}  {:>14.2e}  {:>9.3e}  {:>7.1e}  {:>10.5}  {:>8}\n",
+                k.gamma_w,
+                k.t_s_star,
+                k.t_w,
+                k.switch_mismatch,
+                k.h_min,
+                k.h_min_err,
+                k.t_min,
+                k.t_m.map_or("null".to_string(), |t| format!("{t:.4}")),
+            ));
+        }
+        s
+    }
+}

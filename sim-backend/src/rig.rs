@@ -1,0 +1,375 @@
+//! The simulated rig: the `kovacs-drivers` instruments over one shared [`World`], and a pool
+//! that builds a fresh, independent rig for every realization.
+//!
+//! All six instruments of one rig hold the same world behind a mutex that is never held
+//! across an await; the clock advances the physics on the blocking pool so that a heavy engine
+//! never stalls the runtime.
+
+use crate::scene::Scene;
+use crate::world::{Recording, SimError, Truth, World};
+use kovacs_drivers::error::Result;
+use kovacs_drivers::{
+    AccelReading, Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, DriverError, ErrorKind,
+    Gamma, Hertz, Instrument, Oscilloscope, Rig, RigKind, RigPool, RigTime, ScopeSignal, Shaker,
+    ShakerLimits, ShakerStatus, Trace,
+};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+/// The simulated rig's instrument types.
+#[derive(Debug)]
+pub struct Sim;
+
+impl RigKind for Sim {
+    type Shaker = SimShaker;
+    type Accelerometer = SimAccelerometer;
+    type Oscilloscope = SimScope;
+    type Trigger = SimTrigger;
+    type Camera = SimCamera;
+    type Clock = SimClock;
+}
+
+#[derive(Clone)]
+struct Shared(Arc<Mutex<World>>);
+
+impl std::fmt::Debug for Shared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("World")
+    }
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, World> {
+        // A panic while holding the lock leaves a world that is still consistent enough to
+        // stop the shaker, which is all anyone should do with it then.
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    async fn advance_to(&self, t: f64) -> Result<()> {
+        let world = self.0.clone();
+        tokio::task::spawn_blocking(move || {
+            world
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .advance_to(t)
+        })
+        .await
+        .map_err(|e| sim_failure(e.to_string()))?
+        .map_err(|e: SimError| sim_failure(e.to_string()))
+    }
+}
+
+fn sim_failure(message: String) -> DriverError {
+    DriverError::new(Instrument::Clock, ErrorKind::Protocol, message)
+}
+
+/// Builds a fresh rig in its own world: the layer nearly at rest, the shaker stopped.
+pub fn build_rig(scene: Arc<Scene>, seed: u64, pace: Option<f64>) -> Result<Rig<Sim>> {
+    let world = World::new(scene.clone(), seed).map_err(|e| sim_failure(e.to_string()))?;
+    let shared = Shared(Arc::new(Mutex::new(world)));
+    let limits = ShakerLimits {
+        max_gamma: Gamma::new(scene.shaker.max_gamma).map_err(bad_scene)?,
+        min_frequency: Hertz::new(scene.shaker.min_frequency).map_err(bad_scene)?,
+        max_frequency: Hertz::new(scene.shaker.max_frequency).map_err(bad_scene)?,
+    };
+    Ok(Rig {
+        shaker: SimShaker {
+            world: shared.clone(),
+            limits,
+        },
+        accelerometer: SimAccelerometer {
+            world: shared.clone(),
+        },
+        scope: SimScope {
+            world: shared.clone(),
+        },
+        trigger: SimTrigger {
+            world: shared.clone(),
+        },
+        camera: SimCamera {
+            world: shared.clone(),
+        },
+        clock: SimClock {
+            world: shared,
+            pace,
+        },
+    })
+}
+
+fn bad_scene(e: kovacs_drivers::units::UnitError) -> DriverError {
+    DriverError::new(Instrument::Shaker, ErrorKind::OutOfRange, e.to_string())
+}
+
+/// The simulated clock: time moves only in `sleep_until`, which advances the physics.
+#[derive(Debug)]
+pub struct SimClock {
+    world: Shared,
+    /// Simulated seconds per wall-clock second, for demos; `None` runs as fast as possible.
+    pace: Option<f64>,
+}
+
+impl SimClock {
+    /// What really happened on this rig, for checking what the protocol inferred.
+    pub fn truth(&self) -> Truth {
+        self.world.lock().truth.clone()
+    }
+
+    /// The layer's current (T, Tz), J.
+    pub fn moments(&self) -> (f64, f64) {
+        self.world.lock().moments()
+    }
+}
+
+impl Clock for SimClock {
+    fn now(&self) -> RigTime {
+        RigTime::from_secs(self.world.lock().now())
+    }
+
+    async fn sleep_until(&self, t: RigTime) -> Result<()> {
+        if let Some(pace) = self.pace {
+            // Advance in slices so that a paced run stays interruptible and looks live.
+            loop {
+                let now = self.world.lock().now();
+                if now >= t.secs() {
+                    return Ok(());
+                }
+                let step = (t.secs() - now).min(0.05 * pace);
+                tokio::time::sleep(Duration::from_secs_f64(step / pace)).await;
+                self.world.advance_to(now + step).await?;
+            }
+        }
+        self.world.advance_to(t.secs()).await
+    }
+}
+
+/// The simulated vibration controller.
+#[derive(Debug)]
+pub struct SimShaker {
+    world: Shared,
+    limits: ShakerLimits,
+}
+
+impl Shaker for SimShaker {
+    fn limits(&self) -> ShakerLimits {
+        self.limits
+    }
+
+    async fn set_drive(&mut self, drive: Drive) -> Result<RigTime> {
+        self.limits.check(&drive)?;
+        let mut w = self.world.lock();
+        w.command_level(drive.gamma.value(), Some(drive.frequency.value()));
+        w.running = true;
+        w.setpoint = Some(drive);
+        Ok(RigTime::from_secs(w.now()))
+    }
+
+    async fn stop(&mut self) -> Result<()> {
+        let mut w = self.world.lock();
+        if w.running || w.level_at(w.now()) > 0.0 {
+            w.command_level(0.0, None);
+        }
+        w.running = false;
+        w.setpoint = None;
+        Ok(())
+    }
+
+    async fn status(&mut self) -> Result<ShakerStatus> {
+        let w = self.world.lock();
+        Ok(ShakerStatus {
+            running: w.running,
+            setpoint: w.setpoint,
+            ramping: w.ramping(),
+            alarms: Vec::new(),
+        })
+    }
+}
+
+impl Drop for SimShaker {
+    /// A rig dropped mid-run (a panicking task) still ends with its drive off.
+    fn drop(&mut self) {
+        let mut w = self.world.lock();
+        if w.running {
+            w.command_level(0.0, None);
+            w.running = false;
+            w.setpoint = None;
+        }
+    }
+}
+
+/// The simulated plate accelerometer: the delivered level with a configurable noise.
+#[derive(Debug)]
+pub struct SimAccelerometer {
+    world: Shared,
+}
+
+impl Accelerometer for SimAccelerometer {
+    async fn read(&mut self, frequency: Hertz, cycles: u32) -> Result<AccelReading> {
+        if cycles == 0 {
+            return Err(DriverError::new(
+                Instrument::Accelerometer,
+                ErrorKind::OutOfRange,
+                "an acquisition needs at least one cycle",
+            ));
+        }
+        let start = self.world.lock().now();
+        let end = start + f64::from(cycles) * frequency.period();
+        self.world.advance_to(end).await?;
+        let mut w = self.world.lock();
+        let fidelity = w.scene.accelerometer;
+        let mean = w.mean_level(start, end);
+        // The noise is that of one cycle's amplitude; a fit over whole cycles averages it.
+        let noise = fidelity.noise / f64::from(cycles).sqrt();
+        let gamma = (mean * (1.0 + noise * w.gaussian())).max(0.0);
+        let horizontal = [
+            fidelity.horizontal[0] + noise * mean * 0.1 * w.gaussian(),
+            fidelity.horizontal[1] + noise * mean * 0.1 * w.gaussian(),
+        ];
+        Ok(AccelReading {
+            at: RigTime::from_secs(end),
+            gamma: Gamma::new(gamma).map_err(|e| {
+                DriverError::new(
+                    Instrument::Accelerometer,
+                    ErrorKind::Protocol,
+                    e.to_string(),
+                )
+            })?,
+            horizontal,
+        })
+    }
+}
+
+/// The simulated oscilloscope: single captures of the drive signal and the trigger line.
+#[derive(Debug)]
+pub struct SimScope {
+    world: Shared,
+}
+
+impl Oscilloscope for SimScope {
+    async fn arm(&mut self, span: Duration) -> Result<()> {
+        let mut w = self.world.lock();
+        let now = w.now();
+        w.capture = Some((now, now + span.as_secs_f64()));
+        Ok(())
+    }
+
+    async fn fetch(&mut self, signal: ScopeSignal) -> Result<Trace> {
+        let Some((start, end)) = self.world.lock().capture else {
+            return Err(DriverError::new(
+                Instrument::Oscilloscope,
+                ErrorKind::State,
+                "fetch without an armed capture",
+            ));
+        };
+        self.world.advance_to(end).await?;
+        let mut w = self.world.lock();
+        let s = w.scene.scope;
+        let dt = 1.0 / s.sample_rate;
+        let n = ((end - start) * s.sample_rate).floor() as usize;
+        let mut volts = Vec::with_capacity(n);
+        for i in 0..n {
+            let t = start + i as f64 * dt;
+            let v = match signal {
+                ScopeSignal::Drive => w.drive_volts(t) + s.noise * w.gaussian(),
+                ScopeSignal::Trigger => w.trigger_volts(t),
+            };
+            volts.push(v as f32);
+        }
+        Ok(Trace {
+            signal,
+            t0: RigTime::from_secs(start),
+            dt,
+            volts,
+        })
+    }
+}
+
+/// The simulated trigger box.
+#[derive(Debug)]
+pub struct SimTrigger {
+    world: Shared,
+}
+
+impl CameraTrigger for SimTrigger {
+    async fn fire(&mut self) -> Result<RigTime> {
+        let mut w = self.world.lock();
+        let now = w.now();
+        w.truth.trigger_edges.push(now);
+        if let Some(rec) = w.camera.as_mut()
+            && rec.trigger.is_none()
+        {
+            rec.trigger = Some(now);
+        }
+        w.emit_due_frames_now();
+        Ok(RigTime::from_secs(now))
+    }
+}
+
+/// The simulated high-speed camera.
+#[derive(Debug)]
+pub struct SimCamera {
+    world: Shared,
+}
+
+impl Camera for SimCamera {
+    async fn start(&mut self, fps: Hertz) -> Result<()> {
+        self.world.lock().camera = Some(Recording {
+            fps: fps.value(),
+            trigger: None,
+            next_index: 0,
+            frames: Vec::new(),
+        });
+        Ok(())
+    }
+
+    async fn stop(&mut self) -> Result<Clip> {
+        let rec = self.world.lock().camera.take().ok_or_else(|| {
+            DriverError::new(
+                Instrument::Camera,
+                ErrorKind::State,
+                "stop without a recording",
+            )
+        })?;
+        Ok(Clip {
+            fps: rec.fps,
+            frames: rec.frames,
+        })
+    }
+}
+
+/// Builds an independent simulated rig for every realization.
+#[derive(Debug, Clone)]
+pub struct SimPool {
+    scene: Arc<Scene>,
+    capacity: usize,
+    pace: Option<f64>,
+}
+
+impl SimPool {
+    /// `capacity` rigs may run at once; `pace` is simulated seconds per wall second, `None`
+    /// for as fast as possible.
+    pub fn new(scene: Arc<Scene>, capacity: usize, pace: Option<f64>) -> SimPool {
+        SimPool {
+            scene,
+            capacity: capacity.max(1),
+            pace,
+        }
+    }
+
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+}
+
+impl RigPool<Sim> for SimPool {
+    fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    async fn acquire(&self, seed: u64) -> Result<Rig<Sim>> {
+        build_rig(self.scene.clone(), seed, self.pace)
+    }
+
+    async fn release(&self, rig: Rig<Sim>) {
+        drop(rig);
+    }
+}

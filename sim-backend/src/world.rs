@@ -1,0 +1,339 @@
+//! The simulated world one rig lives in: the layer's physics engine, the plate drive as the
+//! controller actually delivers it, and what the camera and the scope are doing.
+//!
+//! The world moves only in [`World::advance_to`], called by the simulated clock when a
+//! protocol waits. Between two breakpoints of the drive (the start and end of a ramp, a jump)
+//! the wall velocity is linear in time, so the engine integrates smooth segments and never
+//! steps across a kink; frames are taken from the engine's dense output at their exact times.
+
+use crate::kinetic::KineticEngine;
+use crate::scene::{ModelKind, Scene};
+use kovacs_drivers::units::G0;
+use kovacs_drivers::{Frame, FrameData, Moments};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+use std::sync::Arc;
+
+/// A level change as the simulated controller delivered it: the truth the protocol's
+/// location of switch instants is checked against.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DriveChange {
+    /// Rig time the command was accepted.
+    pub commanded: f64,
+    /// Rig time the level started to change.
+    pub onset: f64,
+    /// Seconds the change lasted (0 for a jump).
+    pub duration: f64,
+    pub from: f64,
+    pub to: f64,
+}
+
+/// Everything a test may want to know that the instruments do not tell.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Truth {
+    pub drive_changes: Vec<DriveChange>,
+    pub trigger_edges: Vec<f64>,
+}
+
+enum Engine {
+    Kinetic(Box<KineticEngine>),
+}
+
+pub(crate) struct Recording {
+    pub fps: f64,
+    pub trigger: Option<f64>,
+    pub next_index: u64,
+    pub frames: Vec<Frame>,
+}
+
+pub(crate) struct World {
+    pub scene: Arc<Scene>,
+    t: f64,
+    engine: Engine,
+    /// Level knots (t, Gamma): linear in between, constant after the last; two knots at one
+    /// instant make a jump. History and the commanded future alike.
+    knots: Vec<(f64, f64)>,
+    /// Drive frequency, Hz, from each instant on.
+    frequencies: Vec<(f64, f64)>,
+    pub running: bool,
+    pub setpoint: Option<kovacs_drivers::Drive>,
+    pub camera: Option<Recording>,
+    pub capture: Option<(f64, f64)>,
+    pub truth: Truth,
+    pub rng: ChaCha8Rng,
+    /// Frames produced by the last `advance_to`, scratch reused between calls.
+    sample_times: Vec<f64>,
+}
+
+/// The physics could not go on (an integrator limit, a non-finite state).
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("simulation failed at t = {t} s: {message}")]
+pub struct SimError {
+    pub t: f64,
+    pub message: String,
+}
+
+impl World {
+    pub fn new(scene: Arc<Scene>, seed: u64) -> Result<World, SimError> {
+        let engine = match scene.model {
+            ModelKind::Kinetic => Engine::Kinetic(Box::new(
+                KineticEngine::new(
+                    scene.kinetic,
+                    scene.solver,
+                    0.0,
+                    scene.initial.temperature,
+                    scene.initial.tz,
+                )
+                .map_err(|e| SimError {
+                    t: 0.0,
+                    message: e.to_string(),
+                })?,
+            )),
+        };
+        Ok(World {
+            scene,
+            t: 0.0,
+            engine,
+            knots: vec![(0.0, 0.0)],
+            frequencies: vec![(0.0, 100.0)],
+            running: false,
+            setpoint: None,
+            camera: None,
+            capture: None,
+            truth: Truth::default(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            sample_times: Vec::new(),
+        })
+    }
+
+    pub fn now(&self) -> f64 {
+        self.t
+    }
+
+    pub fn gaussian(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    /// The level just after `t` (the value a sample taken at `t` sees).
+    pub fn level_at(&self, t: f64) -> f64 {
+        let k = &self.knots;
+        let i = k.partition_point(|&(tk, _)| tk <= t);
+        if i == 0 {
+            return k[0].1;
+        }
+        if i == k.len() {
+            return k[i - 1].1;
+        }
+        let ((t0, g0), (t1, g1)) = (k[i - 1], k[i]);
+        g0 + (g1 - g0) * (t - t0) / (t1 - t0)
+    }
+
+    /// The level just before `t`.
+    fn level_before(&self, t: f64) -> f64 {
+        let k = &self.knots;
+        let i = k.partition_point(|&(tk, _)| tk < t);
+        if i == 0 {
+            return k[0].1;
+        }
+        if i == k.len() {
+            return k[i - 1].1;
+        }
+        let ((t0, g0), (t1, g1)) = (k[i - 1], k[i]);
+        g0 + (g1 - g0) * (t - t0) / (t1 - t0)
+    }
+
+    fn frequency_at(&self, t: f64) -> f64 {
+        let i = self.frequencies.partition_point(|&(tk, _)| tk <= t);
+        self.frequencies[i.saturating_sub(1)].1
+    }
+
+    /// Mean level over [a, b], for the accelerometer.
+    pub fn mean_level(&self, a: f64, b: f64) -> f64 {
+        const N: usize = 256;
+        (0..N)
+            .map(|i| self.level_at(a + (b - a) * (i as f64 + 0.5) / N as f64))
+            .sum::<f64>()
+            / N as f64
+    }
+
+    /// Commands a new level at the current time: after the controller latency the level moves
+    /// from wherever it is to `gamma`, at once or at the ramp rate.
+    pub fn command_level(&mut self, gamma: f64, frequency: Option<f64>) {
+        let fidelity = self.scene.shaker;
+        let onset = self.t + fidelity.latency;
+        let from = self.level_at(onset);
+        // The commanded future after the onset is replaced by the new command.
+        self.knots.retain(|&(tk, _)| tk <= onset);
+        self.knots.push((onset, from));
+        let duration = if fidelity.ramp_rate > 0.0 {
+            (gamma - from).abs() / fidelity.ramp_rate
+        } else {
+            0.0
+        };
+        self.knots.push((onset + duration, gamma));
+        if let Some(f) = frequency {
+            self.frequencies.retain(|&(tk, _)| tk <= onset);
+            self.frequencies.push((onset, f));
+        }
+        if (gamma - from).abs() > 0.0 {
+            self.truth.drive_changes.push(DriveChange {
+                commanded: self.t,
+                onset,
+                duration,
+                from,
+                to: gamma,
+            });
+        }
+    }
+
+    /// Whether the level is still moving towards the last command.
+    pub fn ramping(&self) -> bool {
+        self.knots.last().is_some_and(|&(tk, _)| tk > self.t)
+    }
+
+    /// The wall velocity the engine sees, from the level and the frequency.
+    fn wall_velocity(&self, gamma: f64, frequency: f64) -> f64 {
+        match &self.engine {
+            Engine::Kinetic(_) => {
+                self.scene.kinetic.wall_velocity_factor * gamma * G0
+                    / (std::f64::consts::TAU * frequency)
+            }
+        }
+    }
+
+    /// Moves the world to rig time `t_end`, taking every frame due on the way.
+    pub fn advance_to(&mut self, t_end: f64) -> Result<(), SimError> {
+        if t_end <= self.t {
+            return Ok(());
+        }
+        self.emit_due_frames_now();
+        while self.t < t_end {
+            let next_break = self
+                .knots
+                .iter()
+                .map(|k| k.0)
+                .chain(self.frequencies.iter().map(|f| f.0))
+                .filter(|&tk| tk > self.t)
+                .fold(t_end, f64::min);
+            let (a, b) = (self.t, next_break);
+            let freq = self.frequency_at(a);
+            let v0a = self.wall_velocity(self.level_at(a), freq);
+            let v0b = self.wall_velocity(self.level_before(b), freq);
+            self.frame_times(a, b);
+            let times = std::mem::take(&mut self.sample_times);
+            let mut produced: Vec<(f64, f64, f64)> = Vec::with_capacity(times.len());
+            match &mut self.engine {
+                Engine::Kinetic(e) => e
+                    .advance(b, v0a, v0b, &times, &mut |t, temp, tz| {
+                        produced.push((t, temp, tz))
+                    })
+                    .map_err(|e| SimError {
+                        t: a,
+                        message: e.to_string(),
+                    })?,
+            }
+            self.sample_times = times;
+            for (t, temp, tz) in produced {
+                self.push_frame(t, temp, tz);
+            }
+            self.t = b;
+        }
+        Ok(())
+    }
+
+    /// Frame instants of the running recording in (a, b].
+    fn frame_times(&mut self, a: f64, b: f64) {
+        self.sample_times.clear();
+        let latency = self.scene.camera.trigger_latency;
+        if let Some(rec) = &self.camera
+            && let Some(trigger) = rec.trigger
+        {
+            let mut k = rec.next_index;
+            loop {
+                let t = trigger + latency + k as f64 / rec.fps;
+                if t > b {
+                    break;
+                }
+                if t > a {
+                    self.sample_times.push(t);
+                }
+                k += 1;
+            }
+        }
+    }
+
+    /// A frame due exactly now (a trigger with no latency) is taken from the current state.
+    pub fn emit_due_frames_now(&mut self) {
+        let latency = self.scene.camera.trigger_latency;
+        let due = match &self.camera {
+            Some(Recording {
+                trigger: Some(trigger),
+                next_index,
+                fps,
+                ..
+            }) => trigger + latency + *next_index as f64 / fps <= self.t,
+            _ => false,
+        };
+        if due {
+            let (temp, tz) = match &self.engine {
+                Engine::Kinetic(e) => (e.temperature(), e.tz()),
+            };
+            let t = self.t;
+            self.push_frame(t, temp, tz);
+        }
+    }
+
+    fn push_frame(&mut self, t: f64, temperature: f64, tz: f64) {
+        let noise = self.scene.camera.temperature_noise;
+        let factor = if noise > 0.0 {
+            1.0 + noise * self.gaussian()
+        } else {
+            1.0
+        };
+        let latency = self.scene.camera.trigger_latency;
+        let Some(rec) = self.camera.as_mut() else {
+            return;
+        };
+        let Some(trigger) = rec.trigger else { return };
+        let index = rec.next_index;
+        rec.next_index += 1;
+        rec.frames.push(Frame {
+            index,
+            t: latency + index as f64 / rec.fps,
+            data: FrameData::Moments(Moments {
+                temperature: temperature * factor,
+                tz: Some(tz),
+                kurtosis: None,
+            }),
+        });
+        debug_assert!((trigger + latency + index as f64 / rec.fps - t).abs() < 1e-9);
+    }
+
+    /// Drive signal volts at `t`, noise excluded.
+    pub fn drive_volts(&self, t: f64) -> f64 {
+        self.scene.scope.volts_per_gamma * self.level_at(t)
+    }
+
+    /// Trigger line volts at `t`: a pulse per edge, with a rise of one scope sample so that
+    /// the half-level crossing falls on the edge itself.
+    pub fn trigger_volts(&self, t: f64) -> f64 {
+        let s = self.scene.scope;
+        let rise = 1.0 / s.sample_rate;
+        let mut v: f64 = 0.0;
+        for &e in &self.truth.trigger_edges {
+            let up = ((t - e) / rise + 0.5).clamp(0.0, 1.0);
+            let down = ((t - e - s.trigger_width) / rise + 0.5).clamp(0.0, 1.0);
+            v = v.max(up - down);
+        }
+        v * s.trigger_volts
+    }
+
+    /// The current horizontal and vertical temperatures (for tests and status).
+    pub fn moments(&self) -> (f64, f64) {
+        match &self.engine {
+            Engine::Kinetic(e) => (e.temperature(), e.tz()),
+        }
+    }
+}

@@ -1,0 +1,89 @@
+//! A small run of the whole protocol, shared by the tests that check its results and its
+//! recording, so it runs once per test binary.
+
+use kovacs_daemon::protocol::config::PAPER_SIMULATION;
+use kovacs_daemon::protocol::{Ctx, Protocol, run_kovacs};
+use kovacs_daemon::recorder::{Recorder, RunInfo};
+use kovacs_daemon::results::Results;
+use kovacs_sim::{Scene, Sim, SimPool};
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+use tokio_util::sync::CancellationToken;
+
+pub const REALIZATIONS: u32 = 3;
+
+/// The paper's simulation protocol cut to the cheapest run that still exercises every step:
+/// three Gamma_w spanning the range and a few realizations.
+pub fn small_protocol() -> Protocol {
+    let text = PAPER_SIMULATION
+        .replace(
+            "realizations = 100",
+            &format!("realizations = {REALIZATIONS}"),
+        )
+        .replace(
+            "gamma_w = [11.5, 10.5, 9.5, 8.5, 7.5, 6.5, 5.5]",
+            "gamma_w = [11.5, 8.5, 5.5]",
+        );
+    Protocol::from_toml(&text, "small").unwrap()
+}
+
+pub fn temp_path(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("kovacs-e2e-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+pub fn recorder(path: &std::path::Path, protocol: &Protocol, scene: &Scene) -> Recorder {
+    Recorder::create(
+        path,
+        &RunInfo {
+            run_id: "e2e".into(),
+            protocol_name: protocol.name.clone(),
+            protocol_toml: protocol.source.clone(),
+            scene_name: scene.name.clone(),
+            scene_toml: scene.source.clone(),
+            software_version: "test".into(),
+        },
+    )
+    .unwrap()
+}
+
+pub struct SmallRun {
+    pub results: Results,
+    pub mcap: PathBuf,
+    pub protocol: Protocol,
+    pub scene: Scene,
+}
+
+pub fn small_run() -> &'static SmallRun {
+    static RUN: OnceLock<SmallRun> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let protocol = small_protocol();
+        let scene = Scene::default_kinetic();
+        let mcap = temp_path("small-run.mcap");
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let results = rt.block_on(async {
+            let recorder = recorder(&mcap, &protocol, &scene);
+            let ctx = Ctx {
+                protocol: Arc::new(protocol.clone()),
+                recorder: recorder.clone(),
+                cancel: CancellationToken::new(),
+                rig_name: scene.name.clone(),
+            };
+            let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
+            let results = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
+            recorder.finish().await.unwrap();
+            results
+        });
+        SmallRun {
+            results,
+            mcap,
+            protocol,
+            scene,
+        }
+    })
+}

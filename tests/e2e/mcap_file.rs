@@ -1,0 +1,109 @@
+//! The run's MCAP file, read back by the `mcap` crate and by an independent reader.
+
+use crate::common::small_run;
+use std::collections::BTreeMap;
+
+fn topic_counts(bytes: &[u8]) -> BTreeMap<String, u64> {
+    let mut counts = BTreeMap::new();
+    for m in mcap::MessageStream::new(bytes).unwrap() {
+        let m = m.unwrap();
+        *counts.entry(m.channel.topic.clone()).or_insert(0) += 1;
+    }
+    counts
+}
+
+#[test]
+fn the_recording_holds_every_topic_and_is_read_whole() {
+    let run = small_run();
+    let bytes = std::fs::read(&run.mcap).unwrap();
+    let counts = topic_counts(&bytes);
+    for topic in [
+        "/protocol/events",
+        "/shaker/command",
+        "/shaker/status",
+        "/accel",
+        "/scope/drive",
+        "/scope/trigger",
+        "/camera/frames",
+        "/analysis/curves",
+        "/analysis/results",
+    ] {
+        assert!(
+            counts.get(topic).copied().unwrap_or(0) > 0,
+            "{topic} missing: {counts:?}"
+        );
+    }
+    // One drive trace per recorded switch run: the relaxations and the Kovacs runs.
+    let n = u64::from(run.protocol.realizations);
+    let runs = n + n * run.protocol.gamma_w.len() as u64;
+    assert_eq!(counts["/scope/drive"], runs);
+    assert_eq!(counts["/scope/trigger"], runs);
+    // Every job ends with its shaker stopped, and says so.
+    let jobs = 2 + run.protocol.gamma_w.len() as u64 + runs;
+    assert_eq!(counts["/shaker/status"], jobs);
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("a finished file has a summary");
+    let stats = summary.stats.expect("statistics");
+    assert_eq!(stats.message_count, counts.values().sum::<u64>());
+    assert!(
+        summary
+            .attachment_indexes
+            .iter()
+            .any(|a| a.name == "protocol.toml")
+    );
+    assert!(
+        summary
+            .attachment_indexes
+            .iter()
+            .any(|a| a.name == "scene.toml")
+    );
+}
+
+#[test]
+fn every_shaker_ends_stopped() {
+    let run = small_run();
+    let bytes = std::fs::read(&run.mcap).unwrap();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/shaker/status" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            assert_eq!(v["running"], false, "{v}");
+        }
+    }
+}
+
+/// The Python `mcap` package, an implementation independent of the Rust crate, reads the file
+/// whole. `scripts/test` installs it and sets KOVACS_PYTHON; under CI its absence is a failure.
+#[test]
+fn an_independent_reader_reads_the_file_whole() {
+    let python = match std::env::var("KOVACS_PYTHON") {
+        Ok(p) => p,
+        Err(_) if std::env::var_os("CI").is_some() => {
+            panic!("KOVACS_PYTHON is not set: run the tests through scripts/test")
+        }
+        Err(_) => {
+            eprintln!("skipped: KOVACS_PYTHON not set (scripts/test sets it)");
+            return;
+        }
+    };
+    let run = small_run();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check_mcap.py");
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .arg(&run.mcap)
+        .args([
+            "--expect-topic",
+            "/camera/frames",
+            "--expect-topic",
+            "/scope/drive",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "check_mcap.py failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

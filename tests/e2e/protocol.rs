@@ -1,0 +1,89 @@
+//! The five steps on the kinetic scene, checked against the model's closed forms and the
+//! paper's claims.
+
+use crate::common::{REALIZATIONS, small_run};
+use kovacs_sim::kinetic::LinearTheory;
+
+#[test]
+fn steady_temperatures_match_the_closed_form() {
+    let run = small_run();
+    let params = run.scene.kinetic;
+    let nu = run.protocol.frequency.value();
+    assert_eq!(run.results.steady.len(), 2 + 3);
+    for s in &run.results.steady {
+        let v0 = params.wall_velocity(s.gamma, nu);
+        let (t_s, tz_s) = params.stationary(v0);
+        let rel = s.temperature / t_s - 1.0;
+        // Detection fires within rel_tol-sized drifts of the final value.
+        assert!(
+            rel.abs() < 3.0 * run.protocol.steady.rel_tol,
+            "Gamma {}: T = {:e}, closed form {t_s:e} ({rel:e})",
+            s.gamma,
+            s.temperature
+        );
+        let tz = s.tz.expect("the kinetic scene's frames carry Tz");
+        assert!((tz / tz_s - 1.0).abs() < 3.0 * run.protocol.steady.rel_tol);
+        assert!(s.kurtosis.is_none(), "the kinetic model has no kurtosis");
+    }
+}
+
+#[test]
+fn every_hump_is_anomalous_and_the_switches_meet_their_targets() {
+    let run = small_run();
+    let r = &run.results;
+    assert_eq!(r.kovacs.len(), 3);
+    for k in &r.kovacs {
+        assert_eq!(k.realizations, REALIZATIONS);
+        assert!(k.h_min < 0.0, "Gamma_w {}: H_min = {}", k.gamma_w, k.h_min);
+        assert!(
+            k.switch_mismatch.abs() <= k.switch_tolerance,
+            "Gamma_w {}: T(t_w)/T_s* - 1 = {:e} beyond {:e}",
+            k.gamma_w,
+            k.switch_mismatch,
+            k.switch_tolerance
+        );
+        assert!(k.t_min > 0.0 && k.t_min < run.protocol.kovacs.record);
+        assert!(k.t_m.is_none(), "no kurtosis, no t_m");
+        // The two switches as located in the scope trace are t_w apart.
+        assert!(
+            (k.t_w_located - k.t_w).abs() < 1e-4,
+            "{} vs {}",
+            k.t_w_located,
+            k.t_w
+        );
+        // The run ends back at T_s*.
+        assert!(
+            k.h_end.abs() < 0.02,
+            "Gamma_w {}: H at the end {}",
+            k.gamma_w,
+            k.h_end
+        );
+    }
+}
+
+#[test]
+fn waiting_times_grow_as_gamma_w_approaches_gamma_s() {
+    let r = &small_run().results;
+    let t_w: Vec<f64> = r.waiting_times.iter().map(|w| w.t_w).collect();
+    assert!(t_w.windows(2).all(|w| w[0] < w[1]), "{t_w:?}");
+    // The memory fades as t_w -> t_s: |H_min| shrinks (Theory section).
+    let h: Vec<f64> = r.kovacs.iter().map(|k| k.h_min.abs()).collect();
+    assert!(h[2] < h[0], "{h:?}");
+}
+
+#[test]
+fn the_hump_is_where_the_linear_theory_puts_it_for_gamma_w_near_gamma_s() {
+    // For Gamma_w close to Gamma_s the switch happens late, near the final state, where the
+    // linearised equations hold: the minimum falls at s_min in the collision-count time.
+    let run = small_run();
+    let p = run.scene.kinetic;
+    let theory = LinearTheory::new(p.alpha, p.eps()).unwrap();
+    let k = run.results.kovacs.last().unwrap();
+    let s_rate = p.s_rate(k.t_s_star);
+    let s_min = k.t_min * s_rate;
+    assert!(
+        (s_min / theory.s_min - 1.0).abs() < 0.15,
+        "s_min measured {s_min}, linear theory {}",
+        theory.s_min
+    );
+}
