@@ -98,7 +98,8 @@ pub fn locate_transition(
     let after = median(&mut raw[n - edge..].to_vec());
     let noise = noise_of(&raw);
     let step = after - before;
-    if !(step.abs() > MIN_SNR * noise) || step == 0.0 {
+    let clear = step.abs() > MIN_SNR * noise && step != 0.0;
+    if !clear {
         return Err(EdgeError::NoTransition {
             from: from.secs(),
             to: to.secs(),
@@ -184,7 +185,8 @@ pub fn locate_rising_edge(trace: &Trace, from: RigTime, to: RigTime) -> Result<R
         });
     let noise = noise_of(&v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
     let step = f64::from(hi - lo);
-    if !(step > MIN_SNR * noise) || step == 0.0 {
+    let clear = step > MIN_SNR * noise && step != 0.0;
+    if !clear {
         return Err(EdgeError::NoTransition {
             from: from.secs(),
             to: to.secs(),

@@ -243,7 +243,7 @@ where
             Ok((i, Ok(out))) => {
                 outputs[i] = Some(out);
                 done += 1;
-                if total >= 10 && done % (total / 10) == 0 {
+                if total >= 10 && done.is_multiple_of(total / 10) {
                     tracing::info!("step {step_no}: {done}/{total} realizations");
                 }
             }

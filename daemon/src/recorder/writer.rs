@@ -113,8 +113,11 @@ impl<W: Sink> WriterThread<W> {
                 }
                 Command::Finish(reply) => {
                     let result = self.finish();
+                    // Closed before the reply, so that every send that starts after `finish`
+                    // returned fails at once, in the sender, instead of being queued.
+                    self.rx.close();
                     let _ = reply.send(result);
-                    self.close_and_drain();
+                    self.drain();
                     return;
                 }
                 #[cfg(test)]
@@ -125,8 +128,9 @@ impl<W: Sink> WriterThread<W> {
                         drop(mcap.into_inner());
                     }
                     self.shared.finished.store(true, Ordering::Release);
+                    self.rx.close();
                     let _ = reply.send(());
-                    self.close_and_drain();
+                    self.drain();
                     return;
                 }
             }
@@ -329,10 +333,9 @@ impl<W: Sink> WriterThread<W> {
         })
     }
 
-    /// After the file is closed, refuses what other handles still send: their sends fail
-    /// from now on, and what was queued behind the finish is counted and dropped.
-    fn close_and_drain(&mut self) {
-        self.rx.close();
+    /// After the file is closed and the channel with it (other handles' sends fail from
+    /// then on), answers and counts what was queued behind the finish.
+    fn drain(&mut self) {
         let mut dropped = 0u64;
         while let Some(cmd) = self.rx.blocking_recv() {
             match cmd {
