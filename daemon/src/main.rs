@@ -141,6 +141,29 @@ fn run_id(protocol: &str) -> String {
     )
 }
 
+/// Ctrl-C, or the SIGTERM a service manager sends: both end a run the same safe way.
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
 fn run(args: RunArgs) -> Result<ExitCode> {
     // Everything that can be wrong with the input is refused before anything is created.
     let protocol = Arc::new(load_protocol(&args.protocol)?);
@@ -195,10 +218,9 @@ fn run(args: RunArgs) -> Result<ExitCode> {
         let watcher = {
             let cancel = cancel.clone();
             tokio::spawn(async move {
-                if tokio::signal::ctrl_c().await.is_ok() {
-                    tracing::warn!("interrupted: stopping every shaker and closing the recording");
-                    cancel.cancel();
-                }
+                shutdown_signal().await;
+                tracing::warn!("interrupted: stopping every shaker and closing the recording");
+                cancel.cancel();
             })
         };
         let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), jobs, args.pace));
