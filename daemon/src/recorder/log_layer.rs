@@ -27,9 +27,10 @@ thread_local! {
 /// event carries no rig time of its own.
 ///
 /// The subscriber outlives recordings, so the layer is installed once and recordings are
-/// [attached](Self::attach) to it in turn. Tracing callbacks are synchronous: an event finds
-/// the channel full is dropped and counted ([`Recorder::dropped_log_events`]) rather than
-/// waited for. Events of the recorder's own module are skipped. Filter levels with the usual
+/// [attached](Self::attach) to it in turn. Tracing callbacks are synchronous and never wait:
+/// an event that finds the channel full is parked and written before the writer's next
+/// command; only beyond a large backlog is one dropped and counted
+/// ([`Recorder::dropped_log_events`]). Events of the recorder's own module are skipped. Filter levels with the usual
 /// per-layer filters (`LogLayer::new().with_filter(LevelFilter::INFO)`).
 #[derive(Clone, Default)]
 pub struct LogLayer {

@@ -168,7 +168,14 @@ pub(crate) struct Shared {
     closed_logged: AtomicBool,
     dropped_after_close: AtomicU64,
     dropped_log_events: AtomicU64,
+    /// `/log` events that met a full channel: the tracing callback cannot wait, so they are
+    /// parked here and written before the writer's next command, up to [`LOG_BACKLOG`].
+    log_overflow: std::sync::Mutex<Vec<Batch>>,
 }
+
+/// `/log` events parked beyond the channel before any are dropped: the logs of a run are a few
+/// hundred lines, so this bounds memory only against a runaway logger.
+pub(crate) const LOG_BACKLOG: usize = 65_536;
 
 impl Shared {
     fn new(path: &Path) -> Self {
@@ -181,6 +188,7 @@ impl Shared {
             closed_logged: AtomicBool::new(false),
             dropped_after_close: AtomicU64::new(0),
             dropped_log_events: AtomicU64::new(0),
+            log_overflow: std::sync::Mutex::new(Vec::new()),
         }
     }
 
@@ -459,14 +467,34 @@ impl Recorder {
     pub(crate) fn try_send_log(&self, batch: Batch) {
         match self.tx.try_send(Command::Batch(batch)) {
             Ok(()) => {}
-            Err(mpsc::error::TrySendError::Full(_)) => {
-                self.shared
-                    .dropped_log_events
-                    .fetch_add(1, Ordering::Relaxed);
+            Err(mpsc::error::TrySendError::Full(Command::Batch(batch))) => {
+                let mut parked = self
+                    .shared
+                    .log_overflow
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner());
+                if parked.len() < LOG_BACKLOG {
+                    parked.push(batch);
+                } else {
+                    self.shared
+                        .dropped_log_events
+                        .fetch_add(1, Ordering::Relaxed);
+                }
             }
+            Err(mpsc::error::TrySendError::Full(_)) => {}
             // Finished or failed: the layer outlives recordings and logs nothing about it.
             Err(mpsc::error::TrySendError::Closed(_)) => {}
         }
+    }
+
+    /// Takes the parked `/log` events, for the writer.
+    pub(crate) fn take_log_overflow(shared: &Shared) -> Vec<Batch> {
+        std::mem::take(
+            &mut *shared
+                .log_overflow
+                .lock()
+                .unwrap_or_else(|p| p.into_inner()),
+        )
     }
 
     pub(crate) fn latest_ns(&self) -> u64 {

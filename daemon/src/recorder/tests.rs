@@ -690,7 +690,9 @@ async fn log_layer_never_blocks_on_a_stalled_writer() {
     rec.json(Topic::ProtocolEvents, RigTime::EPOCH, &json!({}))
         .await;
 
-    const EVENTS: u64 = 2000;
+    // More than the channel and the parking space together hold.
+    const EXTRA: u64 = 500;
+    const EVENTS: u64 = CHANNEL_CAPACITY as u64 + super::LOG_BACKLOG as u64 + EXTRA;
     let subscriber = tracing_subscriber::registry().with(LogLayer::for_recorder(&rec));
     let started = std::time::Instant::now();
     tracing::subscriber::with_default(subscriber, || {
@@ -698,13 +700,11 @@ async fn log_layer_never_blocks_on_a_stalled_writer() {
             tracing::info!(target: "kovacs_daemon::protocol", i, "event");
         }
     });
-    // Returning at all shows it did not block; the channel holds at most its capacity.
+    // Returning at all shows it did not block. What the channel cannot hold is parked, and
+    // only what exceeds the parking space too is dropped.
     assert!(started.elapsed() < Duration::from_secs(20));
     let dropped = rec.dropped_log_events();
-    assert!(
-        dropped >= EVENTS - CHANNEL_CAPACITY as u64 - 1,
-        "dropped {dropped}"
-    );
+    assert!(dropped > 0 && dropped <= EXTRA + 1, "dropped {dropped}");
 
     {
         let (open, cv) = &*gate;

@@ -106,6 +106,9 @@ impl<W: Sink> WriterThread<W> {
 
     pub fn run(mut self) {
         while let Some(cmd) = self.rx.blocking_recv() {
+            for parked in super::Recorder::take_log_overflow(&self.shared) {
+                self.write_batch(parked);
+            }
             match cmd {
                 Command::Batch(batch) => self.write_batch(batch),
                 Command::Flush(reply) => {
