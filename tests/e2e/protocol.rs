@@ -87,3 +87,35 @@ fn the_hump_is_where_the_linear_theory_puts_it_for_gamma_w_near_gamma_s() {
         theory.s_min
     );
 }
+
+#[test]
+fn a_run_is_reproducible_whatever_the_parallelism() {
+    // The same protocol seed on one rig at a time gives exactly the results of two at once:
+    // every realization's seed depends on what it is, not on when it ran.
+    use kovacs_daemon::protocol::{Ctx, run_kovacs};
+    use kovacs_sim::{Sim, SimPool};
+    use std::sync::Arc;
+    let run = small_run();
+    let path = crate::common::temp_path("serial.mcap");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let serial = rt.block_on(async {
+        let recorder = crate::common::recorder(&path, &run.protocol, &run.scene);
+        let ctx = Ctx {
+            protocol: Arc::new(run.protocol.clone()),
+            recorder: recorder.clone(),
+            cancel: tokio_util::sync::CancellationToken::new(),
+            rig_name: run.scene.name.clone(),
+        };
+        let pool = Arc::new(SimPool::new(Arc::new(run.scene.clone()), 1, None));
+        let r = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
+        recorder.finish().await.unwrap();
+        r
+    });
+    assert_eq!(
+        serde_json::to_value(&serial).unwrap(),
+        serde_json::to_value(&run.results).unwrap()
+    );
+}
