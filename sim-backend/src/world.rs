@@ -118,22 +118,17 @@ impl World {
 
     /// The level just after `t` (the value a sample taken at `t` sees).
     pub fn level_at(&self, t: f64) -> f64 {
-        let k = &self.knots;
-        let i = k.partition_point(|&(tk, _)| tk <= t);
-        if i == 0 {
-            return k[0].1;
-        }
-        if i == k.len() {
-            return k[i - 1].1;
-        }
-        let ((t0, g0), (t1, g1)) = (k[i - 1], k[i]);
-        g0 + (g1 - g0) * (t - t0) / (t1 - t0)
+        self.level_on_segment(self.knots.partition_point(|&(tk, _)| tk <= t), t)
     }
 
-    /// The level just before `t`.
+    /// The level just before `t`: differs from [`Self::level_at`] only at a jump.
     fn level_before(&self, t: f64) -> f64 {
+        self.level_on_segment(self.knots.partition_point(|&(tk, _)| tk < t), t)
+    }
+
+    /// The level at `t` on the segment ending at knot `i`.
+    fn level_on_segment(&self, i: usize, t: f64) -> f64 {
         let k = &self.knots;
-        let i = k.partition_point(|&(tk, _)| tk < t);
         if i == 0 {
             return k[0].1;
         }
@@ -335,5 +330,68 @@ impl World {
         match &self.engine {
             Engine::Kinetic(e) => (e.temperature(), e.tz()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world(ramp_rate: f64, latency: f64) -> World {
+        let mut scene = Scene::default_kinetic();
+        scene.shaker.ramp_rate = ramp_rate;
+        scene.shaker.latency = latency;
+        World::new(Arc::new(scene), 7).unwrap()
+    }
+
+    #[test]
+    fn a_jump_takes_effect_after_the_latency() {
+        let mut w = world(0.0, 1e-3);
+        w.command_level(5.0, Some(100.0));
+        assert_eq!(w.level_at(0.5e-3), 0.0);
+        assert_eq!(w.level_before(1e-3), 0.0);
+        assert_eq!(w.level_at(1e-3), 5.0);
+        assert_eq!(w.truth.drive_changes[0].onset, 1e-3);
+        assert_eq!(w.truth.drive_changes[0].duration, 0.0);
+    }
+
+    #[test]
+    fn a_ramp_runs_at_its_rate_and_a_new_command_takes_over_midway() {
+        let mut w = world(100.0, 0.0);
+        w.command_level(10.0, Some(100.0));
+        assert!((w.level_at(0.05) - 5.0).abs() < 1e-12);
+        assert!(w.ramping());
+        w.advance_to(0.05).unwrap();
+        // Down again from wherever the ramp got to.
+        w.command_level(2.0, None);
+        assert!((w.level_at(0.05) - 5.0).abs() < 1e-12);
+        assert!((w.level_at(0.065) - 3.5).abs() < 1e-12);
+        assert_eq!(w.level_at(1.0), 2.0);
+        let last = w.truth.drive_changes.last().unwrap();
+        assert!((last.from - 5.0).abs() < 1e-12 && (last.duration - 0.03).abs() < 1e-12);
+        // The accelerometer sees the mean of the ramp.
+        assert!((w.mean_level(0.05, 0.08) - 3.5).abs() < 1e-3);
+    }
+
+    #[test]
+    fn frames_fall_on_the_trigger_grid_and_the_layer_heats_when_driven() {
+        let mut w = world(0.0, 0.0);
+        w.command_level(5.0, Some(643.217));
+        w.camera = Some(Recording {
+            fps: 1000.0,
+            trigger: Some(0.0),
+            next_index: 0,
+            frames: Vec::new(),
+        });
+        w.emit_due_frames_now();
+        w.advance_to(0.5).unwrap();
+        let rec = w.camera.take().unwrap();
+        assert_eq!(rec.frames.len(), 501);
+        for (k, f) in rec.frames.iter().enumerate() {
+            assert_eq!(f.index, k as u64);
+            assert!((f.t - k as f64 * 1e-3).abs() < 1e-12);
+        }
+        let t = |i: usize| rec.frames[i].moments().unwrap().temperature;
+        assert!(t(500) > 100.0 * t(0), "{} -> {}", t(0), t(500));
     }
 }
