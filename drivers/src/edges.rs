@@ -81,21 +81,33 @@ fn noise_of(samples: &[f64]) -> f64 {
     median(&mut dev) * 1.4826 / std::f64::consts::SQRT_2
 }
 
-/// Locates the one level change of `trace` between `from` and `to`.
+/// Locates the one level change of `trace` between `from` and `to` that starts no earlier
+/// than `not_before` (the command that caused it: nothing changes before its command).
 ///
-/// The window must start and end on flat parts (a tenth of it on each side is used for the
-/// levels) and hold exactly one change.
+/// The level before is the median of [`from`, `not_before`], the level after the median of the
+/// last tenth of [`not_before`, `to`], so the window must end on the new flat level and hold
+/// exactly one change after `not_before`.
 pub fn locate_transition(
     trace: &Trace,
     from: RigTime,
+    not_before: RigTime,
     to: RigTime,
 ) -> Result<Transition, EdgeError> {
     let (a, b) = window(trace, from, to)?;
     let raw: Vec<f64> = trace.volts[a..b].iter().map(|&v| f64::from(v)).collect();
     let n = raw.len();
-    let edge = (n / 10).max(4);
-    let before = median(&mut raw[..edge].to_vec());
-    let after = median(&mut raw[n - edge..].to_vec());
+    let start = (((not_before - trace.t0) / trace.dt).floor() as isize - a as isize)
+        .clamp(0, n as isize) as usize;
+    if start < 4 || n - start < 8 {
+        return Err(EdgeError::TooShort {
+            from: from.secs(),
+            to: to.secs(),
+            samples: start.min(n - start),
+        });
+    }
+    let tail = ((n - start) / 10).max(4);
+    let before = median(&mut raw[..start].to_vec());
+    let after = median(&mut raw[n - tail..].to_vec());
     let noise = noise_of(&raw);
     let step = after - before;
     let clear = step.abs() > MIN_SNR * noise && step != 0.0;
@@ -115,7 +127,7 @@ pub fn locate_transition(
     let smooth = moving_average(&raw, half);
     // Progress of the signal from `before` (0) to `after` (1).
     let p = |i: usize| (smooth[i] - before) / step;
-    let Some(i80) = (0..n).find(|&i| p(i) >= 0.8) else {
+    let Some(i80) = (start..n).find(|&i| p(i) >= 0.8) else {
         return Err(EdgeError::NoTransition {
             from: from.secs(),
             to: to.secs(),
@@ -261,7 +273,7 @@ mod tests {
     #[test]
     fn jump_is_located_to_a_sample() {
         let tr = ramp_trace(0.123456, 0.0, 5.0, 2.0, 0.0, 1);
-        let x = locate_transition(&tr, tr.t0, tr.end()).unwrap();
+        let x = locate_transition(&tr, tr.t0, RigTime::from_secs(0.1), tr.end()).unwrap();
         assert!((x.onset.secs() - 0.123456).abs() < 1e-4, "{x:?}");
         assert!(x.duration < 2e-4);
     }
@@ -271,7 +283,8 @@ mod tests {
         for seed in 1..20 {
             let onset = 0.1 + 0.0137 * seed as f64;
             let tr = ramp_trace(onset, 0.02, 1.0, 3.0, 0.02, seed);
-            let x = locate_transition(&tr, tr.t0, tr.end()).unwrap();
+            let x =
+                locate_transition(&tr, tr.t0, RigTime::from_secs(onset - 0.005), tr.end()).unwrap();
             // One camera frame at 1000 fps is 1e-3 s.
             assert!((x.onset.secs() - onset).abs() < 3e-4, "seed {seed}: {x:?}");
             assert!((x.duration - 0.02).abs() < 1e-3, "seed {seed}: {x:?}");
@@ -281,7 +294,7 @@ mod tests {
     #[test]
     fn flat_trace_is_refused() {
         let tr = ramp_trace(0.2, 0.0, 1.0, 1.0, 0.01, 3);
-        let e = locate_transition(&tr, tr.t0, tr.end()).unwrap_err();
+        let e = locate_transition(&tr, tr.t0, RigTime::from_secs(0.1), tr.end()).unwrap_err();
         assert!(matches!(e, EdgeError::NoTransition { .. }), "{e}");
     }
 
@@ -292,10 +305,42 @@ mod tests {
         for (v, s) in tr.volts.iter_mut().zip(&second.volts) {
             *v += *s;
         }
-        let a = locate_transition(&tr, tr.t0, RigTime::from_secs(0.25)).unwrap();
-        let b = locate_transition(&tr, RigTime::from_secs(0.25), tr.end()).unwrap();
+        let a = locate_transition(
+            &tr,
+            tr.t0,
+            RigTime::from_secs(0.09),
+            RigTime::from_secs(0.25),
+        )
+        .unwrap();
+        let b = locate_transition(
+            &tr,
+            RigTime::from_secs(0.25),
+            RigTime::from_secs(0.299),
+            tr.end(),
+        )
+        .unwrap();
         assert!((a.onset.secs() - 0.1).abs() < 2e-4, "{a:?}");
         assert!((b.onset.secs() - 0.3).abs() < 2e-4, "{b:?}");
+    }
+
+    #[test]
+    fn a_change_soon_after_the_window_start_is_found() {
+        // Two changes 4 ms apart (a Kovacs switch at a short waiting time): the second one's
+        // window starts 2 ms before its command and is mostly the new level.
+        let mut tr = ramp_trace(0.1, 0.0, 4.0, 1.0, 0.002, 8);
+        let second = ramp_trace(0.1045, 0.0, 0.0, 0.6, 0.0, 9);
+        for (v, s) in tr.volts.iter_mut().zip(&second.volts) {
+            *v += *s;
+        }
+        let x = locate_transition(
+            &tr,
+            RigTime::from_secs(0.102),
+            RigTime::from_secs(0.104),
+            RigTime::from_secs(0.2),
+        )
+        .unwrap();
+        assert!((x.onset.secs() - 0.1045).abs() < 2e-4, "{x:?}");
+        assert!((x.after - x.before - 0.6).abs() < 0.01, "{x:?}");
     }
 
     #[test]

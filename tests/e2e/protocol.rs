@@ -119,3 +119,40 @@ fn a_run_is_reproducible_whatever_the_parallelism() {
         serde_json::to_value(&run.results).unwrap()
     );
 }
+
+#[test]
+fn the_experimental_protocol_runs_on_the_twin_with_its_short_waiting_times() {
+    // nu = 180 Hz, Gamma_0 = 7 -> 3.15: the switch to Gamma_w = 6.5 comes under 10 ms after
+    // the quench, so both switches sit in a few milliseconds of scope trace.
+    use kovacs_daemon::protocol::{Ctx, Protocol, run_kovacs};
+    use kovacs_sim::{Scene, Sim, SimPool};
+    use std::sync::Arc;
+    let protocol = Protocol::named("paper-experiment").unwrap();
+    let scene = Scene::default_kinetic();
+    let path = crate::common::temp_path("experiment.mcap");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let results = rt.block_on(async {
+        let recorder = crate::common::recorder(&path, &protocol, &scene);
+        let ctx = Ctx {
+            protocol: Arc::new(protocol.clone()),
+            recorder: recorder.clone(),
+            cancel: tokio_util::sync::CancellationToken::new(),
+            rig_name: scene.name.clone(),
+        };
+        let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
+        let r = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
+        recorder.finish().await.unwrap();
+        r
+    });
+    assert_eq!(results.kovacs.len(), 6);
+    assert!(results.kovacs[0].t_w < 0.02, "{}", results.kovacs[0].t_w);
+    for k in &results.kovacs {
+        assert!(k.h_min < 0.0, "Gamma_w {}: H_min {}", k.gamma_w, k.h_min);
+        assert!(k.switch_mismatch.abs() <= k.switch_tolerance, "{k:?}");
+        assert!((k.t_w_located - k.t_w).abs() < 1e-4, "{k:?}");
+    }
+}

@@ -353,7 +353,7 @@ pub async fn record_switches<K: RigKind>(
             Some(&next) => c + SCOPE_AFTER_SWITCH.min((next - c) / 2.0),
             None => drive_trace.end(),
         };
-        let x = locate_transition(&drive_trace, from, to).map_err(|e| RunError::Locate {
+        let x = locate_transition(&drive_trace, from, c, to).map_err(|e| RunError::Locate {
             what: format!("switch {} to Gamma = {}", i + 1, switches[i].1.value()),
             source: e,
         })?;
