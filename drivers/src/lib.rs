@@ -10,12 +10,18 @@
 
 pub mod accelerometer;
 pub mod camera;
+pub mod cine;
 pub mod clock;
 pub mod edges;
 pub mod error;
+pub mod keysight;
+pub mod lab;
+pub mod modbus;
 pub mod oscilloscope;
+pub mod retry;
 pub mod rig;
 pub mod shaker;
+pub mod trigger_box;
 pub mod units;
 
 pub use accelerometer::{AccelReading, Accelerometer};

@@ -1,0 +1,1 @@
+//! Phantom .cine reader (being written).

@@ -1,0 +1,1 @@
+//! Keysight InfiniiVision oscilloscope over SCPI (being written).

@@ -1,0 +1,1 @@
+//! Modbus shaker controller and DAQ (being written).

@@ -1,0 +1,1 @@
+//! Serial camera trigger box (being written).
