@@ -14,7 +14,7 @@ use kovacs_drivers::{
     ShakerLimits, ShakerStatus, Trace,
 };
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The simulated rig's instrument types.
 #[derive(Debug)]
@@ -29,8 +29,25 @@ impl RigKind for Sim {
     type Clock = SimClock;
 }
 
+/// One rig's world, shared by its instruments, and the wall clock it follows when paced.
 #[derive(Clone)]
-struct Shared(Arc<Mutex<World>>);
+struct Shared {
+    world: Arc<Mutex<World>>,
+    wall: Option<Wall>,
+}
+
+/// A paced rig's tie to the wall clock: rig time `pace * (now - start)`.
+#[derive(Debug, Clone, Copy)]
+struct Wall {
+    start: Instant,
+    pace: f64,
+}
+
+impl Wall {
+    fn rig_now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64() * self.pace
+    }
+}
 
 impl std::fmt::Debug for Shared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -42,11 +59,49 @@ impl Shared {
     fn lock(&self) -> MutexGuard<'_, World> {
         // A panic while holding the lock leaves a world that is still consistent enough to
         // stop the shaker, which is all anyone should do with it then.
-        self.0.lock().unwrap_or_else(|p| p.into_inner())
+        self.world.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Rig time now: the world's own time, or on a paced rig the wall clock's.
+    fn now(&self) -> f64 {
+        match self.wall {
+            Some(w) => w.rig_now().max(self.lock().now()),
+            None => self.lock().now(),
+        }
+    }
+
+    /// Moves the world to `t`. A paced rig never runs ahead of the wall clock: it advances in
+    /// slices as wall time passes, so a paced run stays interruptible and looks live, and an
+    /// instrument served to real drivers behaves in real time.
     async fn advance_to(&self, t: f64) -> Result<()> {
-        let world = self.0.clone();
+        let Some(wall) = self.wall else {
+            return self.advance_now(t).await;
+        };
+        loop {
+            let allowed = wall.rig_now();
+            if t <= allowed {
+                return self.advance_now(t).await;
+            }
+            self.advance_now(allowed).await?;
+            let wait = ((t - allowed) / wall.pace).min(0.05);
+            tokio::time::sleep(Duration::from_secs_f64(wait)).await;
+        }
+    }
+
+    /// On a paced rig, brings the world up to the wall clock before an instrument acts, so
+    /// that a command takes effect when it is given, not when the world was last advanced.
+    async fn catch_up(&self) -> Result<()> {
+        match self.wall {
+            Some(w) => self.advance_now(w.rig_now()).await,
+            None => Ok(()),
+        }
+    }
+
+    async fn advance_now(&self, t: f64) -> Result<()> {
+        if t <= self.lock().now() {
+            return Ok(());
+        }
+        let world = self.world.clone();
         tokio::task::spawn_blocking(move || {
             world
                 .lock()
@@ -66,7 +121,13 @@ fn sim_failure(message: String) -> DriverError {
 /// Builds a fresh rig in its own world: the layer nearly at rest, the shaker stopped.
 pub fn build_rig(scene: Arc<Scene>, seed: u64, pace: Option<f64>) -> Result<Rig<Sim>> {
     let world = World::new(scene.clone(), seed).map_err(|e| sim_failure(e.to_string()))?;
-    let shared = Shared(Arc::new(Mutex::new(world)));
+    let shared = Shared {
+        world: Arc::new(Mutex::new(world)),
+        wall: pace.map(|pace| Wall {
+            start: Instant::now(),
+            pace,
+        }),
+    };
     let limits = ShakerLimits {
         max_gamma: Gamma::new(scene.shaker.max_gamma).map_err(bad_scene)?,
         min_frequency: Hertz::new(scene.shaker.min_frequency).map_err(bad_scene)?,
@@ -89,10 +150,7 @@ pub fn build_rig(scene: Arc<Scene>, seed: u64, pace: Option<f64>) -> Result<Rig<
         camera: SimCamera {
             world: shared.clone(),
         },
-        clock: SimClock {
-            world: shared,
-            pace,
-        },
+        clock: SimClock { world: shared },
     })
 }
 
@@ -100,12 +158,11 @@ fn bad_scene(e: kovacs_drivers::units::UnitError) -> DriverError {
     DriverError::new(Instrument::Shaker, ErrorKind::OutOfRange, e.to_string())
 }
 
-/// The simulated clock: time moves only in `sleep_until`, which advances the physics.
+/// The simulated clock: time moves only in `sleep_until`, which advances the physics (on a
+/// paced rig, no faster than the wall clock).
 #[derive(Debug)]
 pub struct SimClock {
     world: Shared,
-    /// Simulated seconds per wall-clock second, for demos; `None` runs as fast as possible.
-    pace: Option<f64>,
 }
 
 impl SimClock {
@@ -122,22 +179,10 @@ impl SimClock {
 
 impl Clock for SimClock {
     fn now(&self) -> RigTime {
-        RigTime::from_secs(self.world.lock().now())
+        RigTime::from_secs(self.world.now())
     }
 
     async fn sleep_until(&self, t: RigTime) -> Result<()> {
-        if let Some(pace) = self.pace {
-            // Advance in slices so that a paced run stays interruptible and looks live.
-            loop {
-                let now = self.world.lock().now();
-                if now >= t.secs() {
-                    return Ok(());
-                }
-                let step = (t.secs() - now).min(0.05 * pace);
-                tokio::time::sleep(Duration::from_secs_f64(step / pace)).await;
-                self.world.advance_to(now + step).await?;
-            }
-        }
         self.world.advance_to(t.secs()).await
     }
 }
@@ -156,6 +201,7 @@ impl Shaker for SimShaker {
 
     async fn set_drive(&mut self, drive: Drive) -> Result<RigTime> {
         self.limits.check(&drive)?;
+        self.world.catch_up().await?;
         let mut w = self.world.lock();
         w.command_level(drive.gamma.value(), Some(drive.frequency.value()));
         w.running = true;
@@ -164,6 +210,7 @@ impl Shaker for SimShaker {
     }
 
     async fn stop(&mut self) -> Result<()> {
+        self.world.catch_up().await?;
         let mut w = self.world.lock();
         if w.running || w.level_at(w.now()) > 0.0 {
             w.command_level(0.0, None);
@@ -174,6 +221,7 @@ impl Shaker for SimShaker {
     }
 
     async fn status(&mut self) -> Result<ShakerStatus> {
+        self.world.catch_up().await?;
         let w = self.world.lock();
         Ok(ShakerStatus {
             running: w.running,
@@ -211,6 +259,7 @@ impl Accelerometer for SimAccelerometer {
                 "an acquisition needs at least one cycle",
             ));
         }
+        self.world.catch_up().await?;
         let start = self.world.lock().now();
         let end = start + f64::from(cycles) * frequency.period();
         self.world.advance_to(end).await?;
@@ -246,6 +295,7 @@ pub struct SimScope {
 
 impl Oscilloscope for SimScope {
     async fn arm(&mut self, span: Duration) -> Result<()> {
+        self.world.catch_up().await?;
         let mut w = self.world.lock();
         let now = w.now();
         w.capture = Some((now, now + span.as_secs_f64()));
@@ -291,6 +341,7 @@ pub struct SimTrigger {
 
 impl CameraTrigger for SimTrigger {
     async fn fire(&mut self) -> Result<RigTime> {
+        self.world.catch_up().await?;
         let mut w = self.world.lock();
         let now = w.now();
         w.truth.trigger_edges.push(now);
@@ -312,6 +363,7 @@ pub struct SimCamera {
 
 impl Camera for SimCamera {
     async fn start(&mut self, fps: Hertz) -> Result<()> {
+        self.world.catch_up().await?;
         self.world.lock().camera = Some(Recording {
             fps: fps.value(),
             trigger: None,
@@ -322,6 +374,7 @@ impl Camera for SimCamera {
     }
 
     async fn stop(&mut self) -> Result<Clip> {
+        self.world.catch_up().await?;
         let rec = self.world.lock().camera.take().ok_or_else(|| {
             DriverError::new(
                 Instrument::Camera,
@@ -371,5 +424,46 @@ impl RigPool<Sim> for SimPool {
 
     async fn release(&self, rig: Rig<Sim>) {
         drop(rig);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_paced_rig_never_runs_ahead_of_the_wall_clock() {
+        let mut rig = build_rig(Arc::new(Scene::default_kinetic()), 1, Some(20.0)).unwrap();
+        let start = Instant::now();
+        // One simulated second at 20 simulated seconds per second is 50 ms of wall time,
+        // whichever instrument asks for it.
+        rig.scope.arm(Duration::from_secs(1)).await.unwrap();
+        rig.scope.fetch(ScopeSignal::Drive).await.unwrap();
+        assert!(start.elapsed() >= Duration::from_millis(50));
+        assert!(rig.clock.now().secs() >= 1.0);
+        // A command given later takes effect when it is given.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let accepted = rig
+            .shaker
+            .set_drive(Drive {
+                frequency: Hertz::new(643.217).unwrap(),
+                gamma: Gamma::new(5.0).unwrap(),
+            })
+            .await
+            .unwrap();
+        assert!(accepted.secs() >= 20.0 * start.elapsed().as_secs_f64() - 0.5);
+        rig.shaker.stop().await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn an_unpaced_rig_moves_only_when_waited_on() {
+        let mut rig = build_rig(Arc::new(Scene::default_kinetic()), 1, None).unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert_eq!(rig.clock.now().secs(), 0.0);
+        rig.accelerometer
+            .read(Hertz::new(100.0).unwrap(), 10)
+            .await
+            .unwrap();
+        assert!((rig.clock.now().secs() - 0.1).abs() < 1e-12);
     }
 }
