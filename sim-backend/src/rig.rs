@@ -175,6 +175,39 @@ impl SimClock {
     pub fn moments(&self) -> (f64, f64) {
         self.world.lock().moments()
     }
+
+    /// The plate's motion, for an accelerometer served over the wire by an emulator.
+    pub fn plate(&self) -> SimPlate {
+        SimPlate {
+            world: self.world.clone(),
+        }
+    }
+}
+
+/// The plate's instantaneous acceleration, as an accelerometer on it feels it.
+#[derive(Debug, Clone)]
+pub struct SimPlate {
+    world: Shared,
+}
+
+impl SimPlate {
+    /// (z, x, y) in m/s^2 at the current rig time: the drive Gamma g sin(omega t) on z, and on
+    /// x and y the scene's levelling error in phase with it. Reads the drive as commanded
+    /// (levels are known ahead of the physics), so it never advances the world.
+    pub fn acceleration(&self) -> [f64; 3] {
+        let t = self.world.now();
+        let w = self.world.lock();
+        let level = if w.running || w.ramping() {
+            w.level_at(t)
+        } else {
+            0.0
+        };
+        let phase = (std::f64::consts::TAU * w.frequency_at(t) * t).sin();
+        let h = w.scene.accelerometer.horizontal;
+        let g = kovacs_drivers::units::G0;
+        let tilt = if level > 0.0 { g * phase } else { 0.0 };
+        [level * g * phase, h[0] * tilt, h[1] * tilt]
+    }
 }
 
 impl Clock for SimClock {

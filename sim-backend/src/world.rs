@@ -139,7 +139,7 @@ impl World {
         g0 + (g1 - g0) * (t - t0) / (t1 - t0)
     }
 
-    fn frequency_at(&self, t: f64) -> f64 {
+    pub fn frequency_at(&self, t: f64) -> f64 {
         let i = self.frequencies.partition_point(|&(tk, _)| tk <= t);
         self.frequencies[i.saturating_sub(1)].1
     }

@@ -156,3 +156,45 @@ fn the_experimental_protocol_runs_on_the_twin_with_its_short_waiting_times() {
         assert!((k.t_w_located - k.t_w).abs() < 1e-4, "{k:?}");
     }
 }
+
+#[test]
+fn the_protocol_runs_on_one_rig_in_turn_as_in_the_lab() {
+    // The lab's pool: one rig, every realization prepared anew on the same layer, so each
+    // starts from wherever the previous one left the layer rather than from rest.
+    use kovacs_daemon::protocol::{Ctx, run_kovacs};
+    use kovacs_drivers::lab::SingleRig;
+    use kovacs_sim::{Sim, build_rig};
+    use std::sync::Arc;
+    let run = small_run();
+    let path = crate::common::temp_path("single-rig.mcap");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let results = rt.block_on(async {
+        let recorder = crate::common::recorder(&path, &run.protocol, &run.scene);
+        let ctx = Ctx {
+            protocol: Arc::new(run.protocol.clone()),
+            recorder: recorder.clone(),
+            cancel: tokio_util::sync::CancellationToken::new(),
+            rig_name: run.scene.name.clone(),
+        };
+        let rig = build_rig(Arc::new(run.scene.clone()), 5, None).unwrap();
+        let pool = Arc::new(SingleRig::<Sim>::new(rig));
+        let r = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
+        recorder.finish().await.unwrap();
+        r
+    });
+    for (k, fresh) in results.kovacs.iter().zip(&run.results.kovacs) {
+        assert!(k.h_min < 0.0);
+        assert!(k.switch_mismatch.abs() <= k.switch_tolerance, "{k:?}");
+        // Steady states are steady states: the hump agrees with fresh rigs' to the
+        // detection tolerance.
+        assert!(
+            (k.h_min / fresh.h_min - 1.0).abs() < 0.05,
+            "{} vs {}",
+            k.h_min,
+            fresh.h_min
+        );
+    }
+}

@@ -180,7 +180,10 @@ where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let mut rig = pool.acquire(seed).await?;
+    let mut rig = tokio::select! {
+        r = pool.acquire(seed) => r?,
+        _ = ctx.cancel.cancelled() => return Err(RunError::Cancelled),
+    };
     let result = tokio::select! {
         r = job.run(&mut rig, &ctx, index) => r,
         _ = ctx.cancel.cancelled() => Err(RunError::Cancelled),

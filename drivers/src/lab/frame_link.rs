@@ -72,7 +72,12 @@ impl FrameLinkCamera {
         if self.link.is_none() {
             let stream = tokio::time::timeout(timeout, TcpStream::connect(&self.config.address))
                 .await
-                .map_err(|_| err(ErrorKind::Timeout, format!("connecting to {}", self.config.address)))?
+                .map_err(|_| {
+                    err(
+                        ErrorKind::Timeout,
+                        format!("connecting to {}", self.config.address),
+                    )
+                })?
                 .map_err(|e| {
                     err(
                         ErrorKind::Disconnected,

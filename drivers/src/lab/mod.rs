@@ -2,6 +2,8 @@
 
 pub mod clock;
 pub mod frame_link;
+pub mod pool;
 
 pub use clock::MonotonicClock;
 pub use frame_link::{FrameLinkCamera, FrameLinkConfig};
+pub use pool::SingleRig;
