@@ -2,6 +2,7 @@
 //! recorder that logs every run.
 
 pub mod analysis;
+pub mod emulate;
 pub mod protocol;
 pub mod recorder;
 pub mod results;

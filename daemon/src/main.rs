@@ -6,8 +6,9 @@ use clap::{Args, Parser, Subcommand};
 use kovacs_daemon::protocol::{Ctx, Protocol, RunError, run_kovacs};
 use kovacs_daemon::recorder::{self, LogLayer, Recorder, RunInfo, Topic};
 use kovacs_drivers::RigTime;
+use kovacs_drivers::lab::{Lab, RigConfig, SingleRig};
 use kovacs_sim::kinetic::LinearTheory;
-use kovacs_sim::{Scene, SimPool};
+use kovacs_sim::{Scene, Sim, SimPool};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -28,6 +29,8 @@ enum Command {
     Run(RunArgs),
     /// Print the linear kinetic theory: r = Tz_s/T_s, lambda_1, lambda_2 and s_min.
     Theory(TheoryArgs),
+    /// Serve a simulated rig through the emulators of the lab's instruments.
+    Emulate(EmulateArgs),
     /// Summarise a recorded run: topics, message counts, time span, protocol.
     Inspect {
         /// The MCAP file.
@@ -46,6 +49,9 @@ struct RunArgs {
     /// Scene file of the simulated rig; the embedded kinetic scene by default.
     #[arg(long)]
     scene: Option<PathBuf>,
+    /// Rig config file: run on the lab rig through its drivers instead of a simulated rig.
+    #[arg(long)]
+    rig: Option<PathBuf>,
     /// Directory for the MCAP file and results.json.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
@@ -55,6 +61,23 @@ struct RunArgs {
     /// Simulated seconds per wall-clock second, for demos; as fast as possible by default.
     #[arg(long)]
     pace: Option<f64>,
+}
+
+#[derive(Args)]
+struct EmulateArgs {
+    /// Scene of the simulated rig; the embedded kinetic scene by default.
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Rig config whose addresses to serve on (port 0: any free port); the embedded
+    /// deploy/lab-emulated.toml by default.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Write the rig config of the emulators as bound to this file (stdout otherwise).
+    #[arg(long)]
+    rig_out: Option<PathBuf>,
+    /// Seed of the simulated rig's noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -70,10 +93,24 @@ struct TheoryArgs {
     json: bool,
 }
 
+/// The embedded rig config of the emulated rig (`deploy/lab-emulated.toml`).
+const LAB_EMULATED: &str = include_str!("../../deploy/lab-emulated.toml");
+
+/// Forwards log events to the recording of the run in progress.
+static LOG_LAYER: std::sync::LazyLock<LogLayer> = std::sync::LazyLock::new(LogLayer::new);
+
 fn main() -> Result<ExitCode> {
     let cli = Cli::parse();
+    tracing_subscriber::registry()
+        .with(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        .with(LOG_LAYER.clone())
+        .init();
     match cli.command {
         Command::Run(args) => run(args),
+        Command::Emulate(args) => emulate(args),
         Command::Theory(args) => theory(args),
         Command::Inspect { file, json } => {
             let report = recorder::inspect(&file)
@@ -164,9 +201,22 @@ async fn shutdown_signal() {
     }
 }
 
+/// The rig a run drives: fresh simulated rigs, or the lab's one rig through its drivers.
+enum Target {
+    Sim(Arc<SimPool>),
+    Lab(Arc<SingleRig<Lab>>),
+}
+
 fn run(args: RunArgs) -> Result<ExitCode> {
     // Everything that can be wrong with the input is refused before anything is created.
     let protocol = Arc::new(load_protocol(&args.protocol)?);
+    if args.rig.is_some() && args.scene.is_some() {
+        bail!("--rig and --scene exclude each other: a run drives the lab rig or a simulated one");
+    }
+    let rig_config = match &args.rig {
+        Some(path) => Some(RigConfig::load(path)?),
+        None => None,
+    };
     let scene = match &args.scene {
         Some(path) => Scene::load(path)?,
         None => Scene::default_kinetic(),
@@ -179,41 +229,49 @@ fn run(args: RunArgs) -> Result<ExitCode> {
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-    let id = run_id(&protocol.name);
-    let mcap_path = args.out.join(format!("{id}.mcap"));
-    let recorder = Recorder::create(
-        &mcap_path,
-        &RunInfo {
-            run_id: id.clone(),
-            protocol_name: protocol.name.clone(),
-            protocol_toml: protocol.source.clone(),
-            scene_name: scene.name.clone(),
-            scene_toml: scene.source.clone(),
-            software_version: env!("CARGO_PKG_VERSION").to_string(),
-        },
-    )
-    .with_context(|| format!("cannot create {}", mcap_path.display()))?;
-    tracing_subscriber::registry()
-        .with(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
-        .with(LogLayer::for_recorder(&recorder))
-        .init();
-    tracing::info!(
-        "run {id}: protocol {} on scene {} ({} rigs at once), recording to {}",
-        protocol.name,
-        scene.name,
-        jobs,
-        mcap_path.display()
-    );
-
+    let (rig_name, rig_toml) = match &rig_config {
+        Some(c) => (c.name.clone(), c.source.clone()),
+        None => (scene.name.clone(), scene.source.clone()),
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     runtime.block_on(async move {
+        let target = match &rig_config {
+            Some(config) => {
+                let rig = kovacs_drivers::lab::connect(config)
+                    .await
+                    .with_context(|| format!("cannot connect the rig {}", config.name))?;
+                Target::Lab(Arc::new(SingleRig::new(rig)))
+            }
+            None => Target::Sim(Arc::new(SimPool::new(
+                Arc::new(scene.clone()),
+                jobs,
+                args.pace,
+            ))),
+        };
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+        let id = run_id(&protocol.name);
+        let mcap_path = args.out.join(format!("{id}.mcap"));
+        let recorder = Recorder::create(
+            &mcap_path,
+            &RunInfo {
+                run_id: id.clone(),
+                protocol_name: protocol.name.clone(),
+                protocol_toml: protocol.source.clone(),
+                scene_name: rig_name.clone(),
+                scene_toml: rig_toml,
+                software_version: env!("CARGO_PKG_VERSION").to_string(),
+            },
+        )
+        .with_context(|| format!("cannot create {}", mcap_path.display()))?;
+        LOG_LAYER.attach(&recorder);
+        tracing::info!(
+            "run {id}: protocol {} on {rig_name}, recording to {}",
+            protocol.name,
+            mcap_path.display()
+        );
         let cancel = CancellationToken::new();
         let watcher = {
             let cancel = cancel.clone();
@@ -223,14 +281,16 @@ fn run(args: RunArgs) -> Result<ExitCode> {
                 cancel.cancel();
             })
         };
-        let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), jobs, args.pace));
         let ctx = Ctx {
             protocol: protocol.clone(),
             recorder: recorder.clone(),
             cancel: cancel.clone(),
-            rig_name: scene.name.clone(),
+            rig_name,
         };
-        let outcome = run_kovacs::<kovacs_sim::Sim, _>(pool, ctx).await;
+        let outcome = match target {
+            Target::Sim(pool) => run_kovacs::<Sim, _>(pool, ctx).await,
+            Target::Lab(pool) => run_kovacs::<Lab, _>(pool, ctx).await,
+        };
         watcher.abort();
         let (status, code) = match &outcome {
             Ok(_) => ("finished", ExitCode::SUCCESS),
@@ -262,6 +322,7 @@ fn run(args: RunArgs) -> Result<ExitCode> {
                 None
             }
         };
+        LOG_LAYER.detach();
         let summary = recorder
             .finish()
             .await
@@ -280,5 +341,34 @@ fn run(args: RunArgs) -> Result<ExitCode> {
             summary.bytes as f64 / 1e6
         );
         Ok(code)
+    })
+}
+
+fn emulate(args: EmulateArgs) -> Result<ExitCode> {
+    let scene = Arc::new(match &args.scene {
+        Some(path) => Scene::load(path)?,
+        None => Scene::default_kinetic(),
+    });
+    let template = match &args.rig {
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read rig config {}", path.display()))?,
+        None => LAB_EMULATED.to_string(),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let emulation = kovacs_daemon::emulate::start(scene, &template, args.seed).await?;
+        if let Some(out) = &args.rig_out {
+            std::fs::write(out, &emulation.rig_toml)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            tracing::info!("rig config of the emulators written to {}", out.display());
+        } else {
+            println!("{}", emulation.rig_toml);
+        }
+        shutdown_signal().await;
+        tracing::info!("emulators stopped");
+        drop(emulation);
+        Ok(ExitCode::SUCCESS)
     })
 }

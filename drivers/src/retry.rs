@@ -67,10 +67,10 @@ impl Backoff {
             }
             tracing::debug!(attempt = n, error = %err, "retrying");
             tokio::time::sleep(self.delay(n - 1)).await;
-            if let Err(e) = on_retry(&err).await {
-                if !e.is_transient() || n + 1 >= self.attempts {
-                    return Err(e);
-                }
+            if let Err(e) = on_retry(&err).await
+                && (!e.is_transient() || n + 1 >= self.attempts)
+            {
+                return Err(e);
             }
         }
     }

@@ -176,6 +176,12 @@ impl SimClock {
         self.world.lock().moments()
     }
 
+    /// On a paced rig, the wall-clock instant of rig time 0: what an emulator serving this
+    /// rig maps rig instants to real ones with.
+    pub fn wall_epoch(&self) -> Option<Instant> {
+        self.world.wall.map(|w| w.start)
+    }
+
     /// The plate's motion, for an accelerometer served over the wire by an emulator.
     pub fn plate(&self) -> SimPlate {
         SimPlate {
@@ -191,6 +197,18 @@ pub struct SimPlate {
 }
 
 impl SimPlate {
+    /// The level the plate is driven at now, in Gamma (what a controller's own
+    /// accelerometer measures).
+    pub fn level(&self) -> f64 {
+        let t = self.world.now();
+        let w = self.world.lock();
+        if w.running || w.ramping() {
+            w.level_at(t)
+        } else {
+            0.0
+        }
+    }
+
     /// (z, x, y) in m/s^2 at the current rig time: the drive Gamma g sin(omega t) on z, and on
     /// x and y the scene's levelling error in phase with it. Reads the drive as commanded
     /// (levels are known ahead of the physics), so it never advances the world.

@@ -2,6 +2,7 @@
 //! One binary, modules by purpose.
 
 mod common;
+mod lab_emulated;
 mod mcap_file;
 mod protocol;
 mod switch_location;

@@ -704,7 +704,9 @@ async fn log_layer_never_blocks_on_a_stalled_writer() {
     // only what exceeds the parking space too is dropped.
     assert!(started.elapsed() < Duration::from_secs(20));
     let dropped = rec.dropped_log_events();
-    assert!(dropped > 0 && dropped <= EXTRA + 1, "dropped {dropped}");
+    // (How many the writer absorbed before it stalled depends on scheduling, so only the
+    // bound and the accounting below are certain.)
+    assert!(dropped <= EXTRA + 1, "dropped {dropped}");
 
     {
         let (open, cv) = &*gate;

@@ -1,9 +1,13 @@
 //! The lab rig: the real drivers behind the rig traits, selected by a rig config file.
 
 pub mod clock;
+pub mod config;
 pub mod frame_link;
 pub mod pool;
+pub mod rig;
 
 pub use clock::MonotonicClock;
+pub use config::{RigConfig, RigConfigError};
 pub use frame_link::{FrameLinkCamera, FrameLinkConfig};
 pub use pool::SingleRig;
+pub use rig::{Lab, LabShaker, connect};

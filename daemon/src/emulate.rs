@@ -1,0 +1,170 @@
+//! The simulated rig on the wire: every simulated instrument served by the protocol-level
+//! emulator of its real counterpart, so that the lab's drivers run unchanged against the
+//! digital twin. The rig runs paced to the wall clock, as real hardware does.
+
+use anyhow::{Context, Result, bail};
+use kovacs_drivers::keysight::emulator::{EmulatorHandle, ScopeEmulator};
+use kovacs_drivers::lab::config::{
+    AccelerometerSection, CameraSection, RigConfig, ScopeSection, ShakerSection, TriggerSection,
+};
+use kovacs_drivers::lab::frame_link;
+use kovacs_drivers::modbus::AxisCalibration;
+use kovacs_drivers::modbus::emulator::{
+    AnalogSource, ControllerEmulator, ControllerEmulatorConfig, DaqEmulator, DaqEmulatorConfig,
+    ShakerBackend,
+};
+use kovacs_drivers::trigger_box::Emulator as TriggerEmulator;
+use kovacs_drivers::trigger_box::TriggerBackend;
+use kovacs_drivers::units::G0;
+use kovacs_sim::rig::{SimPlate, SimShaker};
+use kovacs_sim::{Scene, build_rig};
+use serialport::SerialPort;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+/// The running emulators. Dropping it stops them.
+pub struct Emulation {
+    /// The rig config pointing at the emulators as bound (ephemeral ports resolved).
+    pub rig_toml: String,
+    _scope: EmulatorHandle,
+    _controller: ControllerEmulator<SimShaker>,
+    _daq: DaqEmulator,
+    _trigger: TriggerEmulator,
+    _trigger_port: serialport::TTYPort,
+    _camera: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+impl std::fmt::Debug for Emulation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Emulation").finish_non_exhaustive()
+    }
+}
+
+/// The accelerometer on the simulated plate, as the DAQ's analog inputs see it.
+struct PlateVolts {
+    plate: SimPlate,
+    /// (axis index in (z, x, y), calibration) per wired channel.
+    axes: Vec<(usize, AxisCalibration)>,
+}
+
+impl AnalogSource for PlateVolts {
+    fn volts(&self, channel: u16) -> f64 {
+        let Some((axis, cal)) = self.axes.iter().find(|(_, c)| c.channel == channel) else {
+            return 0.0;
+        };
+        let a = self.plate.acceleration()[*axis];
+        cal.offset_v + cal.volts_per_g() * a / G0
+    }
+}
+
+fn address(field: &str, text: &str) -> Result<SocketAddr> {
+    text.parse()
+        .with_context(|| format!("`{field}` = {text:?} is not a host:port address"))
+}
+
+/// Serves a fresh paced rig of `scene` behind emulators at the addresses of `template` (a
+/// rig config; port 0 picks a free port). The trigger box's pseudo-terminal is linked at
+/// `trigger.port`.
+pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emulation> {
+    let config = RigConfig::from_toml(template, "emulated rig")?;
+    let mut table: toml::Table = toml::from_str(template)?;
+    let rig = build_rig(scene, seed, Some(1.0))?;
+    let epoch = rig
+        .clock
+        .wall_epoch()
+        .expect("a paced rig has a wall epoch");
+    let plate = rig.clock.plate();
+
+    let ScopeSection::Keysight(scope) = &config.scope;
+    let (scope_addr, scope_handle) =
+        ScopeEmulator::bind(address("scope.address", &scope.address)?, rig.scope)
+            .await
+            .context("cannot serve the scope emulator")?;
+
+    let ShakerSection::ModbusTcp(shaker) = &config.shaker else {
+        bail!("the emulated rig needs `shaker.driver = \"modbus-tcp\"`");
+    };
+    let level = plate.clone();
+    let controller = ControllerEmulator::bind(
+        shaker.address.expect("validated"),
+        ShakerBackend::new(rig.shaker).with_measured_level(Arc::new(move || level.level())),
+        ControllerEmulatorConfig {
+            map: shaker.map,
+            watchdog_timeout: shaker.watchdog_timeout,
+            ..ControllerEmulatorConfig::default()
+        },
+    )
+    .await
+    .context("cannot serve the controller emulator")?;
+
+    let AccelerometerSection::Labjack(daq) = &config.accelerometer;
+    let source = PlateVolts {
+        plate,
+        axes: vec![(0, daq.z), (1, daq.x), (2, daq.y)],
+    };
+    let daq_emulator = DaqEmulator::bind(
+        daq.address.expect("validated"),
+        Arc::new(source),
+        DaqEmulatorConfig::default(),
+    )
+    .await
+    .context("cannot serve the DAQ emulator")?;
+
+    let (trigger, trigger_port) = TriggerEmulator::spawn(TriggerBackend::new(rig.trigger, epoch)?)
+        .context("cannot start the trigger box emulator")?;
+    let pty = trigger_port
+        .name()
+        .context("the trigger box's pseudo-terminal has no name")?;
+    let TriggerSection::SerialBox(trigger_config) = &config.trigger;
+    let link = std::path::Path::new(&trigger_config.port);
+    if !trigger_config.port.is_empty() && !trigger_config.port.starts_with("/dev/") {
+        let _ = std::fs::remove_file(link);
+        std::os::unix::fs::symlink(&pty, link)
+            .with_context(|| format!("cannot link {} to {pty}", link.display()))?;
+    }
+
+    let CameraSection::FrameLink(camera) = &config.camera;
+    let listener = tokio::net::TcpListener::bind(address("camera.address", &camera.address)?)
+        .await
+        .context("cannot serve the frame link")?;
+    let camera_addr = listener.local_addr()?;
+    let camera_task = tokio::spawn(frame_link::serve(listener, rig.camera));
+
+    let set = |table: &mut toml::Table, section: &str, key: &str, value: String| {
+        if let Some(toml::Value::Table(t)) = table.get_mut(section) {
+            t.insert(key.to_string(), toml::Value::String(value));
+        }
+    };
+    set(&mut table, "scope", "address", scope_addr.to_string());
+    set(
+        &mut table,
+        "shaker",
+        "address",
+        controller.address().to_string(),
+    );
+    set(
+        &mut table,
+        "accelerometer",
+        "address",
+        daq_emulator.address().to_string(),
+    );
+    set(&mut table, "camera", "address", camera_addr.to_string());
+    set(&mut table, "trigger", "port", pty.clone());
+    tracing::info!(
+        scope = %scope_addr,
+        controller = %controller.address(),
+        daq = %daq_emulator.address(),
+        camera = %camera_addr,
+        trigger = %pty,
+        "emulated rig served"
+    );
+    Ok(Emulation {
+        rig_toml: toml::to_string(&table)?,
+        _scope: scope_handle,
+        _controller: controller,
+        _daq: daq_emulator,
+        _trigger: trigger,
+        _trigger_port: trigger_port,
+        _camera: camera_task,
+    })
+}

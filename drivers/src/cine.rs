@@ -1,1 +1,0 @@
-//! Phantom .cine reader (being written).

@@ -1,0 +1,37 @@
+//! Protocol-level emulators of the Modbus instruments, on tokio-modbus's TCP server, for the
+//! driver tests and for running the daemon against the simulated rig (`kovacsd emulate`).
+//!
+//! * [`ControllerEmulator`]: the vibration controller of the
+//!   [register map](crate::modbus::map): registers, ramps, alarms, watchdog. Its physical
+//!   effect is any [`Shaker`](crate::Shaker), plugged in through a [`ShakerBackend`]:
+//!
+//!   ```no_run
+//!   # async fn demo() -> std::io::Result<()> {
+//!   use kovacs_drivers::modbus::emulator::*;
+//!   let (shaker, _probe) = IdealShaker::new(); // or the simulation's SimShaker
+//!   let backend = ShakerBackend::new(shaker).with_measured_level(std::sync::Arc::new(|| 5.0));
+//!   let emu = ControllerEmulator::start(backend, ControllerEmulatorConfig::default()).await?;
+//!   println!("controller on {}", emu.address());
+//!   # Ok(()) }
+//!   ```
+//! * [`DaqEmulator`]: a LabJack T7-style DAQ whose analog inputs come from an
+//!   [`AnalogSource`] at the instant of each read; [`SineSource`] is a simple one.
+//!
+//! Both expose their [`Wire`]: the log of requests received, and fault injection (a reply
+//! that never comes, a silent or cut link, refused connections, exceptions on chosen
+//! addresses); the controller adds a stalled heartbeat and raised alarms.
+
+mod controller;
+mod daq;
+mod ideal;
+mod rtu;
+mod server;
+mod wire;
+
+pub use controller::{
+    ControllerEmulator, ControllerEmulatorConfig, ControllerSnapshot, MeasuredLevel, ShakerBackend,
+};
+pub use daq::{AnalogSource, DaqEmulator, DaqEmulatorConfig, Sine, SineSource};
+pub use ideal::{IdealShaker, IdealShakerProbe, ShakerCall};
+pub use rtu::crc16;
+pub use wire::{LOG_LIMIT, Seen, Wire};

@@ -1,0 +1,558 @@
+//! The Keysight driver against the SCPI emulator, in front of a test scope whose signals are
+//! known: a drive step and a camera TTL edge.
+
+use kovacs_drivers::edges::{locate_rising_edge, locate_transition};
+use kovacs_drivers::error::Result;
+use kovacs_drivers::keysight::{
+    AcquisitionMode, ChannelConfig, Fault, KeysightConfig, KeysightScope, Query, QueueEntry,
+    ScopeEmulator, Scpi, ScpiError, Transport, WaveFormat, Waveform,
+};
+use kovacs_drivers::retry::Backoff;
+use kovacs_drivers::{ErrorKind, Oscilloscope, RigTime, ScopeSignal, Trace};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Sample interval of the known scope.
+const DT: f64 = 50e-6;
+/// The capture the tests arm: 2000 samples.
+const SPAN: Duration = Duration::from_millis(100);
+/// Sample at which the camera line is high (it was low before): 20 ms into the capture.
+const TTL_AT: usize = 400;
+/// Sample at which the drive is at its new level.
+const STEP_AT: usize = 1200;
+/// The trigger level the driver sets (its default), and where the emulator finds the edge.
+const LEVEL: f64 = 1.5;
+/// Samples in a fetched record: the pre-trigger part (`TTL_AT - 1` samples, which the edge
+/// 0.3 samples later completes) starts 0.3 samples into the backend's capture, so the
+/// backend's first sample is before the window and its last window sample is past the end.
+const RECORDED: usize = 1999;
+
+/// No test step may take longer than this, so that a bug fails instead of hanging.
+async fn bounded<T>(f: impl Future<Output = T>) -> T {
+    tokio::time::timeout(Duration::from_secs(5), f)
+        .await
+        .expect("the step hung")
+}
+
+/// A scope whose signals are known: the drive steps from 1 V to 3 V at `STEP_AT`, the camera
+/// line rises from 0 V to 5 V at `TTL_AT` (when `fires`), sampled every `DT` from the arming.
+/// `fetch` returns at the end of the span in real time, as a real capture completes.
+struct KnownScope {
+    epoch: Instant,
+    armed: Option<(RigTime, Duration)>,
+    fires: Arc<AtomicBool>,
+    /// Every trace it produced, for the test to compare with.
+    produced: Arc<Mutex<Vec<Trace>>>,
+}
+
+fn known(signal: ScopeSignal, t0: RigTime, n: usize, fires: bool) -> Trace {
+    let volts = (0..n)
+        .map(|i| match signal {
+            ScopeSignal::Drive => {
+                if i < STEP_AT {
+                    1.0
+                } else {
+                    3.0
+                }
+            }
+            ScopeSignal::Trigger => {
+                if fires && i >= TTL_AT {
+                    5.0
+                } else {
+                    0.0
+                }
+            }
+        })
+        .collect();
+    Trace {
+        signal,
+        t0,
+        dt: DT,
+        volts,
+    }
+}
+
+impl Oscilloscope for KnownScope {
+    async fn arm(&mut self, span: Duration) -> Result<()> {
+        let now = RigTime::from_secs(self.epoch.elapsed().as_secs_f64());
+        self.armed = Some((now, span));
+        Ok(())
+    }
+
+    async fn fetch(&mut self, signal: ScopeSignal) -> Result<Trace> {
+        let (t0, span) = self.armed.expect("the emulator arms before it fetches");
+        let end = self.epoch + Duration::from_secs_f64(t0.secs()) + span;
+        tokio::time::sleep_until(tokio::time::Instant::from_std(end)).await;
+        let n = (span.as_secs_f64() / DT).round() as usize;
+        let tr = known(signal, t0, n, self.fires.load(Ordering::Relaxed));
+        self.produced.lock().unwrap().push(tr.clone());
+        Ok(tr)
+    }
+}
+
+struct Bench {
+    epoch: Instant,
+    addr: SocketAddr,
+    emulator: kovacs_drivers::keysight::EmulatorHandle,
+    fires: Arc<AtomicBool>,
+    produced: Arc<Mutex<Vec<Trace>>>,
+}
+
+impl Bench {
+    async fn new() -> Bench {
+        let epoch = Instant::now();
+        let fires = Arc::new(AtomicBool::new(true));
+        let produced = Arc::new(Mutex::new(Vec::new()));
+        let backend = KnownScope {
+            epoch,
+            armed: None,
+            fires: fires.clone(),
+            produced: produced.clone(),
+        };
+        let (addr, emulator) = ScopeEmulator::bind("127.0.0.1:0", backend).await.unwrap();
+        Bench {
+            epoch,
+            addr,
+            emulator,
+            fires,
+            produced,
+        }
+    }
+
+    /// Test settings: short timeouts, fast polls, the pre-trigger part ending at the TTL edge
+    /// (the scope accepts a trigger only once it has recorded the pre-trigger part).
+    fn config(&self, mode: AcquisitionMode, format: WaveFormat) -> KeysightConfig {
+        let mut c = KeysightConfig::new(self.addr.to_string());
+        c.acquisition = mode;
+        c.format = format;
+        c.timeout = Duration::from_millis(300);
+        c.poll_interval = Duration::from_millis(1);
+        c.capture_timeout = Duration::from_millis(500);
+        c.pretrigger = Duration::from_secs_f64((TTL_AT - 1) as f64 * DT);
+        c.points = 10_000;
+        c.drive = ChannelConfig {
+            channel: 1,
+            scale: 0.5,
+            offset: 2.0,
+            probe: 1.0,
+        };
+        c.backoff = Backoff {
+            attempts: 3,
+            initial: Duration::from_millis(5),
+            max: Duration::from_millis(20),
+        };
+        c
+    }
+
+    async fn scope(&self, config: KeysightConfig) -> KeysightScope {
+        bounded(KeysightScope::connect(config, self.epoch))
+            .await
+            .unwrap()
+            .0
+    }
+
+    /// The backend's last trace of `signal`.
+    fn produced(&self, signal: ScopeSignal) -> Trace {
+        let p = self.produced.lock().unwrap();
+        p.iter().rev().find(|t| t.signal == signal).unwrap().clone()
+    }
+}
+
+/// Where the emulator puts the trigger of a known capture: the interpolated crossing of the
+/// level by the TTL edge.
+fn known_trigger(trigger: &Trace) -> f64 {
+    let (a, b) = (
+        f64::from(trigger.volts[TTL_AT - 1]),
+        f64::from(trigger.volts[TTL_AT]),
+    );
+    trigger
+        .time_of((TTL_AT - 1) as f64 + (LEVEL - a) / (b - a))
+        .secs()
+}
+
+/// Checks a fetched waveform against the backend's trace: the same sample interval, every
+/// sample time (relative to the trigger) and value, and `t0` late by no more than the
+/// completion latency. Returns the backend index of the first fetched sample.
+fn check_against_known(w: &Waveform, original: &Trace, trigger_at: f64, stride: usize) -> usize {
+    let p = &w.preamble;
+    assert_eq!(
+        w.trace.dt,
+        original.dt * stride as f64,
+        "the sample interval"
+    );
+    assert_eq!(w.trace.dt, p.x_increment);
+    let j0f = (p.x_origin + trigger_at - original.t0.secs()) / original.dt;
+    let j0 = j0f.round() as usize;
+    assert!(
+        (j0f - j0 as f64).abs() < 1e-6,
+        "x_origin {} is off the grid",
+        p.x_origin
+    );
+    assert_eq!(
+        w.trace.volts.len(),
+        (original.volts.len() - j0).div_ceil(stride)
+    );
+    for (i, &v) in w.trace.volts.iter().enumerate() {
+        let j = j0 + i * stride;
+        let t_known = original.time_of(j as f64).secs() - trigger_at;
+        assert!(
+            (p.time(i as f64) - t_known).abs() < 1e-12,
+            "sample {i}: {} s after the trigger, known {t_known}",
+            p.time(i as f64)
+        );
+        assert!(
+            (f64::from(v) - f64::from(original.volts[j])).abs() <= p.y_increment,
+            "sample {i}: {v} V, known {} V",
+            original.volts[j]
+        );
+    }
+    // Same epoch on both sides: t0 may be late by the completion latency (a poll interval
+    // and a local round trip, milliseconds), never early; well under the 100 ms record, so
+    // a t0 that forgot the record length fails.
+    let late = w.trace.t0 - original.time_of(j0 as f64);
+    assert!((-1e-9..0.04).contains(&late), "t0 is {late} s late");
+    j0
+}
+
+async fn round_trip(mode: AcquisitionMode, format: WaveFormat) {
+    let bench = Bench::new().await;
+    let mut scope = bench.scope(bench.config(mode, format)).await;
+    bounded(scope.arm(SPAN)).await.unwrap();
+    let drive = bounded(scope.fetch_waveform(ScopeSignal::Drive))
+        .await
+        .unwrap();
+    let trigger = bounded(scope.fetch_waveform(ScopeSignal::Trigger))
+        .await
+        .unwrap();
+    assert_eq!(bench.emulator.captures(), 1);
+    assert_eq!((drive.channel, trigger.channel), (1, 2));
+    assert_eq!(drive.preamble.format, format.code());
+    assert_eq!(
+        drive.trigger, trigger.trigger,
+        "one trigger instant per capture"
+    );
+
+    let (known_drive, known_ttl) = (
+        bench.produced(ScopeSignal::Drive),
+        bench.produced(ScopeSignal::Trigger),
+    );
+    let t_trig = known_trigger(&known_ttl);
+    let j0 = check_against_known(&drive, &known_drive, t_trig, 1);
+    assert_eq!(check_against_known(&trigger, &known_ttl, t_trig, 1), j0);
+    assert_eq!(j0, 1);
+    assert_eq!(drive.trace.volts.len(), RECORDED);
+
+    // The edges as the protocol locates them, against the same on the known traces.
+    let edge = |t: &Trace| locate_rising_edge(t, t.t0, t.end()).unwrap();
+    let onset = |t: &Trace| {
+        let not_before = t.t0 + (STEP_AT - 100) as f64 * t.dt;
+        locate_transition(t, t.t0, not_before, t.end())
+            .unwrap()
+            .onset
+    };
+    let fetched = onset(&drive.trace) - edge(&trigger.trace);
+    let truth = onset(&known_drive) - edge(&known_ttl);
+    assert!(
+        (fetched - truth).abs() < DT,
+        "switch after trigger {fetched}, known {truth}"
+    );
+    let edge_in_trace = edge(&trigger.trace) - trigger.trace.t0;
+    let known_in_trace = edge(&known_ttl) - known_ttl.time_of(j0 as f64);
+    assert!((edge_in_trace - known_in_trace).abs() < DT);
+    // And the scope's own trigger is the camera edge.
+    assert!((edge(&trigger.trace) - trigger.trigger).abs() < DT);
+}
+
+#[tokio::test]
+async fn single_capture_in_byte_format_matches_the_known_signals() {
+    round_trip(AcquisitionMode::Single, WaveFormat::Byte).await;
+}
+
+#[tokio::test]
+async fn single_capture_in_word_format_matches_the_known_signals() {
+    round_trip(AcquisitionMode::Single, WaveFormat::Word).await;
+}
+
+#[tokio::test]
+async fn digitize_in_byte_format_matches_the_known_signals() {
+    round_trip(AcquisitionMode::Digitize, WaveFormat::Byte).await;
+}
+
+#[tokio::test]
+async fn digitize_in_word_format_matches_the_known_signals() {
+    round_trip(AcquisitionMode::Digitize, WaveFormat::Word).await;
+}
+
+#[tokio::test]
+async fn t0_comes_from_the_completion_even_when_fetched_late() {
+    // A protocol fetches after recording the camera for a while: the trace must still be
+    // placed by when the capture completed, not by when it was fetched.
+    for mode in [AcquisitionMode::Single, AcquisitionMode::Digitize] {
+        let bench = Bench::new().await;
+        let mut scope = bench.scope(bench.config(mode, WaveFormat::Byte)).await;
+        bounded(scope.arm(SPAN)).await.unwrap();
+        // Not a readiness wait: the caller being busy elsewhere is the point of the test.
+        tokio::time::sleep(SPAN + Duration::from_millis(150)).await;
+        let w = bounded(scope.fetch_waveform(ScopeSignal::Trigger))
+            .await
+            .unwrap();
+        let known_ttl = bench.produced(ScopeSignal::Trigger);
+        check_against_known(&w, &known_ttl, known_trigger(&known_ttl), 1);
+    }
+}
+
+#[tokio::test]
+async fn fewer_points_decimate_on_the_same_time_grid() {
+    let bench = Bench::new().await;
+    let mut config = bench.config(AcquisitionMode::Single, WaveFormat::Word);
+    config.points = 500;
+    let mut scope = bench.scope(config).await;
+    bounded(scope.arm(SPAN)).await.unwrap();
+    let w = bounded(scope.fetch_waveform(ScopeSignal::Drive))
+        .await
+        .unwrap();
+    assert_eq!(w.trace.volts.len(), 500);
+    let known_ttl = bench.produced(ScopeSignal::Trigger);
+    check_against_known(
+        &w,
+        &bench.produced(ScopeSignal::Drive),
+        known_trigger(&known_ttl),
+        4,
+    );
+}
+
+#[tokio::test]
+async fn identify_answers_the_model() {
+    let bench = Bench::new().await;
+    let (mut scope, id) = bounded(KeysightScope::connect(
+        bench.config(AcquisitionMode::Single, WaveFormat::Byte),
+        bench.epoch,
+    ))
+    .await
+    .unwrap();
+    assert_eq!(id.manufacturer, "KEYSIGHT TECHNOLOGIES");
+    assert_eq!(id.model, "DSO-X 2024A");
+    assert_eq!(bounded(scope.identify()).await.unwrap(), id);
+}
+
+#[tokio::test]
+async fn refused_commands_are_drained_from_the_queue_and_quoted() {
+    let bench = Bench::new().await;
+    let mut scpi = Scpi::new(Transport::new(
+        bench.addr.to_string(),
+        Duration::from_millis(200),
+    ));
+    let e = bounded(scpi.configure(
+        "the test settings",
+        &[
+            ":BOGus:COMMand 1",
+            ":WAVeform:FORMat FOO",
+            ":TIMebase:RANGe 1e-3",
+        ],
+    ))
+    .await
+    .unwrap_err();
+    let ScpiError::Rejected { errors, .. } = &e else {
+        panic!("{e}")
+    };
+    assert_eq!(
+        errors,
+        &[
+            QueueEntry::new(-113, "Undefined header"),
+            QueueEntry::new(-224, "Illegal parameter value"),
+        ]
+    );
+    assert!(e.to_string().contains("-113,\"Undefined header\""), "{e}");
+    assert!(
+        bounded(scpi.drain_errors()).await.unwrap().is_empty(),
+        "drained"
+    );
+    assert_eq!(bounded(scpi.query(":TIM:RANG?")).await.unwrap(), "+1e-3");
+    // An unknown query is not answered, only queued.
+    let e = bounded(scpi.query(":BOGus?")).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Timeout);
+    let queued = bounded(scpi.drain_errors()).await.unwrap();
+    assert_eq!(queued, [QueueEntry::new(-113, "Undefined header")]);
+}
+
+#[tokio::test]
+async fn an_error_queued_by_the_configuration_refuses_the_arm() {
+    let bench = Bench::new().await;
+    let mut scope = bench
+        .scope(bench.config(AcquisitionMode::Single, WaveFormat::Byte))
+        .await;
+    bench
+        .emulator
+        .faults()
+        .once(Fault::QueueErrors(vec![QueueEntry::new(
+            -221,
+            "Settings conflict",
+        )]));
+    let e = bounded(scope.arm(SPAN)).await.unwrap_err();
+    assert_eq!(e.kind, ErrorKind::Rejected, "{e}");
+    assert!(e.message.contains("-221,\"Settings conflict\""), "{e}");
+    assert_eq!(bench.emulator.captures(), 0, "a refused setup is not armed");
+    // One-shot: the next arming goes through, with the queue empty again.
+    bounded(scope.arm(SPAN)).await.unwrap();
+    bounded(scope.fetch(ScopeSignal::Trigger)).await.unwrap();
+}
+
+#[tokio::test]
+async fn a_reply_that_never_comes_times_out_and_the_next_call_reconnects() {
+    let bench = Bench::new().await;
+    let mut config = bench.config(AcquisitionMode::Single, WaveFormat::Byte);
+    config.backoff = Backoff::NONE;
+    let mut scope = bench.scope(config).await;
+    assert_eq!(bench.emulator.connections(), 1);
+    bench.emulator.faults().once(Fault::NoReply(Query::Idn));
+    let started = Instant::now();
+    let e = bounded(scope.identify()).await.unwrap_err();
+    assert_eq!(e.kind, ErrorKind::Timeout, "{e}");
+    assert!(started.elapsed() < Duration::from_secs(1));
+    bounded(scope.identify()).await.unwrap();
+    assert_eq!(bench.emulator.connections(), 2, "reconnected");
+}
+
+#[tokio::test]
+async fn a_lost_reply_to_a_safe_query_is_retried_within_the_call() {
+    let bench = Bench::new().await;
+    let mut scope = bench
+        .scope(bench.config(AcquisitionMode::Single, WaveFormat::Byte))
+        .await;
+    bounded(scope.arm(SPAN)).await.unwrap();
+    bench
+        .emulator
+        .faults()
+        .once(Fault::NoReply(Query::Preamble));
+    let t = bounded(scope.fetch(ScopeSignal::Drive)).await.unwrap();
+    assert_eq!(t.volts.len(), RECORDED);
+    assert_eq!(bench.emulator.faults().fired(), 1);
+    assert_eq!(bench.emulator.connections(), 2);
+}
+
+/// Arms, commits `fault` on the first data block, and checks the fetch fails with `kind`
+/// and the next one recovers.
+async fn block_fault(fault: Fault, kind: ErrorKind) {
+    let bench = Bench::new().await;
+    let mut config = bench.config(AcquisitionMode::Single, WaveFormat::Word);
+    config.backoff = Backoff::NONE;
+    let mut scope = bench.scope(config).await;
+    bounded(scope.arm(SPAN)).await.unwrap();
+    bench.emulator.faults().once(fault.clone());
+    let started = Instant::now();
+    let e = bounded(scope.fetch(ScopeSignal::Drive)).await.unwrap_err();
+    assert_eq!(e.kind, kind, "{fault:?}: {e}");
+    assert!(started.elapsed() < Duration::from_secs(1), "{fault:?}");
+    assert_eq!(bench.emulator.faults().fired(), 1);
+    let t = bounded(scope.fetch(ScopeSignal::Drive)).await.unwrap();
+    assert_eq!(t.volts.len(), RECORDED, "{fault:?}");
+}
+
+#[tokio::test]
+async fn a_connection_dropped_mid_block_is_disconnected_then_recovered() {
+    block_fault(Fault::DropMidBlock, ErrorKind::Disconnected).await;
+}
+
+#[tokio::test]
+async fn a_malformed_block_header_is_a_protocol_error_then_recovered() {
+    block_fault(Fault::MalformedBlockHeader, ErrorKind::Protocol).await;
+}
+
+#[tokio::test]
+async fn a_truncated_block_is_a_protocol_error_then_recovered() {
+    block_fault(Fault::TruncatedBlock, ErrorKind::Protocol).await;
+}
+
+#[tokio::test]
+async fn lost_status_polls_are_retried_without_arming_twice() {
+    let bench = Bench::new().await;
+    let mut scope = bench
+        .scope(bench.config(AcquisitionMode::Single, WaveFormat::Byte))
+        .await;
+    bench.emulator.faults().once(Fault::Hangup(Query::Aer));
+    bench
+        .emulator
+        .faults()
+        .once(Fault::Hangup(Query::OperCondition));
+    bounded(scope.arm(SPAN)).await.unwrap();
+    bounded(scope.fetch(ScopeSignal::Trigger)).await.unwrap();
+    assert_eq!(bench.emulator.faults().fired(), 2);
+    assert_eq!(bench.emulator.captures(), 1, ":SINGle was sent once");
+}
+
+#[tokio::test]
+async fn digitize_survives_a_dropped_operation_complete() {
+    let bench = Bench::new().await;
+    let mut scope = bench
+        .scope(bench.config(AcquisitionMode::Digitize, WaveFormat::Byte))
+        .await;
+    bench.emulator.faults().once(Fault::Hangup(Query::Opc));
+    bounded(scope.arm(SPAN)).await.unwrap();
+    let t = bounded(scope.fetch(ScopeSignal::Trigger)).await.unwrap();
+    assert_eq!(t.volts.len(), RECORDED);
+    assert_eq!(bench.emulator.faults().fired(), 1);
+    assert_eq!(bench.emulator.captures(), 1, ":DIGitize was sent once");
+}
+
+async fn no_trigger(mode: AcquisitionMode) {
+    let bench = Bench::new().await;
+    let mut config = bench.config(mode, WaveFormat::Byte);
+    config.capture_timeout = Duration::from_millis(150);
+    let mut scope = bench.scope(config).await;
+    bench.fires.store(false, Ordering::Relaxed);
+    let started = Instant::now();
+    bounded(scope.arm(SPAN)).await.unwrap();
+    let e = bounded(scope.fetch(ScopeSignal::Drive)).await.unwrap_err();
+    assert_eq!(e.kind, ErrorKind::Timeout, "{mode:?}: {e}");
+    assert!(e.message.contains("no trigger"), "{e}");
+    let waited = started.elapsed();
+    assert!(waited < Duration::from_secs(1), "{mode:?}: {waited:?}");
+    // The same answer again, without waiting again.
+    let again = bounded(scope.fetch(ScopeSignal::Trigger))
+        .await
+        .unwrap_err();
+    assert_eq!(again.kind, ErrorKind::Timeout);
+    // Once the camera fires, the next capture works.
+    bench.fires.store(true, Ordering::Relaxed);
+    bounded(scope.arm(SPAN)).await.unwrap();
+    bounded(scope.fetch(ScopeSignal::Drive)).await.unwrap();
+}
+
+#[tokio::test]
+async fn a_capture_without_trigger_times_out_in_single_mode() {
+    no_trigger(AcquisitionMode::Single).await;
+}
+
+#[tokio::test]
+async fn a_capture_without_trigger_times_out_in_digitize_mode() {
+    no_trigger(AcquisitionMode::Digitize).await;
+}
+
+#[tokio::test]
+async fn fetching_without_arming_is_a_state_error() {
+    let bench = Bench::new().await;
+    let mut scope = bench
+        .scope(bench.config(AcquisitionMode::Single, WaveFormat::Byte))
+        .await;
+    let e = bounded(scope.fetch(ScopeSignal::Drive)).await.unwrap_err();
+    assert_eq!(e.kind, ErrorKind::State);
+    let e = bounded(scope.arm(Duration::ZERO)).await.unwrap_err();
+    assert_eq!(e.kind, ErrorKind::OutOfRange);
+}
+
+#[tokio::test]
+async fn a_scope_that_is_not_there_is_disconnected() {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    drop(listener);
+    let mut config = KeysightConfig::new(addr.to_string());
+    config.timeout = Duration::from_millis(200);
+    config.backoff = Backoff::NONE;
+    let e = bounded(KeysightScope::connect(config, Instant::now()))
+        .await
+        .unwrap_err();
+    assert_eq!(e.kind, ErrorKind::Disconnected, "{e}");
+}
