@@ -208,3 +208,128 @@ fn an_interrupted_run_leaves_a_readable_file_and_stopped_shakers() {
         commands.len()
     );
 }
+
+const LAB_EMULATED: &str = include_str!("../../deploy/lab-emulated.toml");
+
+const TINY: &str = r#"
+name = "tiny"
+frequency = 643.217
+gamma_0 = 12.5
+gamma_s = 5.0
+gamma_w = [8.5]
+realizations = 1
+camera_fps = 1000.0
+[steady]
+window = 0.05
+rel_tol = 3e-3
+z = 3.0
+consecutive = 2
+max_wait = 20.0
+average = 0.1
+level_cycles = 64
+level_tolerance = 0.05
+[relaxation]
+pre = 0.02
+record = 0.8
+[kovacs]
+record = 0.4
+"#;
+
+#[test]
+fn a_bad_rig_config_is_refused_at_start() {
+    let dir = scratch("bad-rig");
+    for (name, text, field) in [
+        (
+            "driver",
+            LAB_EMULATED.replace("driver = \"labjack\"", "driver = \"ni-daq\""),
+            "ni-daq",
+        ),
+        (
+            "address",
+            LAB_EMULATED.replace("address = \"127.0.0.1:15020\"\n", ""),
+            "shaker.address",
+        ),
+        (
+            "limit",
+            LAB_EMULATED.replace("max_gamma = 20.0", "max_gamma = 40.0"),
+            "shaker.limits.max_gamma",
+        ),
+    ] {
+        let file = dir.join(format!("{name}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let out_dir = dir.join(format!("out-{name}"));
+        let out = Command::new(KOVACSD)
+            .args(["run", "--rig"])
+            .arg(&file)
+            .arg("--out")
+            .arg(&out_dir)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}: accepted");
+        assert!(stderr.contains(field), "{name}: does not name {field}: {stderr}");
+        assert!(mcap_files(&out_dir).is_empty(), "{name}: a recording was started");
+    }
+}
+
+/// `kovacsd emulate` serves the simulated rig; `kovacsd run --rig` runs the protocol through
+/// the real drivers against it, as it would in the lab.
+#[test]
+fn run_through_the_drivers_against_kovacsd_emulate() {
+    let dir = scratch("emulate");
+    let template = dir.join("template.toml");
+    std::fs::write(
+        &template,
+        LAB_EMULATED
+            .replace(":15020", ":0")
+            .replace(":15021", ":0")
+            .replace(":15025", ":0")
+            .replace(":15026", ":0")
+            .replace(
+                "/tmp/kovacs-emulated-trigger",
+                &dir.join("trigger").display().to_string(),
+            ),
+    )
+    .unwrap();
+    let rig = dir.join("rig.toml");
+    let mut emulator = Command::new(KOVACSD)
+        .args(["emulate", "--rig"])
+        .arg(&template)
+        .arg("--rig-out")
+        .arg(&rig)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !rig.exists() {
+        assert!(start.elapsed() < Duration::from_secs(30), "the emulators did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let protocol = dir.join("tiny.toml");
+    std::fs::write(&protocol, TINY).unwrap();
+    let out_dir = dir.join("out");
+    let out = Command::new(KOVACSD)
+        .args(["run", "--rig"])
+        .arg(&rig)
+        .arg("--protocol")
+        .arg(&protocol)
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    let _ = Command::new("kill")
+        .args(["-INT", &emulator.id().to_string()])
+        .status();
+    let _ = emulator.wait();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("results.json")).unwrap()).unwrap();
+    let k = &results["kovacs"][0];
+    assert!(k["H_min"].as_f64().unwrap() < 0.0, "{k}");
+    assert_eq!(results["scene"], "lab-emulated");
+}
