@@ -34,6 +34,19 @@ pub struct Emulation {
     _camera: tokio::task::JoinHandle<std::io::Result<()>>,
 }
 
+impl Emulation {
+    /// The scope emulator's fault injection, for tests of what a failing instrument does to
+    /// a run.
+    pub fn scope_faults(&self) -> &kovacs_drivers::keysight::Faults {
+        self._scope.faults()
+    }
+
+    /// Whether the emulated controller is driving the shaker now.
+    pub fn shaker_running(&self) -> bool {
+        self._controller.snapshot().running
+    }
+}
+
 impl std::fmt::Debug for Emulation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Emulation").finish_non_exhaustive()

@@ -267,8 +267,14 @@ fn a_bad_rig_config_is_refused_at_start() {
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{name}: accepted");
-        assert!(stderr.contains(field), "{name}: does not name {field}: {stderr}");
-        assert!(mcap_files(&out_dir).is_empty(), "{name}: a recording was started");
+        assert!(
+            stderr.contains(field),
+            "{name}: does not name {field}: {stderr}"
+        );
+        assert!(
+            mcap_files(&out_dir).is_empty(),
+            "{name}: a recording was started"
+        );
     }
 }
 
@@ -303,7 +309,10 @@ fn run_through_the_drivers_against_kovacsd_emulate() {
         .unwrap();
     let start = Instant::now();
     while !rig.exists() {
-        assert!(start.elapsed() < Duration::from_secs(30), "the emulators did not start");
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the emulators did not start"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let protocol = dir.join("tiny.toml");

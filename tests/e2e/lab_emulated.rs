@@ -84,3 +84,54 @@ async fn the_protocol_runs_through_the_real_drivers_against_the_emulated_rig() {
         "T_0 = {t0:e}, closed form {t_s:e}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failing_scope_ends_the_run_with_its_error_the_recording_whole_and_the_shaker_stopped() {
+    use kovacs_daemon::protocol::RunError;
+    use kovacs_drivers::keysight::Fault;
+    use kovacs_drivers::{ErrorKind, Instrument};
+    let scene = Arc::new(Scene::default_kinetic());
+    let emulation = emulate::start(scene.clone(), &template(), 4).await.unwrap();
+    // Every waveform block the scope sends from now on is malformed.
+    emulation.scope_faults().always(Fault::MalformedBlockHeader);
+    let config = RigConfig::from_toml(&emulation.rig_toml, "emulated").unwrap();
+    let rig = connect(&config).await.unwrap();
+    let protocol = Protocol::from_toml(TINY, "tiny").unwrap();
+    let path = temp_path("lab-emulated-fault.mcap");
+    let rec = recorder(&path, &protocol, &scene);
+    let ctx = Ctx {
+        protocol: Arc::new(protocol.clone()),
+        recorder: rec.clone(),
+        cancel: CancellationToken::new(),
+        rig_name: config.name.clone(),
+    };
+    let err = tokio::time::timeout(
+        std::time::Duration::from_secs(60),
+        run_kovacs::<Lab, _>(Arc::new(SingleRig::new(rig)), ctx),
+    )
+    .await
+    .expect("bounded")
+    .unwrap_err();
+    match &err {
+        RunError::Driver(e) => {
+            assert_eq!(e.instrument, Instrument::Oscilloscope, "{e}");
+            assert_eq!(e.kind, ErrorKind::Protocol, "{e}");
+        }
+        other => panic!("expected the scope's error, got {other}"),
+    }
+    assert!(!emulation.shaker_running(), "the shaker is left driven");
+    rec.finish().await.unwrap();
+    // Steps 1 and 2 finished before the scope was first needed: they are in the file.
+    let bytes = std::fs::read(&path).unwrap();
+    let mut done = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/protocol/events" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            if v["event"] == "step-done" {
+                done.push(v["step"].as_str().unwrap().to_string());
+            }
+        }
+    }
+    assert_eq!(done, ["1-steady", "2-steady-gamma_w"]);
+}

@@ -163,9 +163,12 @@ fn serve<P: Port>(mut port: P, jobs: mpsc::Receiver<Job>, resync: Arc<AtomicBool
             resync.store(true, Ordering::SeqCst);
         }
         if closed {
-            // Close the queue before answering, so that a request sent after this reply is
-            // refused as `Closed` (not sent) rather than accepted and then dropped.
+            // Close the queue and the port before answering: a request sent after this reply
+            // is then refused as `Closed` (not sent) rather than accepted and dropped, and a
+            // reconnect that reopens the device does not find it still held (serialport opens
+            // ports exclusively).
             drop(jobs);
+            drop(port);
             let _ = job.reply.send(result);
             tracing::debug!("trigger box port closed; port thread ends");
             return;
