@@ -104,6 +104,9 @@ pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emula
         ControllerEmulatorConfig {
             map: shaker.map,
             watchdog_timeout: shaker.watchdog_timeout,
+            // A real controller answers within a millisecond; a coarser loop would add its
+            // period to every switch's latency, and jitter to the realized t_w.
+            tick: std::time::Duration::from_millis(1),
             ..ControllerEmulatorConfig::default()
         },
     )

@@ -211,29 +211,7 @@ fn an_interrupted_run_leaves_a_readable_file_and_stopped_shakers() {
 
 const LAB_EMULATED: &str = include_str!("../../deploy/lab-emulated.toml");
 
-const TINY: &str = r#"
-name = "tiny"
-frequency = 643.217
-gamma_0 = 12.5
-gamma_s = 5.0
-gamma_w = [8.5]
-realizations = 1
-camera_fps = 1000.0
-[steady]
-window = 0.05
-rel_tol = 3e-3
-z = 3.0
-consecutive = 2
-max_wait = 20.0
-average = 0.1
-level_cycles = 64
-level_tolerance = 0.05
-[relaxation]
-pre = 0.02
-record = 0.8
-[kovacs]
-record = 0.4
-"#;
+const SMOKE: &str = include_str!("../../protocols/emulated-smoke.toml");
 
 #[test]
 fn a_bad_rig_config_is_refused_at_start() {
@@ -316,7 +294,7 @@ fn run_through_the_drivers_against_kovacsd_emulate() {
         std::thread::sleep(Duration::from_millis(20));
     }
     let protocol = dir.join("tiny.toml");
-    std::fs::write(&protocol, TINY).unwrap();
+    std::fs::write(&protocol, SMOKE).unwrap();
     let out_dir = dir.join("out");
     let out = Command::new(KOVACSD)
         .args(["run", "--rig"])

@@ -2,9 +2,10 @@
 //! recording, so it runs once per test binary.
 
 use kovacs_daemon::protocol::config::PAPER_SIMULATION;
-use kovacs_daemon::protocol::{Ctx, Protocol, run_kovacs};
+use kovacs_daemon::protocol::{Ctx, Protocol, RunError, run_kovacs};
 use kovacs_daemon::recorder::{Recorder, RunInfo};
 use kovacs_daemon::results::Results;
+use kovacs_drivers::{RigKind, RigPool};
 use kovacs_sim::{Scene, Sim, SimPool};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
@@ -48,6 +49,38 @@ pub fn recorder(path: &std::path::Path, protocol: &Protocol, scene: &Scene) -> R
     .unwrap()
 }
 
+/// Runs `protocol` on rigs from `pool`, recording to a fresh temp file named `name`; the
+/// recording is finished whatever the outcome. Returns the outcome and the file.
+pub async fn run_protocol<K: RigKind, P: RigPool<K> + 'static>(
+    pool: Arc<P>,
+    protocol: &Protocol,
+    scene: &Scene,
+    rig_name: &str,
+    name: &str,
+) -> (Result<Results, RunError>, PathBuf) {
+    let path = temp_path(name);
+    let recorder = recorder(&path, protocol, scene);
+    let ctx = Ctx {
+        protocol: Arc::new(protocol.clone()),
+        recorder: recorder.clone(),
+        cancel: CancellationToken::new(),
+        rig_name: rig_name.to_string(),
+    };
+    let outcome = run_kovacs::<K, P>(pool, ctx).await;
+    recorder.finish().await.unwrap();
+    (outcome, path)
+}
+
+/// A two-worker runtime for the synchronous tests, like the 2-core machines they run on.
+pub fn block_on<F: std::future::Future>(f: F) -> F::Output {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(f)
+}
+
 pub struct SmallRun {
     pub results: Results,
     pub mcap: PathBuf,
@@ -60,27 +93,16 @@ pub fn small_run() -> &'static SmallRun {
     RUN.get_or_init(|| {
         let protocol = small_protocol();
         let scene = Scene::default_kinetic();
-        let mcap = temp_path("small-run.mcap");
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
-        let results = rt.block_on(async {
-            let recorder = recorder(&mcap, &protocol, &scene);
-            let ctx = Ctx {
-                protocol: Arc::new(protocol.clone()),
-                recorder: recorder.clone(),
-                cancel: CancellationToken::new(),
-                rig_name: scene.name.clone(),
-            };
-            let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
-            let results = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
-            recorder.finish().await.unwrap();
-            results
-        });
+        let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
+        let (results, mcap) = block_on(run_protocol::<Sim, _>(
+            pool,
+            &protocol,
+            &scene,
+            &scene.name,
+            "small-run.mcap",
+        ));
         SmallRun {
-            results,
+            results: results.unwrap(),
             mcap,
             protocol,
             scene,

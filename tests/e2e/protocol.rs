@@ -92,28 +92,19 @@ fn the_hump_is_where_the_linear_theory_puts_it_for_gamma_w_near_gamma_s() {
 fn a_run_is_reproducible_whatever_the_parallelism() {
     // The same protocol seed on one rig at a time gives exactly the results of two at once:
     // every realization's seed depends on what it is, not on when it ran.
-    use kovacs_daemon::protocol::{Ctx, run_kovacs};
+    use crate::common::{block_on, run_protocol};
     use kovacs_sim::{Sim, SimPool};
     use std::sync::Arc;
     let run = small_run();
-    let path = crate::common::temp_path("serial.mcap");
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let serial = rt.block_on(async {
-        let recorder = crate::common::recorder(&path, &run.protocol, &run.scene);
-        let ctx = Ctx {
-            protocol: Arc::new(run.protocol.clone()),
-            recorder: recorder.clone(),
-            cancel: tokio_util::sync::CancellationToken::new(),
-            rig_name: run.scene.name.clone(),
-        };
-        let pool = Arc::new(SimPool::new(Arc::new(run.scene.clone()), 1, None));
-        let r = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
-        recorder.finish().await.unwrap();
-        r
-    });
+    let pool = Arc::new(SimPool::new(Arc::new(run.scene.clone()), 1, None));
+    let (serial, _) = block_on(run_protocol::<Sim, _>(
+        pool,
+        &run.protocol,
+        &run.scene,
+        &run.scene.name,
+        "serial.mcap",
+    ));
+    let serial = serial.unwrap();
     assert_eq!(
         serde_json::to_value(&serial).unwrap(),
         serde_json::to_value(&run.results).unwrap()
@@ -124,30 +115,21 @@ fn a_run_is_reproducible_whatever_the_parallelism() {
 fn the_experimental_protocol_runs_on_the_twin_with_its_short_waiting_times() {
     // nu = 180 Hz, Gamma_0 = 7 -> 3.15: the switch to Gamma_w = 6.5 comes under 10 ms after
     // the quench, so both switches sit in a few milliseconds of scope trace.
-    use kovacs_daemon::protocol::{Ctx, Protocol, run_kovacs};
+    use crate::common::{block_on, run_protocol};
+    use kovacs_daemon::protocol::Protocol;
     use kovacs_sim::{Scene, Sim, SimPool};
     use std::sync::Arc;
     let protocol = Protocol::named("paper-experiment").unwrap();
     let scene = Scene::default_kinetic();
-    let path = crate::common::temp_path("experiment.mcap");
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let results = rt.block_on(async {
-        let recorder = crate::common::recorder(&path, &protocol, &scene);
-        let ctx = Ctx {
-            protocol: Arc::new(protocol.clone()),
-            recorder: recorder.clone(),
-            cancel: tokio_util::sync::CancellationToken::new(),
-            rig_name: scene.name.clone(),
-        };
-        let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
-        let r = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
-        recorder.finish().await.unwrap();
-        r
-    });
+    let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
+    let (results, _) = block_on(run_protocol::<Sim, _>(
+        pool,
+        &protocol,
+        &scene,
+        &scene.name,
+        "experiment.mcap",
+    ));
+    let results = results.unwrap();
     assert_eq!(results.kovacs.len(), 6);
     assert!(results.kovacs[0].t_w < 0.02, "{}", results.kovacs[0].t_w);
     for k in &results.kovacs {
@@ -161,30 +143,21 @@ fn the_experimental_protocol_runs_on_the_twin_with_its_short_waiting_times() {
 fn the_protocol_runs_on_one_rig_in_turn_as_in_the_lab() {
     // The lab's pool: one rig, every realization prepared anew on the same layer, so each
     // starts from wherever the previous one left the layer rather than from rest.
-    use kovacs_daemon::protocol::{Ctx, run_kovacs};
+    use crate::common::{block_on, run_protocol};
     use kovacs_drivers::lab::SingleRig;
     use kovacs_sim::{Sim, build_rig};
     use std::sync::Arc;
     let run = small_run();
-    let path = crate::common::temp_path("single-rig.mcap");
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let results = rt.block_on(async {
-        let recorder = crate::common::recorder(&path, &run.protocol, &run.scene);
-        let ctx = Ctx {
-            protocol: Arc::new(run.protocol.clone()),
-            recorder: recorder.clone(),
-            cancel: tokio_util::sync::CancellationToken::new(),
-            rig_name: run.scene.name.clone(),
-        };
-        let rig = build_rig(Arc::new(run.scene.clone()), 5, None).unwrap();
-        let pool = Arc::new(SingleRig::<Sim>::new(rig));
-        let r = run_kovacs::<Sim, _>(pool, ctx).await.unwrap();
-        recorder.finish().await.unwrap();
-        r
-    });
+    let rig = build_rig(Arc::new(run.scene.clone()), 5, None).unwrap();
+    let pool = Arc::new(SingleRig::<Sim>::new(rig));
+    let (results, _) = block_on(run_protocol::<Sim, _>(
+        pool,
+        &run.protocol,
+        &run.scene,
+        &run.scene.name,
+        "single-rig.mcap",
+    ));
+    let results = results.unwrap();
     for (k, fresh) in results.kovacs.iter().zip(&run.results.kovacs) {
         assert!(k.h_min < 0.0);
         assert!(k.switch_mismatch.abs() <= k.switch_tolerance, "{k:?}");
