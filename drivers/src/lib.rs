@@ -20,6 +20,7 @@ pub mod modbus;
 pub mod oscilloscope;
 pub mod retry;
 pub mod rig;
+mod secs;
 pub mod shaker;
 pub mod trigger_box;
 pub mod units;

@@ -3,6 +3,7 @@
 //! writes, never "fire the trigger".
 
 use crate::error::{DriverError, Result};
+use crate::secs;
 use std::future::Future;
 use std::time::Duration;
 
@@ -73,20 +74,6 @@ impl Backoff {
                 return Err(e);
             }
         }
-    }
-}
-
-mod secs {
-    use serde::{Deserialize, Deserializer, Serializer};
-    use std::time::Duration;
-
-    pub fn serialize<S: Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_f64(d.as_secs_f64())
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
-        let v = f64::deserialize(d)?;
-        Duration::try_from_secs_f64(v).map_err(serde::de::Error::custom)
     }
 }
 

@@ -21,6 +21,7 @@ use super::waveform::WaveFormat;
 use crate::error::{DriverError, ErrorKind, Instrument, Result};
 use crate::oscilloscope::ScopeSignal;
 use crate::retry::Backoff;
+use crate::secs;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
@@ -266,21 +267,6 @@ mod defaults {
     }
     pub fn probe() -> f64 {
         1.0
-    }
-}
-
-/// Durations as seconds in the configuration, as [`Backoff`] writes them.
-mod secs {
-    use serde::{Deserialize, Deserializer, Serializer};
-    use std::time::Duration;
-
-    pub fn serialize<S: Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_f64(d.as_secs_f64())
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
-        let v = f64::deserialize(d)?;
-        Duration::try_from_secs_f64(v).map_err(serde::de::Error::custom)
     }
 }
 

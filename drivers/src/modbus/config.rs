@@ -22,9 +22,9 @@
 
 use crate::error::{DriverError, ErrorKind, Instrument, Result};
 use crate::modbus::map::RegisterMap;
-use crate::modbus::secs;
 use crate::modbus::serial::SerialConfig;
 use crate::retry::Backoff;
+use crate::secs;
 use crate::shaker::{Drive, ShakerLimits};
 use crate::units::{Gamma, Hertz};
 use serde::{Deserialize, Serialize};

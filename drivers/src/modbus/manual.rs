@@ -11,7 +11,7 @@
 
 use crate::accelerometer::{AccelReading, Accelerometer};
 use crate::error::{DriverError, ErrorKind, Instrument, Result};
-use crate::modbus::secs;
+use crate::secs;
 use crate::shaker::{Drive, Shaker, ShakerLimits, ShakerStatus};
 use crate::units::{Gamma, Hertz, RigTime};
 use serde::{Deserialize, Serialize};

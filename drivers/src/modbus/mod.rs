@@ -23,7 +23,6 @@ mod io;
 pub mod link;
 pub mod manual;
 pub mod map;
-mod secs;
 pub mod serial;
 
 pub use config::{ModbusShakerConfig, ModbusShakerLimits};

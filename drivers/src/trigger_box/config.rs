@@ -14,6 +14,7 @@
 //! ```
 
 use crate::retry::Backoff;
+use crate::secs;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
@@ -86,20 +87,6 @@ impl TriggerBoxConfig {
             );
         }
         Ok(())
-    }
-}
-
-mod secs {
-    use serde::{Deserialize, Deserializer, Serializer};
-    use std::time::Duration;
-
-    pub fn serialize<S: Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_f64(d.as_secs_f64())
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
-        let v = f64::deserialize(d)?;
-        Duration::try_from_secs_f64(v).map_err(serde::de::Error::custom)
     }
 }
 
