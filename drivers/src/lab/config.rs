@@ -59,6 +59,8 @@ pub struct RatedRange {
 pub enum ShakerSection {
     /// A closed-loop controller on Modbus TCP (`crate::modbus::ModbusShaker`).
     ModbusTcp(ModbusShakerConfig),
+    /// The same controller on Modbus RTU over a serial line (`serial = { path = ... }`).
+    ModbusRtu(ModbusShakerConfig),
     /// The operator sets the level by hand; the accelerometer confirms it.
     Manual(ManualShakerConfig),
 }
@@ -132,6 +134,22 @@ impl RigConfig {
                     return Err(bad(
                         "shaker.address",
                         "is missing: the controller's host:port".into(),
+                    ));
+                }
+                ("shaker.limits", c.limits.shaker_limits())
+            }
+            ShakerSection::ModbusRtu(c) => {
+                if c.serial.is_none() {
+                    return Err(bad(
+                        "shaker.serial",
+                        "is missing: the controller's serial line (`serial = { path = ... }`)"
+                            .into(),
+                    ));
+                }
+                if c.address.is_some() {
+                    return Err(bad(
+                        "shaker.address",
+                        "is for modbus-tcp; a modbus-rtu controller is reached by `serial`".into(),
                     ));
                 }
                 ("shaker.limits", c.limits.shaker_limits())
@@ -224,6 +242,19 @@ mod tests {
         assert!(e.contains("`shaker.address`"), "{e}");
         let e = err(&LAB.replace("address = \"192.168.10.30:5025\"\n", ""));
         assert!(e.contains("address"), "{e}");
+    }
+
+    #[test]
+    fn an_rtu_controller_needs_its_serial_line() {
+        let rtu = LAB.replace("driver = \"modbus-tcp\"", "driver = \"modbus-rtu\"");
+        let e = err(&rtu.replace("address = \"192.168.10.20:502\"\n", ""));
+        assert!(e.contains("`shaker.serial`"), "{e}");
+        let ok = rtu.replace(
+            "address = \"192.168.10.20:502\"",
+            "serial = { path = \"/dev/ttyUSB0\" }",
+        );
+        let c = RigConfig::from_toml(&ok, "rtu").unwrap();
+        assert!(matches!(c.shaker, ShakerSection::ModbusRtu(_)));
     }
 
     #[test]

@@ -71,7 +71,7 @@ pub async fn connect(config: &RigConfig) -> Result<Rig<Lab>> {
     let AccelerometerSection::Labjack(daq) = &config.accelerometer;
     let accelerometer = LabJackAccelerometer::connect(daq.clone()).await?;
     let mut shaker = match &config.shaker {
-        ShakerSection::ModbusTcp(c) => {
+        ShakerSection::ModbusTcp(c) | ShakerSection::ModbusRtu(c) => {
             LabShaker::Modbus(Box::new(ModbusShaker::connect(c.clone()).await?))
         }
         ShakerSection::Manual(c) => LabShaker::Manual(Box::new(ManualShaker::new(
