@@ -320,3 +320,47 @@ fn run_through_the_drivers_against_kovacsd_emulate() {
     assert!(k["H_min"].as_f64().unwrap() < 0.0, "{k}");
     assert_eq!(results["scene"], "lab-emulated");
 }
+
+#[test]
+fn a_bad_scene_is_refused_before_anything_runs() {
+    let dir = scratch("bad-scene");
+    let scene = include_str!("../../sim-backend/scenes/kinetic.toml");
+    for (name, text, field) in [
+        (
+            "alpha",
+            scene.replace("alpha = 0.95", "alpha = 1.5"),
+            "alpha",
+        ),
+        (
+            "unknown",
+            scene.replace("[camera]", "[camera]\nexposure = 1e-4"),
+            "exposure",
+        ),
+        (
+            "noise",
+            scene.replace("noise = 0.002", "noise = -0.002"),
+            "scope.noise",
+        ),
+    ] {
+        let file = dir.join(format!("{name}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let out_dir = dir.join(format!("out-{name}"));
+        let out = Command::new(KOVACSD)
+            .args(["run", "--scene"])
+            .arg(&file)
+            .arg("--out")
+            .arg(&out_dir)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}: accepted");
+        assert!(
+            stderr.contains(field),
+            "{name}: does not name {field}: {stderr}"
+        );
+        assert!(
+            mcap_files(&out_dir).is_empty(),
+            "{name}: a recording was started"
+        );
+    }
+}

@@ -163,6 +163,14 @@ impl Add<f64> for RigTime {
     }
 }
 
+impl Sub<f64> for RigTime {
+    type Output = RigTime;
+    /// Subtracts seconds.
+    fn sub(self, secs: f64) -> RigTime {
+        RigTime(self.0 - secs)
+    }
+}
+
 impl Sub for RigTime {
     type Output = f64;
     /// Signed seconds from `rhs` to `self`.
@@ -205,6 +213,7 @@ mod tests {
         let t = RigTime::from_secs(1.5) + Duration::from_millis(250);
         assert_eq!(t.secs(), 1.75);
         assert_eq!(t - RigTime::from_secs(2.0), -0.25);
+        assert_eq!((t - 0.75).secs(), 1.0);
         assert_eq!(RigTime::from_secs(2.5e-9).as_nanos(), 3);
     }
 }

@@ -63,7 +63,7 @@ pub(crate) struct World {
     pub capture: Option<(f64, f64)>,
     pub truth: Truth,
     pub rng: ChaCha8Rng,
-    /// Frames produced by the last `advance_to`, scratch reused between calls.
+    /// Frame instants of the segment being integrated, scratch reused between segments.
     sample_times: Vec<f64>,
 }
 

@@ -347,7 +347,7 @@ pub async fn record_switches<K: RigKind>(
             drive_trace.t0
         } else {
             // Half way back to the previous command, at most `pre`.
-            c + (-(pre.min((c - commanded[i - 1]) / 2.0)))
+            c - pre.min((c - commanded[i - 1]) / 2.0)
         };
         let to = match commanded.get(i + 1) {
             Some(&next) => c + SCOPE_AFTER_SWITCH.min((next - c) / 2.0),

@@ -22,7 +22,6 @@ use kovacs_drivers::edges::EdgeError;
 use kovacs_drivers::{Clock, DriverError, Gamma, Rig, RigKind, RigPool, RigTime, Shaker};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::marker::PhantomData;
 use std::sync::Arc;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
@@ -340,7 +339,6 @@ where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let _kind = PhantomData::<K>;
     let p = ctx.protocol.clone();
     let n = p.realizations;
     let t0 = RigTime::EPOCH;
