@@ -17,7 +17,7 @@ pub enum EdgeError {
     TooShort { from: f64, to: f64, samples: usize },
     #[error(
         "no clear level change between {from} s and {to} s: the step ({step:.3e} V) is not \
-         above {min_snr} times the noise ({noise:.3e} V)"
+         above {min_snr} times its uncertainty ({noise:.3e} V)"
     )]
     NoTransition {
         from: f64,
@@ -110,13 +110,17 @@ pub fn locate_transition(
     let after = median(&mut raw[n - tail..].to_vec());
     let noise = noise_of(&raw);
     let step = after - before;
-    let clear = step.abs() > MIN_SNR * noise && step != 0.0;
+    // The levels are medians of many samples: what the step must stand out of is their
+    // standard error (1.2533 sigma / sqrt(n) for a median of Gaussian noise), not the noise
+    // of one sample.
+    let level_error = 1.2533 * noise * (1.0 / start as f64 + 1.0 / tail as f64).sqrt();
+    let clear = step.abs() > MIN_SNR * level_error && step != 0.0;
     if !clear {
         return Err(EdgeError::NoTransition {
             from: from.secs(),
             to: to.secs(),
             step: step.abs(),
-            noise,
+            noise: level_error,
             min_snr: MIN_SNR,
         });
     }
@@ -288,6 +292,17 @@ mod tests {
             // One camera frame at 1000 fps is 1e-3 s.
             assert!((x.onset.secs() - onset).abs() < 3e-4, "seed {seed}: {x:?}");
             assert!((x.duration - 0.02).abs() < 1e-3, "seed {seed}: {x:?}");
+        }
+    }
+
+    #[test]
+    fn a_step_of_a_few_sample_deviations_is_found_from_its_many_samples() {
+        // A step of 5 noise deviations of one sample (Gamma 5.0 -> 5.5 on a noisy scope):
+        // hundreds of samples on each side pin both levels far better than that.
+        for seed in 1..10 {
+            let tr = ramp_trace(0.2, 0.0, 1.0, 1.1, 0.02, seed);
+            let x = locate_transition(&tr, tr.t0, RigTime::from_secs(0.19), tr.end()).unwrap();
+            assert!((x.onset.secs() - 0.2).abs() < 5e-4, "seed {seed}: {x:?}");
         }
     }
 

@@ -528,6 +528,17 @@ where
             h_end: t.mean.last().map_or(f64::NAN, |&x| x / w.t_s_star - 1.0),
             realizations: group.len() as u32,
         };
+        if entry.switch_mismatch.abs() > entry.switch_tolerance {
+            // Not an error: the curve is still what the rig did. But its hump is not the
+            // Kovacs hump of a switch at T = T_s*, and whoever reads the table must know.
+            tracing::warn!(
+                "Gamma_w = {}: T(t_w)/T_s* - 1 = {:.2e} is beyond the tolerance {:.1e} \
+                 (a slow ramp or latency shifts the switch; check ramps and t_w_located)",
+                entry.gamma_w,
+                entry.switch_mismatch,
+                entry.switch_tolerance
+            );
+        }
         ctx.recorder.json(Topic::AnalysisResults, t0, &entry).await;
         let mut named = BTreeMap::new();
         for (name, curve) in curves {
