@@ -213,6 +213,19 @@ function plot(canvas, { series, markers = [], xlabel = "", ylabel = "", y2label 
     ctx.textAlign = "left";
     ctx.fillText(k.label, X(k.x) + 3, m.t + 10);
   }
+  const labelled = series.filter((s) => s.label && s.x.length);
+  ctx.textAlign = "left";
+  labelled.forEach((s, i) => {
+    const y = m.t + 14 + 14 * i;
+    ctx.strokeStyle = s.color;
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.moveTo(m.l + pw - 90, y - 4);
+    ctx.lineTo(m.l + pw - 70, y - 4);
+    ctx.stroke();
+    ctx.fillStyle = "#1d232b";
+    ctx.fillText(s.label, m.l + pw - 65, y);
+  });
   ctx.restore();
   ctx.strokeStyle = "#6b7480";
   ctx.strokeRect(m.l, m.t, pw, ph);
@@ -249,7 +262,7 @@ function drawCurves() {
   const hs = [];
   if (c) {
     (c.kovacs || []).forEach((k, i) => {
-      hs.push({ x: k.t, y: k.H, color: HUE[i % HUE.length], width: 1.5 });
+      hs.push({ x: k.t, y: k.H, color: HUE[i % HUE.length], width: 1.5, label: `Γw = ${k.gamma_w}` });
     });
   }
   plot($("humps"), { series: hs, xlabel: "t − t_w (s)", ylabel: "H" });
@@ -279,10 +292,14 @@ function renderLive(live) {
     const n = Number(li.dataset.step);
     li.className = !active ? "" : n < idx ? "done" : n === idx ? "current" : "";
   }
+  // Realizations run in parallel on a simulated rig: the bar shows those done, the text the
+  // latest one started too.
   const k = live.realization;
   const n = live.realizations;
-  $("realization").textContent = k !== null && k !== undefined && n ? `${k} of ${n}` : "–";
-  $("bar-fill").style.width = k !== null && k !== undefined && n ? `${(100 * k) / n}%` : "0";
+  const done = live.realizations_done || 0;
+  $("realization").textContent =
+    k !== null && k !== undefined && n ? `${k} of ${n} started, ${done} done` : "–";
+  $("bar-fill").style.width = n ? `${(100 * done) / n}%` : "0";
   $("gamma-set").textContent = fmt(live.gamma_setpoint);
   $("gamma-meas").textContent = fmt(live.gamma_measured);
   $("latest-t").textContent = live.latest_t === null || live.latest_t === undefined ? "–" : `${fmt(live.latest_t)} J`;

@@ -3,6 +3,10 @@
 
 pub mod analysis;
 pub mod emulate;
+pub mod md_cli;
 pub mod protocol;
 pub mod recorder;
 pub mod results;
+pub mod tracking;
+pub mod runner;
+pub mod serve;

@@ -3,15 +3,16 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use kovacs_daemon::protocol::{Ctx, Protocol, RunError, run_kovacs};
-use kovacs_daemon::recorder::{self, LogLayer, Recorder, RunInfo, Topic};
-use kovacs_drivers::RigTime;
-use kovacs_drivers::lab::{Lab, RigConfig, SingleRig};
+use kovacs_daemon::recorder::{self, Interruption, LogLayer};
+use kovacs_daemon::runner::{self, Outcome, RigSpec, RunRequest, Target};
+use kovacs_daemon::serve::{self, ConfigFile, DaemonOptions, logs::LogHub};
+use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
-use kovacs_sim::{Scene, Sim, SimPool};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
+use std::time::SystemTime;
 use tokio_util::sync::CancellationToken;
 use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
@@ -31,6 +32,19 @@ enum Command {
     Theory(TheoryArgs),
     /// Serve a simulated rig through the emulators of the lab's instruments.
     Emulate(EmulateArgs),
+    /// Run the daemon: one task owns the rig, an HTTP API and the panel serve requests.
+    Serve(ServeArgs),
+    /// Rewrite recordings a crash left unfinished into finished ones (originals kept as
+    /// `*.mcap.partial`).
+    Recover {
+        /// An MCAP file, or a directory to search (three levels deep).
+        path: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The MD engine on its own: steady states, throughput, binary collisions.
+    Md(kovacs_daemon::md_cli::MdArgs),
     /// Summarise a recorded run: topics, message counts, time span, protocol.
     Inspect {
         /// The MCAP file.
@@ -81,6 +95,39 @@ struct EmulateArgs {
 }
 
 #[derive(Args)]
+struct ServeArgs {
+    /// Rig config file: serve the lab rig through its drivers.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Scene of the simulated rig; the embedded kinetic scene by default.
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Address to listen on [default: 127.0.0.1:8470, this machine only].
+    #[arg(long)]
+    bind: Option<String>,
+    /// Data directory: run records, recordings, results, the token [default: ./kovacsd-data].
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Daemon config file (see deploy/serve.toml); options given here override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Control token [default: the config's, else generated at first start, printed, and
+    /// kept in the data directory].
+    #[arg(long)]
+    token: Option<String>,
+    /// Simulated seconds per wall-clock second on a simulated rig, so that the twin behaves
+    /// like the rig; 0: as fast as possible [default: 1].
+    #[arg(long)]
+    pace: Option<f64>,
+    /// Simulated rigs run at once; the number of CPUs by default.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Directory of more named protocols (every *.toml in it).
+    #[arg(long)]
+    protocol_dir: Option<PathBuf>,
+}
+
+#[derive(Args)]
 struct TheoryArgs {
     /// Coefficient of normal restitution.
     #[arg(long, default_value_t = 0.95)]
@@ -99,6 +146,9 @@ const LAB_EMULATED: &str = include_str!("../../deploy/lab-emulated.toml");
 /// Forwards log events to the recording of the run in progress.
 static LOG_LAYER: std::sync::LazyLock<LogLayer> = std::sync::LazyLock::new(LogLayer::new);
 
+/// Keeps the recent log lines for `kovacsd serve`'s API and panel.
+static LOG_HUB: std::sync::LazyLock<LogHub> = std::sync::LazyLock::new(LogHub::new);
+
 fn main() -> Result<ExitCode> {
     let cli = Cli::parse();
     tracing_subscriber::registry()
@@ -107,11 +157,15 @@ fn main() -> Result<ExitCode> {
         )
         .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
         .with(LOG_LAYER.clone())
+        .with(LOG_HUB.clone())
         .init();
     match cli.command {
         Command::Run(args) => run(args),
         Command::Emulate(args) => emulate(args),
+        Command::Serve(args) => serve_daemon(args),
+        Command::Recover { path, json } => recover(&path, json),
         Command::Theory(args) => theory(args),
+        Command::Md(args) => kovacs_daemon::md_cli::run(args),
         Command::Inspect { file, json } => {
             let report = recorder::inspect(&file)
                 .with_context(|| format!("cannot inspect {}", file.display()))?;
@@ -141,43 +195,6 @@ fn theory(args: TheoryArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn load_protocol(spec: &str) -> Result<Protocol> {
-    if let Some(p) = Protocol::named(spec) {
-        return Ok(p);
-    }
-    let path = Path::new(spec);
-    if !path.exists() {
-        bail!(
-            "no protocol file {spec}, and no embedded protocol of that name (paper-simulation, paper-experiment)"
-        );
-    }
-    Ok(Protocol::load(path)?)
-}
-
-/// A run name from the UTC time, so that runs sort by start.
-fn run_id(protocol: &str) -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{protocol}-{year:04}{month:02}{day:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        rem / 60 % 60,
-        rem % 60
-    )
-}
-
 /// Ctrl-C, or the SIGTERM a service manager sends: both end a run the same safe way.
 async fn shutdown_signal() {
     #[cfg(unix)]
@@ -201,77 +218,37 @@ async fn shutdown_signal() {
     }
 }
 
-/// The rig a run drives: fresh simulated rigs, or the lab's one rig through its drivers.
-enum Target {
-    Sim(Arc<SimPool>),
-    Lab(Arc<SingleRig<Lab>>),
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 fn run(args: RunArgs) -> Result<ExitCode> {
     // Everything that can be wrong with the input is refused before anything is created.
-    let protocol = Arc::new(load_protocol(&args.protocol)?);
-    if args.rig.is_some() && args.scene.is_some() {
-        bail!("--rig and --scene exclude each other: a run drives the lab rig or a simulated one");
-    }
-    let rig_config = match &args.rig {
-        Some(path) => Some(RigConfig::load(path)?),
-        None => None,
-    };
-    let scene = match &args.scene {
-        Some(path) => Scene::load(path)?,
-        None => Scene::default_kinetic(),
-    };
+    let protocol = Arc::new(runner::load_protocol(&args.protocol)?);
+    let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
     if let Some(pace) = args.pace
         && !(pace.is_finite() && pace > 0.0)
     {
         bail!("--pace must be a positive number of simulated seconds per second, got {pace}");
     }
-    let jobs = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let (rig_name, rig_toml) = match &rig_config {
-        Some(c) => (c.name.clone(), c.source.clone()),
-        None => (scene.name.clone(), scene.source.clone()),
-    };
+    let jobs = args.jobs.unwrap_or_else(default_jobs);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     runtime.block_on(async move {
-        let target = match &rig_config {
-            Some(config) => {
-                let rig = kovacs_drivers::lab::connect(config)
-                    .await
-                    .with_context(|| format!("cannot connect the rig {}", config.name))?;
-                Target::Lab(Arc::new(SingleRig::new(rig)))
-            }
-            None => Target::Sim(Arc::new(SimPool::new(
-                Arc::new(scene.clone()),
-                jobs,
-                args.pace,
-            ))),
-        };
+        let target = Target::connect(&rig, jobs, args.pace).await?;
         std::fs::create_dir_all(&args.out)
             .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-        let id = run_id(&protocol.name);
-        let mcap_path = args.out.join(format!("{id}.mcap"));
-        let recorder = Recorder::create(
-            &mcap_path,
-            &RunInfo {
-                run_id: id.clone(),
-                protocol_name: protocol.name.clone(),
-                protocol_toml: protocol.source.clone(),
-                scene_name: rig_name.clone(),
-                scene_toml: rig_toml,
-                software_version: env!("CARGO_PKG_VERSION").to_string(),
-            },
-        )
-        .with_context(|| format!("cannot create {}", mcap_path.display()))?;
-        LOG_LAYER.attach(&recorder);
-        tracing::info!(
-            "run {id}: protocol {} on {rig_name}, recording to {}",
-            protocol.name,
-            mcap_path.display()
-        );
+        recover_out_dir(&args.out, &rig, &target).await;
+        // Two runs started within a second get distinct names: neither file overwrites the other.
+        let base = runner::run_id(&protocol.name, SystemTime::now());
+        let mut id = base.clone();
+        for n in 2.. {
+            if !args.out.join(format!("{id}.mcap")).exists() {
+                break;
+            }
+            id = format!("{base}-{n}");
+        }
         let cancel = CancellationToken::new();
         let watcher = {
             let cancel = cancel.clone();
@@ -281,66 +258,174 @@ fn run(args: RunArgs) -> Result<ExitCode> {
                 cancel.cancel();
             })
         };
-        let ctx = Ctx {
-            protocol: protocol.clone(),
-            recorder: recorder.clone(),
-            cancel: cancel.clone(),
-            rig_name,
-        };
-        let outcome = match target {
-            Target::Sim(pool) => run_kovacs::<Sim, _>(pool, ctx).await,
-            Target::Lab(pool) => run_kovacs::<Lab, _>(pool, ctx).await,
-        };
+        let results_path = args.out.join("results.json");
+        let report = runner::execute(
+            &target,
+            &rig,
+            RunRequest {
+                mcap: args.out.join(format!("{id}.mcap")),
+                results: results_path.clone(),
+                id,
+                protocol,
+                cancel,
+                progress: None,
+                log_layer: Some(&LOG_LAYER),
+            },
+        )
+        .await;
         watcher.abort();
-        let (status, code) = match &outcome {
-            Ok(_) => ("finished", ExitCode::SUCCESS),
-            Err(RunError::Cancelled) => ("aborted", ExitCode::from(130)),
-            Err(_) => ("failed", ExitCode::FAILURE),
-        };
-        let detail = match &outcome {
-            Ok(_) => String::new(),
-            Err(e) => e.to_string(),
-        };
-        recorder
-            .json(
-                Topic::ProtocolEvents,
-                RigTime::EPOCH,
-                &serde_json::json!({"step": "run", "event": status, "detail": detail}),
-            )
-            .await;
-        let results = match outcome {
-            Ok(mut results) => {
-                results.run_id = id.clone();
-                results.mcap = mcap_path.display().to_string();
-                recorder
-                    .json(Topic::AnalysisResults, RigTime::EPOCH, &results.kovacs)
-                    .await;
-                Some(results)
-            }
-            Err(e) => {
-                tracing::error!("run {status}: {e}");
-                None
-            }
-        };
-        LOG_LAYER.detach();
-        let summary = recorder
-            .finish()
-            .await
-            .context("cannot finish the recording")?;
-        if let Some(results) = results {
-            let path = args.out.join("results.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&results)?)
-                .with_context(|| format!("cannot write {}", path.display()))?;
+        let report = report?;
+        if let Some(results) = &report.results {
             println!("{}", results.table());
-            println!("results: {}", path.display());
+            println!("results: {}", results_path.display());
         }
         println!(
             "recording: {} ({} messages, {:.1} MB)",
-            summary.path.display(),
-            summary.messages,
-            summary.bytes as f64 / 1e6
+            report.recording.path.display(),
+            report.recording.messages,
+            report.recording.bytes as f64 / 1e6
         );
-        Ok(code)
+        Ok(match report.outcome {
+            Outcome::Finished => ExitCode::SUCCESS,
+            Outcome::Aborted => ExitCode::from(130),
+            Outcome::Failed => ExitCode::FAILURE,
+        })
+    })
+}
+
+/// Recordings in `out` that an earlier `kovacsd run` left unfinished (killed, power cut):
+/// recovered, and the rig's shaker commanded to stop, before the new run starts.
+async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
+    let unfinished = runner::unfinished_recordings(out, 0);
+    if unfinished.is_empty() {
+        return;
+    }
+    let stop = target.stop_shaker(rig.name()).await;
+    tracing::warn!(
+        "{} unfinished recording(s) in {}: an earlier run was interrupted; shaker of {} \
+         commanded to stop (accepted: {}, running: {:?})",
+        unfinished.len(),
+        out.display(),
+        rig.name(),
+        stop.accepted,
+        stop.running
+    );
+    runner::recover_all(
+        &unfinished,
+        &Interruption {
+            detail: "the run did not end (crash or kill); recovered by the next kovacsd run".into(),
+            shaker_stop: Some(stop),
+        },
+    );
+}
+
+fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
+    let config = match &args.config {
+        Some(path) => ConfigFile::load(path)?,
+        None => ConfigFile::default(),
+    };
+    // A rig or scene on the command line replaces the config's choice whole.
+    let (rig, scene) = if args.rig.is_some() || args.scene.is_some() {
+        (args.rig.clone(), args.scene.clone())
+    } else {
+        (config.rig.clone(), config.scene.clone())
+    };
+    let rig = RigSpec::from_paths(rig.as_deref(), scene.as_deref())?;
+    let pace = args.pace.or(config.pace).unwrap_or(1.0);
+    if !(pace.is_finite() && pace >= 0.0) {
+        bail!("--pace must be 0 (as fast as possible) or a positive rate, got {pace}");
+    }
+    let bind_text = args
+        .bind
+        .or(config.bind)
+        .unwrap_or_else(|| serve::DEFAULT_BIND.to_string());
+    let bind: SocketAddr = bind_text
+        .parse()
+        .with_context(|| format!("--bind {bind_text}: not an address like 127.0.0.1:8470"))?;
+    let options = DaemonOptions {
+        data: args
+            .data
+            .or(config.data)
+            .unwrap_or_else(|| PathBuf::from(serve::DEFAULT_DATA)),
+        token: args.token.or(config.token),
+        rig,
+        pace: (pace > 0.0).then_some(pace),
+        jobs: args.jobs.or(config.jobs).unwrap_or_else(default_jobs),
+        protocol_dir: args.protocol_dir.or(config.protocol_dir),
+    };
+    if let Some(token) = &options.token
+        && token.trim().is_empty()
+    {
+        bail!("the control token must not be empty");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(serve::serve(
+        options,
+        bind,
+        LOG_HUB.clone(),
+        LOG_LAYER.clone(),
+        shutdown_signal(),
+    ))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn recover(path: &Path, json: bool) -> Result<ExitCode> {
+    let paths = if path.is_dir() {
+        runner::unfinished_recordings(path, 3)
+    } else {
+        vec![path.to_path_buf()]
+    };
+    let note = Interruption {
+        detail: "the run did not end (crash or kill); recovered by kovacsd recover".into(),
+        shaker_stop: None,
+    };
+    let recovered = runner::recover_all(&paths, &note);
+    let mut records = Vec::new();
+    for r in recovered.iter().filter(|r| r.recovery.is_some()) {
+        if let Some(record) =
+            serve::state::mark_interrupted_beside(&r.path, serde_json::json!({ "recording": r }))
+        {
+            records.push(record);
+        }
+    }
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "recordings": recovered,
+                "runs_marked_interrupted": records,
+            }))?
+        );
+    } else if recovered.is_empty() {
+        println!("no unfinished recording under {}", path.display());
+    } else {
+        for r in &recovered {
+            match (&r.recovery, &r.error) {
+                (Some(x), _) => println!(
+                    "{}: recovered {} messages in {} chunks (original kept as {}){}",
+                    r.path.display(),
+                    x.messages,
+                    x.chunks,
+                    x.partial.display(),
+                    x.stopped_at
+                        .as_deref()
+                        .map(|s| format!("; the rest was unreadable: {s}"))
+                        .unwrap_or_default()
+                ),
+                (None, Some(e)) => println!("{}: not recovered: {e}", r.path.display()),
+                (None, None) => println!("{}: finished already", r.path.display()),
+            }
+        }
+        for record in &records {
+            println!("run {} marked interrupted", record.id);
+        }
+    }
+    Ok(if recovered.iter().any(|r| r.error.is_some()) {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
     })
 }
 

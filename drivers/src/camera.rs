@@ -22,6 +22,24 @@ pub struct Moments {
 #[non_exhaustive]
 pub enum FrameData {
     Moments(Moments),
+    /// Sphere positions, as a tracker finds them in the lab's images: velocities, and so T,
+    /// come from the displacements between frames, as in the lab.
+    Particles(Particles),
+}
+
+/// The spheres seen from above in one frame, with identities kept from frame to frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Particles {
+    /// Horizontal positions, m; `x[i]`, `y[i]` is the same sphere in every frame of a clip.
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+    /// Side of the periodic box the positions wrap in, m; 0 where the view does not wrap.
+    pub box_size: f64,
+    /// Mass of one sphere, kg: T = (m/2) <vx^2 + vy^2>.
+    pub mass: f64,
+    /// Moments of the exact velocities at the frame's instant, where the source knows them
+    /// (simulations): the reference the frame-difference temperature's bias is measured against.
+    pub exact: Option<Moments>,
 }
 
 /// One frame, stamped by the camera's own clock.
@@ -39,6 +57,7 @@ impl Frame {
     pub fn moments(&self) -> Option<&Moments> {
         match &self.data {
             FrameData::Moments(m) => Some(m),
+            FrameData::Particles(_) => None,
         }
     }
 }

@@ -8,7 +8,10 @@
 
 pub mod kinetic;
 mod math;
+pub mod md;
+mod md_world;
 pub mod ode;
+pub mod render;
 pub mod rig;
 pub mod scene;
 pub mod world;

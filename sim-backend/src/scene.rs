@@ -5,6 +5,7 @@
 //! scene is an error naming the key rather than a silently ignored setting.
 
 use crate::kinetic::{KineticParams, SolverConfig};
+use crate::md::MdParams;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -35,6 +36,8 @@ pub enum SceneError {
 pub enum ModelKind {
     /// The two-temperature kinetic model: moments only, no particles.
     Kinetic,
+    /// Molecular dynamics of the spheres (Appendix B): the camera sees their positions.
+    Md,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -48,6 +51,9 @@ pub struct Scene {
     pub kinetic: KineticParams,
     #[serde(default)]
     pub solver: SolverConfig,
+    /// The MD model's parameters, for `model = "md"`.
+    #[serde(default)]
+    pub md: MdParams,
     #[serde(default)]
     pub initial: Initial,
     #[serde(default)]
@@ -206,6 +212,13 @@ impl Scene {
             field: "kinetic".into(),
             message: e.to_string(),
         })?;
+        if self.model == ModelKind::Md {
+            self.md.validate().map_err(|e| SceneError::Invalid {
+                origin: origin.to_string(),
+                field: "md".into(),
+                message: e.to_string(),
+            })?;
+        }
         let non_negative = [
             ("initial.temperature", self.initial.temperature),
             ("initial.tz", self.initial.tz),

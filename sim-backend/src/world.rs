@@ -7,6 +7,7 @@
 //! steps across a kink; frames are taken from the engine's dense output at their exact times.
 
 use crate::kinetic::KineticEngine;
+use crate::md_world::MdLayer;
 use crate::scene::{ModelKind, Scene};
 use kovacs_drivers::units::G0;
 use kovacs_drivers::{Frame, FrameData, Moments};
@@ -39,6 +40,7 @@ pub struct Truth {
 
 enum Engine {
     Kinetic(Box<KineticEngine>),
+    Md(Box<MdLayer>),
 }
 
 pub(crate) struct Recording {
@@ -91,6 +93,12 @@ impl World {
                     message: e.to_string(),
                 })?,
             )),
+            ModelKind::Md => Engine::Md(Box::new(MdLayer::new(&scene.md, seed).map_err(|e| {
+                SimError {
+                    t: 0.0,
+                    message: e.to_string(),
+                }
+            })?)),
         };
         Ok(World {
             scene,
@@ -195,6 +203,8 @@ impl World {
                 self.scene.kinetic.wall_velocity_factor * gamma * G0
                     / (std::f64::consts::TAU * frequency)
             }
+            // The plates themselves move; the engine takes Gamma and the frequency.
+            Engine::Md(_) => gamma * G0 / (std::f64::consts::TAU * frequency),
         }
     }
 
@@ -218,20 +228,38 @@ impl World {
             let v0b = self.wall_velocity(self.level_before(b), freq);
             self.frame_times(a, b);
             let times = std::mem::take(&mut self.sample_times);
-            let mut produced: Vec<(f64, f64, f64)> = Vec::with_capacity(times.len());
+            let mut produced: Vec<(f64, FrameData)> = Vec::with_capacity(times.len());
+            let (ga, gb) = (self.level_at(a), self.level_before(b));
             match &mut self.engine {
                 Engine::Kinetic(e) => e
                     .advance(b, v0a, v0b, &times, &mut |t, temp, tz| {
-                        produced.push((t, temp, tz))
+                        produced.push((t, moments_frame(temp, tz)))
                     })
                     .map_err(|e| SimError {
                         t: a,
                         message: e.to_string(),
                     })?,
+                Engine::Md(e) => {
+                    // The level is linear on the segment: from ga at a to gb at b.
+                    let level = |t: f64| {
+                        if b > a {
+                            ga + (gb - ga) * ((t - a) / (b - a)).clamp(0.0, 1.0)
+                        } else {
+                            gb
+                        }
+                    };
+                    e.advance(b, &level, freq, &times, &mut |t, data| {
+                        produced.push((t, data))
+                    })
+                    .map_err(|e| SimError {
+                        t: a,
+                        message: e.to_string(),
+                    })?
+                }
             }
             self.sample_times = times;
-            for (t, temp, tz) in produced {
-                self.push_frame(t, temp, tz);
+            for (t, data) in produced {
+                self.push_frame(t, data);
             }
             self.t = b;
         }
@@ -272,21 +300,22 @@ impl World {
             _ => false,
         };
         if due {
-            let (temp, tz) = match &self.engine {
-                Engine::Kinetic(e) => (e.temperature(), e.tz()),
+            let data = match &self.engine {
+                Engine::Kinetic(e) => moments_frame(e.temperature(), e.tz()),
+                Engine::Md(e) => e.frame(),
             };
             let t = self.t;
-            self.push_frame(t, temp, tz);
+            self.push_frame(t, data);
         }
     }
 
-    fn push_frame(&mut self, t: f64, temperature: f64, tz: f64) {
+    fn push_frame(&mut self, t: f64, mut data: FrameData) {
         let noise = self.scene.camera.temperature_noise;
-        let factor = if noise > 0.0 {
-            1.0 + noise * self.gaussian()
-        } else {
-            1.0
-        };
+        if noise > 0.0
+            && let FrameData::Moments(m) = &mut data
+        {
+            m.temperature *= 1.0 + noise * self.gaussian();
+        }
         let latency = self.scene.camera.trigger_latency;
         let Some(rec) = self.camera.as_mut() else {
             return;
@@ -297,11 +326,7 @@ impl World {
         rec.frames.push(Frame {
             index,
             t: latency + index as f64 / rec.fps,
-            data: FrameData::Moments(Moments {
-                temperature: temperature * factor,
-                tz: Some(tz),
-                kurtosis: None,
-            }),
+            data,
         });
         debug_assert!((trigger + latency + index as f64 / rec.fps - t).abs() < 1e-9);
     }
@@ -329,8 +354,18 @@ impl World {
     pub fn moments(&self) -> (f64, f64) {
         match &self.engine {
             Engine::Kinetic(e) => (e.temperature(), e.tz()),
+            Engine::Md(e) => e.moments(),
         }
     }
+}
+
+/// A kinetic-model frame: the moments themselves, there being no particles.
+fn moments_frame(temperature: f64, tz: f64) -> FrameData {
+    FrameData::Moments(Moments {
+        temperature,
+        tz: Some(tz),
+        kurtosis: None,
+    })
 }
 
 #[cfg(test)]

@@ -65,6 +65,7 @@ pub async fn run_protocol<K: RigKind, P: RigPool<K> + 'static>(
         recorder: recorder.clone(),
         cancel: CancellationToken::new(),
         rig_name: rig_name.to_string(),
+        progress: None,
     };
     let outcome = run_kovacs::<K, P>(pool, ctx).await;
     recorder.finish().await.unwrap();

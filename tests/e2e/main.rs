@@ -4,5 +4,6 @@
 mod common;
 mod lab_emulated;
 mod mcap_file;
+mod md_protocol;
 mod protocol;
 mod switch_location;

@@ -30,6 +30,7 @@ async fn located_switches_are_within_a_frame_of_the_truth() {
         recorder: rec.clone(),
         cancel: CancellationToken::new(),
         rig_name: scene.name.clone(),
+        progress: None,
     };
     let gamma_w = Gamma::new(8.5).unwrap();
     let mut worst: f64 = 0.0;

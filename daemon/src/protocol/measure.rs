@@ -88,6 +88,9 @@ pub async fn set_level<K: RigKind>(
     gamma: Gamma,
 ) -> Result<RigTime, RunError> {
     let at = rig.shaker.set_drive(drive(&ctx.protocol, gamma)).await?;
+    if let Some(p) = &ctx.progress {
+        p.setpoint(step, realization, at, gamma.value());
+    }
     ctx.recorder
         .json(
             Topic::ShakerCommand,
@@ -139,6 +142,9 @@ pub async fn confirm_level<K: RigKind>(
         .accelerometer
         .read(p.frequency, p.steady.level_cycles)
         .await?;
+    if let Some(progress) = &ctx.progress {
+        progress.measured(reading.gamma.value());
+    }
     ctx.recorder
         .json(
             Topic::Accel,
@@ -168,6 +174,36 @@ pub async fn confirm_level<K: RigKind>(
     Ok(())
 }
 
+/// Stops the camera and turns its clip into moments (see [`super::frames`]); where the source
+/// knows the exact moments too, they are recorded beside, with the bias of T.
+async fn stop_camera<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    fired: RigTime,
+) -> Result<Clip, RunError> {
+    let measured = super::frames::measured(rig.camera.stop().await?);
+    if !measured.exact.is_empty() {
+        let exact = &measured.exact;
+        ctx.recorder
+            .json(
+                Topic::CameraExact,
+                fired,
+                &serde_json::json!({
+                    "realization": realization,
+                    "step": step,
+                    "bias": super::frames::temperature_bias(exact),
+                    "t": exact.iter().map(|e| e.t).collect::<Vec<_>>(),
+                    "measured": exact.iter().map(|e| e.measured).collect::<Vec<_>>(),
+                    "exact": exact.iter().map(|e| e.exact).collect::<Vec<_>>(),
+                }),
+            )
+            .await;
+    }
+    Ok(measured.clip)
+}
+
 /// Records a clip of `duration` (camera armed, trigger fired, wait, stop) and logs its frames.
 async fn record_clip<K: RigKind>(
     rig: &mut Rig<K>,
@@ -179,7 +215,10 @@ async fn record_clip<K: RigKind>(
     rig.camera.start(ctx.protocol.camera_fps).await?;
     let fired = rig.trigger.fire().await?;
     rig.clock.sleep(Duration::from_secs_f64(duration)).await?;
-    let clip = rig.camera.stop().await?;
+    let clip = stop_camera(rig, ctx, step, realization, fired).await?;
+    if let Some(progress) = &ctx.progress {
+        progress.frames(step, realization, fired, &clip.frames);
+    }
     ctx.recorder
         .frames_at(realization, step, fired, &clip.frames)
         .await;
@@ -323,7 +362,10 @@ pub async fn record_switches<K: RigKind>(
         .last()
         .ok_or(RunError::Internal("no switch to record"))?;
     rig.clock.sleep_until(last + post).await?;
-    let clip = rig.camera.stop().await?;
+    let clip = stop_camera(rig, ctx, step, realization, fired).await?;
+    if let Some(progress) = &ctx.progress {
+        progress.frames(step, realization, fired, &clip.frames);
+    }
     ctx.recorder
         .frames_at(realization, step, fired, &clip.frames)
         .await;

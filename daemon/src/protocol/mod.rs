@@ -7,8 +7,11 @@
 //!   rig pool allows, averaged and analysed.
 
 pub mod config;
+pub mod frames;
 pub mod measure;
+pub mod progress;
 pub mod sequencer;
 
 pub use config::{Protocol, ProtocolError};
+pub use progress::{LiveState, Progress, ProgressEvent};
 pub use sequencer::{Ctx, RunError, run_kovacs};

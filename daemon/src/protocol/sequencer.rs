@@ -12,9 +12,14 @@
 //! Realizations are jobs on rigs from a [`RigPool`]: in parallel up to its capacity (fresh
 //! simulated rigs), one after the other on the lab's one rig. Every job ends with its shaker
 //! stopped, whatever happened; the recorder is flushed at every step boundary.
+//!
+//! A run with a [`Progress`] in its [`Ctx`] publishes where it is (step, realization, levels,
+//! frames, curves, rows) without ever waiting on whoever watches, and waits at the boundary
+//! after steps 1 to 4 while a pause is asked for; cancellation ends that wait like any other.
 
 use super::config::Protocol;
 use super::measure::{self, Series, SteadyValue};
+use super::progress::Progress;
 use crate::analysis::{AveragedCurve, Ensemble, crossing_time, hump, kurtosis_time};
 use crate::recorder::{Recorder, Topic};
 use crate::results::{Curves, KovacsCurves, KovacsEntry, Results, SteadyEntry, WaitingTime};
@@ -73,6 +78,40 @@ pub struct Ctx {
     pub cancel: CancellationToken,
     /// Scene or rig name, for the results.
     pub rig_name: String,
+    /// Where watchers follow the run and pause it; `None` runs unobserved.
+    pub progress: Option<Progress>,
+}
+
+impl Ctx {
+    /// A context with no watcher.
+    pub fn new(
+        protocol: Arc<Protocol>,
+        recorder: Recorder,
+        cancel: CancellationToken,
+        rig_name: String,
+    ) -> Ctx {
+        Ctx {
+            protocol,
+            recorder,
+            cancel,
+            rig_name,
+            progress: None,
+        }
+    }
+
+    fn step_started(&self, step: &str, index: u32, realizations: usize) {
+        if let Some(p) = &self.progress {
+            p.step_started(step, index, realizations as u32);
+        }
+    }
+
+    /// A step boundary where a pause asked for takes effect.
+    async fn pause_point(&self, after: &str) -> Result<(), RunError> {
+        match &self.progress {
+            Some(p) => p.gate(after, &self.cancel).await,
+            None => Ok(()),
+        }
+    }
 }
 
 /// One realization's work.
@@ -233,7 +272,14 @@ where
         let seed = seed_of(ctx.protocol.seed, step_no, group, i as u64);
         set.spawn(async move {
             let _permit = permits.acquire_owned().await;
+            let progress = job_ctx.progress.clone();
+            if let Some(p) = &progress {
+                p.realization_started(i as u32);
+            }
             let r = realization::<K, P>(pool, job_ctx, job, seed, i as u32).await;
+            if let Some(p) = &progress {
+                p.realization_done(job.step(), i as u32);
+            }
             (i, r)
         });
     }
@@ -316,6 +362,9 @@ struct CurveRecord<'a> {
 
 async fn boundary(ctx: &Ctx, at: RigTime, step: &str, detail: String) -> Result<(), RunError> {
     tracing::info!("{step}: {detail}");
+    if let Some(p) = &ctx.progress {
+        p.step_done(step, &detail);
+    }
     ctx.recorder
         .json(
             Topic::ProtocolEvents,
@@ -349,6 +398,7 @@ where
         p.gamma_0.value(),
         p.gamma_s.value()
     );
+    ctx.step_started("1-steady", 1, 2);
     let outs = run_jobs::<K, P>(
         &pool,
         &ctx,
@@ -382,6 +432,7 @@ where
         ),
     )
     .await?;
+    ctx.pause_point("1-steady").await?;
 
     // Step 2.
     tracing::info!(
@@ -402,6 +453,7 @@ where
             )
         })
         .collect();
+    ctx.step_started("2-steady-gamma_w", 2, p.gamma_w.len());
     let outs = run_jobs::<K, P>(&pool, &ctx, 2, jobs).await?;
     let steady_w: Vec<SteadyValue> = outs.iter().map(|o| *steady_of(o)).collect();
     boundary(
@@ -411,9 +463,11 @@ where
         format!("{} steady states", steady_w.len()),
     )
     .await?;
+    ctx.pause_point("2-steady-gamma_w").await?;
 
     // Step 3.
     tracing::info!("step 3/5: {n} relaxations Gamma_0 -> Gamma_s");
+    ctx.step_started("3-relaxation", 3, n as usize);
     let jobs = (0..n).map(|_| (0, Job::Relaxation)).collect();
     let relax: Vec<Series> = run_jobs::<K, P>(&pool, &ctx, 3, jobs)
         .await?
@@ -434,6 +488,9 @@ where
             )
             .await;
     }
+    if let (Some(progress), Some(t)) = (&ctx.progress, relaxation.get("T")) {
+        progress.relaxation(t);
+    }
     boundary(
         &ctx,
         t0,
@@ -441,8 +498,10 @@ where
         format!("{n} realizations averaged"),
     )
     .await?;
+    ctx.pause_point("3-relaxation").await?;
 
     // Step 4.
+    ctx.step_started("4-waiting-times", 4, 0);
     let t_curve = relaxation
         .get("T")
         .ok_or(RunError::Internal("no relaxation curve"))?;
@@ -463,6 +522,9 @@ where
     for w in &waiting {
         ctx.recorder.json(Topic::AnalysisResults, t0, w).await;
     }
+    if let Some(progress) = &ctx.progress {
+        progress.waiting_times(&waiting);
+    }
     boundary(
         &ctx,
         t0,
@@ -470,12 +532,14 @@ where
         format!("{} waiting times", waiting.len()),
     )
     .await?;
+    ctx.pause_point("4-waiting-times").await?;
 
     // Step 5.
     tracing::info!(
         "step 5/5: {} Kovacs runs of {n} realizations",
         waiting.len()
     );
+    ctx.step_started("5-kovacs", 5, waiting.len() * n as usize);
     let mut jobs = Vec::new();
     for (g, w) in waiting.iter().enumerate() {
         let gamma_w = p.gamma_w[g];
@@ -560,6 +624,9 @@ where
                 stderr: t.stderr.iter().map(|x| x / w.t_s_star).collect(),
                 ..t.clone()
             };
+            if let Some(progress) = &ctx.progress {
+                progress.kovacs(g, &entry, &h_curve);
+            }
             named.insert("T".into(), t);
             named.insert("H".into(), h_curve);
         }

@@ -35,7 +35,9 @@
 //! # Durability
 //! [`Recorder::flush`] (called at every step boundary) closes the open chunk, flushes and
 //! fsyncs the file, so a crash after it loses nothing sent before it; [`inspect`] reads such
-//! a file up to its last complete chunk. [`Recorder::finish`] writes the summary and footer
+//! a file up to its last complete chunk, and [`recover`] rewrites it into a finished one (the
+//! writer holds an advisory lock on its file, so recovery never touches a live recording).
+//! [`Recorder::finish`] writes the summary and footer
 //! and must be called explicitly: dropping every handle does finish the file, but with a
 //! warning, since the sequencer is expected to finish it on every path out of a protocol.
 //! An error in the writer thread (disk full, ...) is kept and returned by the next `flush` or
@@ -44,6 +46,7 @@
 mod cdr;
 mod inspect;
 mod log_layer;
+mod recover;
 mod topics;
 mod writer;
 
@@ -52,6 +55,7 @@ mod tests;
 
 pub use inspect::{AttachmentInfo, Inspection, TopicInfo, inspect};
 pub use log_layer::LogLayer;
+pub use recover::{Interruption, Recovery, ShakerStop, is_unfinished, recover};
 pub use topics::{
     CAMERA_FRAME_SCHEMA, CAMERA_FRAMES, SCOPE_DRIVE, SCOPE_TRACE_SCHEMA, SCOPE_TRIGGER, Topic,
 };
@@ -153,6 +157,9 @@ pub enum RecorderError {
         path: PathBuf,
         source: mcap::McapError,
     },
+    /// A live recorder holds the file (see [`recover`]).
+    #[error("the recording {} is being written by a running process", path.display())]
+    InUse { path: PathBuf },
 }
 
 /// State every handle and the writer thread share.
@@ -276,7 +283,25 @@ impl Recorder {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::create(path).map_err(create)?;
+        // Locked before it is emptied, so that a file another recorder is writing is never
+        // truncated, and held while the writer lives, so that `recover` leaves it alone.
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(path)
+            .map_err(create)?;
+        file.try_lock().map_err(|e| {
+            create(match e {
+                std::fs::TryLockError::WouldBlock => std::io::Error::new(
+                    std::io::ErrorKind::ResourceBusy,
+                    "another recorder is writing this file",
+                ),
+                std::fs::TryLockError::Error(e) => e,
+            })
+        })?;
+        file.set_len(0).map_err(create)?;
         let sync = file.try_clone().map_err(create)?;
         Self::start(
             path,

@@ -26,10 +26,13 @@ pub enum Topic {
     AnalysisResults,
     /// `/log`: the daemon's own tracing events, by [`super::LogLayer`].
     Log,
+    /// `/camera/exact`: per clip of position frames, the exact moments beside the
+    /// frame-difference ones (simulations only), for the bias of the measured temperature.
+    CameraExact,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 8] = [
         Topic::ProtocolEvents,
         Topic::ShakerCommand,
         Topic::ShakerStatus,
@@ -37,6 +40,7 @@ impl Topic {
         Topic::AnalysisCurve,
         Topic::AnalysisResults,
         Topic::Log,
+        Topic::CameraExact,
     ];
 
     /// The MCAP topic name.
@@ -49,6 +53,7 @@ impl Topic {
             Topic::AnalysisCurve => "/analysis/curves",
             Topic::AnalysisResults => "/analysis/results",
             Topic::Log => "/log",
+            Topic::CameraExact => "/camera/exact",
         }
     }
 
@@ -62,6 +67,7 @@ impl Topic {
             Topic::AnalysisCurve => "kovacs/AnalysisCurve",
             Topic::AnalysisResults => "kovacs/AnalysisResults",
             Topic::Log => "kovacs/LogEntry",
+            Topic::CameraExact => "kovacs/CameraExact",
         }
     }
 
@@ -78,6 +84,9 @@ impl Topic {
             }
             Topic::AnalysisResults => "Numbers derived by the analysis.",
             Topic::Log => "A tracing event of the daemon.",
+            Topic::CameraExact => {
+                "Exact moments beside the frame-difference ones of a clip, with the bias of T."
+            }
         }
     }
 

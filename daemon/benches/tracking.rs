@@ -1,0 +1,223 @@
+//! Locate + link per lab frame, on one thread and on two, with the accuracy against the
+//! renderer's truth.
+//!
+//! ```text
+//! cargo bench -p kovacs-daemon --bench tracking
+//! KOVACS_TRACKING_FRAMES_DIR=/tmp/frames cargo bench -p kovacs-daemon --bench tracking
+//! ```
+//!
+//! The frames: 4711 spheres of 9.5 px on the lab's 1024 px plate (area fraction 0.41,
+//! random sequential addition), 12-bit with shot and read noise, each frame the previous
+//! one's spheres moved by N(0, 0.6 px) per axis as hard spheres. With
+//! `KOVACS_TRACKING_FRAMES_DIR` the frames are also written there as 16-bit PNGs
+//! (`frame_000.png`, ...) with the truth (`truth.csv`: frame,x,y,particle), for
+//! `scripts/bench_tracking_vs_trackpy.sh`.
+
+use kovacs_daemon::tracking::{
+    Feature, Image, LinkParams, Linker, LocateParams, Locator, write_image,
+};
+use kovacs_sim::render::{Region, RenderConfig, Renderer, jitter_discs, random_discs};
+use std::io::Write;
+use std::time::Instant;
+
+const D: f64 = 9.5;
+const FRAMES: usize = 10;
+const ROUNDS: usize = 3;
+
+fn main() {
+    let renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let region = Region::Plate {
+        cx: 511.5,
+        cy: 511.5,
+        radius: 512.0,
+    };
+    let (mut xs, mut ys) = random_discs(region, 4711, D, 11);
+    let mut truth = Vec::new();
+    let mut frames = Vec::new();
+    for t in 0..FRAMES {
+        if t > 0 {
+            (xs, ys) = jitter_discs(&xs, &ys, 0.6, D, 100 + t as u64);
+        }
+        frames.push(Image::from(renderer.render(&xs, &ys, t as u64)));
+        truth.push((xs.clone(), ys.clone()));
+    }
+    if let Some(dir) = std::env::var_os("KOVACS_TRACKING_FRAMES_DIR") {
+        let dir = std::path::PathBuf::from(dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for (t, f) in frames.iter().enumerate() {
+            write_image(&dir.join(format!("frame_{t:03}.png")), f).unwrap();
+        }
+        let mut out = std::fs::File::create(dir.join("truth.csv")).unwrap();
+        writeln!(out, "frame,x,y,particle").unwrap();
+        for (t, (x, y)) in truth.iter().enumerate() {
+            for i in 0..x.len() {
+                writeln!(out, "{t},{:.5},{:.5},{i}", x[i], y[i]).unwrap();
+            }
+        }
+        println!("wrote {FRAMES} frames and truth.csv to {}", dir.display());
+    }
+    println!(
+        "{FRAMES} frames of {}x{}, {} spheres, {ROUNDS} rounds; load: {}",
+        frames[0].width(),
+        frames[0].height(),
+        truth[0].0.len(),
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
+    );
+    let mut reference: Option<Vec<Vec<Feature>>> = None;
+    for threads in [1, 2] {
+        let mut loc = Locator::new(LocateParams {
+            threads,
+            ..LocateParams::default()
+        })
+        .unwrap();
+        // Warm-up: buffers and the thread pool.
+        loc.locate(&frames[0]).unwrap();
+        let mut best_locate = f64::MAX;
+        let mut best_link = f64::MAX;
+        let mut found = Vec::new();
+        let mut link_ok = (0, 0);
+        for _ in 0..ROUNDS {
+            found.clear();
+            let t0 = Instant::now();
+            for f in &frames {
+                found.push(loc.locate(f).unwrap());
+            }
+            best_locate = best_locate.min(t0.elapsed().as_secs_f64() / FRAMES as f64);
+            let positions: Vec<Vec<[f64; 2]>> = found
+                .iter()
+                .map(|f| f.iter().map(|p| [p.x, p.y]).collect())
+                .collect();
+            let mut linker = Linker::new(LinkParams {
+                search_range: 4.0,
+                ..LinkParams::default()
+            })
+            .unwrap();
+            let t1 = Instant::now();
+            let steps: Vec<_> = positions.iter().map(|p| linker.link(p)).collect();
+            best_link = best_link.min(t1.elapsed().as_secs_f64() / FRAMES as f64);
+            link_ok = links_right(&truth, &found, &steps);
+        }
+        match &reference {
+            None => reference = Some(found.clone()),
+            Some(r) => assert_eq!(r, &found, "results differ between 1 and {threads} threads"),
+        }
+        let (recall, fp, rms) = accuracy(&truth, &found, loc.margin() as f64);
+        println!(
+            "threads {threads}: locate {:.2} ms/frame, link {:.2} ms/frame, total {:.2} ms/frame; \
+             recall {recall:.5}, false positives {fp}, rms {rms:.4} px, links right {}/{}",
+            best_locate * 1e3,
+            best_link * 1e3,
+            (best_locate + best_link) * 1e3,
+            link_ok.0,
+            link_ok.1
+        );
+        println!(
+            "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4}",
+            best_locate * 1e3,
+            best_link * 1e3
+        );
+    }
+}
+
+/// For each truth of a frame, the feature within D/2.
+fn matches(x: &[f64], y: &[f64], f: &[Feature]) -> Vec<Option<usize>> {
+    let n = 1100 / 10 + 2;
+    let mut grid = vec![Vec::new(); n * n];
+    let key = |x: f64, y: f64| {
+        (
+            (x / 10.0).clamp(0.0, (n - 1) as f64) as usize,
+            (y / 10.0).clamp(0.0, (n - 1) as f64) as usize,
+        )
+    };
+    for (k, p) in f.iter().enumerate() {
+        let (cx, cy) = key(p.x, p.y);
+        grid[cy * n + cx].push(k);
+    }
+    x.iter()
+        .zip(y)
+        .map(|(&x, &y)| {
+            let (cx, cy) = key(x, y);
+            let mut best = (D / 2.0, None);
+            for gy in cy.saturating_sub(1)..=(cy + 1).min(n - 1) {
+                for gx in cx.saturating_sub(1)..=(cx + 1).min(n - 1) {
+                    for &k in &grid[gy * n + gx] {
+                        let d = (f[k].x - x).hypot(f[k].y - y);
+                        if d < best.0 {
+                            best = (d, Some(k));
+                        }
+                    }
+                }
+            }
+            best.1
+        })
+        .collect()
+}
+
+/// Recall of spheres whose centre lies a pixel inside the margin, features matching no
+/// sphere, and the rms position error, over all frames.
+fn accuracy(
+    truth: &[(Vec<f64>, Vec<f64>)],
+    found: &[Vec<Feature>],
+    margin: f64,
+) -> (f64, usize, f64) {
+    let (mut n, mut hit, mut fp, mut se, mut nm) = (0, 0, 0, 0.0, 0);
+    for ((x, y), f) in truth.iter().zip(found) {
+        let m = matches(x, y, f);
+        let mut used = vec![false; f.len()];
+        for (i, k) in m.iter().enumerate() {
+            let inside = [x[i], y[i]]
+                .iter()
+                .all(|&v| v >= margin + 1.0 && v <= 1022.0 - margin);
+            if inside {
+                n += 1;
+                hit += usize::from(k.is_some());
+            }
+            if let Some(k) = *k {
+                used[k] = true;
+                se += (f[k].x - x[i]).powi(2) + (f[k].y - y[i]).powi(2);
+                nm += 1;
+            }
+        }
+        fp += used.iter().filter(|u| !**u).count();
+    }
+    (hit as f64 / n as f64, fp, (se / nm as f64).sqrt())
+}
+
+/// Links joining the same sphere, of the spheres found in both frames.
+fn links_right(
+    truth: &[(Vec<f64>, Vec<f64>)],
+    found: &[Vec<Feature>],
+    steps: &[kovacs_daemon::tracking::Step],
+) -> (usize, usize) {
+    let (mut right, mut possible) = (0, 0);
+    for t in 1..found.len() {
+        let m0 = matches(&truth[t - 1].0, &truth[t - 1].1, &found[t - 1]);
+        let m1 = matches(&truth[t].0, &truth[t].1, &found[t]);
+        let mut sphere_of_0 = vec![usize::MAX; found[t - 1].len()];
+        m0.iter().enumerate().for_each(|(i, k)| {
+            if let Some(k) = k {
+                sphere_of_0[*k] = i;
+            }
+        });
+        let mut sphere_of_1 = vec![usize::MAX - 1; found[t].len()];
+        m1.iter().enumerate().for_each(|(i, k)| {
+            if let Some(k) = k {
+                sphere_of_1[*k] = i;
+            }
+        });
+        possible += m0
+            .iter()
+            .zip(&m1)
+            .filter(|(a, b)| a.is_some() && b.is_some())
+            .count();
+        right += steps[t]
+            .links
+            .pairs
+            .iter()
+            .filter(|&&(a, b)| sphere_of_0[a] == sphere_of_1[b])
+            .count();
+    }
+    (right, possible)
+}

@@ -1,0 +1,1031 @@
+//! Finding spheres in one frame: band-pass, local maxima, centroid refinement, filters.
+//!
+//! 1. Candidates: peaks of the band-passed image ([`super::bandpass`]) at least `margin` px
+//!    inside the frame, a fainter one dropped when a brighter one lies within half the
+//!    separation.
+//! 2. Integer-mask centroid, as trackpy's `refine_com`: the centroid of `raw - background`
+//!    over a disc of radius `floor(mask_radius) - 1` around an integer centre, the mask
+//!    moved by whole pixels while the offset exceeds 0.5 px (at most 10 moves, and at most
+//!    2 px from the peak, so that a touching neighbour cannot draw it onto itself).
+//!    Features that converged within `separation` of a heavier one are dropped.
+//! 3. Sub-pixel centroid: the mask is re-centred on the estimate itself, with anti-aliased
+//!    edges (a pixel's weight falls linearly over the last pixel of radius), so a position
+//!    does not lock to the pixel grid. Near a neighbour the mask is also cut by a slab
+//!    symmetric about the estimate, `|d . u| < |x_j - x|/2 - neighbour_margin`, along the
+//!    direction `u` to that neighbour: the part of the mask nearest the neighbour, where its
+//!    blurred rim adds light, and the mirror part are left out together, so the mask stays
+//!    point-symmetric and the sphere's own light still centres on its true position.
+//!    Iterated to 1e-3 px, in two sweeps (neighbours at the previous sweep's positions).
+//! 4. Filters on mass (integrated `raw - background` in the mask), size (radius of
+//!    gyration) and eccentricity.
+
+use super::bandpass::{BAND_ROWS, BandScratch, Bandpass, Peak};
+use super::image::Image;
+use rayon::prelude::*;
+
+/// How spheres are found. Lengths in pixels.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LocateParams {
+    /// Odd, a little more than a sphere's apparent diameter (11 for the lab's 9.5 px).
+    pub diameter: usize,
+    /// The least distance between two features; `diameter / 2` when `None` (centroids of touching spheres start closer than their true distance).
+    pub separation: Option<f64>,
+    /// Width (sigma) of the Gaussian noise filter.
+    pub noise_size: f64,
+    /// Side of the background boxcar (odd); `2 diameter - 1` when `None`.
+    pub smoothing_size: Option<usize>,
+    /// Band-passed samples below this are 0 (counts).
+    pub threshold: f64,
+    /// Least integrated brightness above the background.
+    pub minmass: f64,
+    /// Largest radius of gyration kept.
+    pub maxsize: Option<f64>,
+    /// Largest eccentricity kept (0 is round).
+    pub max_ecc: Option<f64>,
+    /// The background level in counts; the 20th percentile of a sample of the frame when
+    /// `None`.
+    pub background: Option<f64>,
+    /// Radius of the centroid mask; `diameter / 2` when `None`.
+    pub mask_radius: Option<f64>,
+    /// Sweeps of the neighbour-corrected centroid (0: plain trackpy-like centroids).
+    pub sweeps: usize,
+    /// Threads for one frame (1: this thread; results do not depend on it).
+    pub threads: usize,
+}
+
+impl Default for LocateParams {
+    fn default() -> Self {
+        LocateParams {
+            diameter: 11,
+            separation: None,
+            noise_size: 1.0,
+            smoothing_size: None,
+            threshold: 1.0,
+            minmass: 0.0,
+            maxsize: None,
+            max_ecc: None,
+            background: None,
+            mask_radius: None,
+            sweeps: 3,
+            threads: 1,
+        }
+    }
+}
+
+/// Why parameters or a frame are refused, naming the parameter.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LocateError {
+    #[error("invalid {param}: {message}")]
+    Param {
+        param: &'static str,
+        message: String,
+    },
+    #[error("frame of {width}x{height} px is smaller than the {need} px a feature needs")]
+    TooSmall {
+        width: usize,
+        height: usize,
+        need: usize,
+    },
+    #[error("cannot start {0} threads: {1}")]
+    Threads(usize, String),
+}
+
+/// One located sphere. Positions in pixels, the centre of the top-left pixel at (0, 0), x
+/// along columns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feature {
+    pub x: f64,
+    pub y: f64,
+    /// Integrated brightness above the background in the mask, counts.
+    pub mass: f64,
+    /// Radius of gyration of that brightness, px.
+    pub size: f64,
+    /// Eccentricity, 0 for a round feature.
+    pub ecc: f64,
+    /// Peak value of the band-passed image.
+    pub signal: f64,
+}
+
+/// Resolved parameters.
+#[derive(Debug, Clone)]
+struct Resolved {
+    separation: f64,
+    mask_radius: f64,
+    margin: usize,
+}
+
+/// Locates spheres frame after frame, reusing its buffers.
+pub struct Locator {
+    params: LocateParams,
+    resolved: Resolved,
+    bandpass: Bandpass,
+    scratch: Vec<BandScratch>,
+    hist: Vec<u32>,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl std::fmt::Debug for Locator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Locator")
+            .field("params", &self.params)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Locator {
+    pub fn new(params: LocateParams) -> Result<Self, LocateError> {
+        let bad = |param, message: String| Err(LocateError::Param { param, message });
+        let d = params.diameter;
+        if d < 3 || d % 2 == 0 {
+            return bad("diameter", format!("{d}: must be odd and at least 3 px"));
+        }
+        let separation = params.separation.unwrap_or(0.5 * d as f64);
+        if !(separation.is_finite() && separation >= 0.0) {
+            return bad("separation", format!("{separation}: must be 0 or more"));
+        }
+        if !(params.noise_size.is_finite() && params.noise_size > 0.0) {
+            return bad(
+                "noise_size",
+                format!("{}: must be positive", params.noise_size),
+            );
+        }
+        let box_size = params.smoothing_size.unwrap_or(2 * d - 1);
+        if box_size % 2 == 0 || box_size < 3 {
+            return bad(
+                "smoothing_size",
+                format!("{box_size}: must be odd and at least 3"),
+            );
+        }
+        if (box_size as f64) <= 2.0 * params.noise_size {
+            return bad(
+                "smoothing_size",
+                format!("{box_size}: must exceed twice noise_size"),
+            );
+        }
+        let mask_radius = params.mask_radius.unwrap_or(d as f64 / 2.0);
+        if !(mask_radius.is_finite() && mask_radius >= 1.0) {
+            return bad("mask_radius", format!("{mask_radius}: must be at least 1"));
+        }
+        if !params.threshold.is_finite() || !params.minmass.is_finite() {
+            return bad("threshold/minmass", "must be finite".into());
+        }
+        if params.threads == 0 {
+            return bad("threads", "must be at least 1".into());
+        }
+        // A pool of its own even for one thread: the parallel iterators of the refinement
+        // then run on exactly `threads` threads, never on the global pool.
+        let pool = Some(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(params.threads)
+                .build()
+                .map_err(|e| LocateError::Threads(params.threads, e.to_string()))?,
+        );
+        Ok(Locator {
+            bandpass: Bandpass::new(params.noise_size, box_size, params.threshold),
+            resolved: Resolved {
+                separation,
+                mask_radius,
+                margin: (mask_radius + 0.5).ceil() as usize,
+            },
+            params,
+            scratch: Vec::new(),
+            hist: Vec::new(),
+            pool,
+        })
+    }
+
+    pub fn params(&self) -> &LocateParams {
+        &self.params
+    }
+
+    /// Features closer than this to an edge (their mask would leave the frame) are not
+    /// reported, px.
+    pub fn margin(&self) -> usize {
+        self.resolved.margin
+    }
+
+    /// The features of one frame, in row-major order of their first candidate.
+    pub fn locate(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
+        let (w, h) = (img.width(), img.height());
+        let need = 2 * self.resolved.margin + 3;
+        if w < need || h < need {
+            return Err(LocateError::TooSmall {
+                width: w,
+                height: h,
+                need,
+            });
+        }
+        let bg = match self.params.background {
+            Some(b) => b as f32,
+            None => self.background(img),
+        };
+        let noise = self.noise(img);
+        let peaks = self.peaks(img, noise);
+        let frame = Frame {
+            px: img.pixels(),
+            w,
+            h,
+            bg,
+        };
+        let r = self.resolved.clone();
+        let params = &self.params;
+        let features = match &self.pool {
+            Some(pool) => pool.install(|| refine_all(&frame, &peaks, &r, params)),
+            None => refine_all(&frame, &peaks, &r, params),
+        };
+        Ok(features)
+    }
+
+    /// The candidates of stage 1 (before refinement), for inspection.
+    pub fn candidates(&mut self, img: &Image) -> Vec<Peak> {
+        let noise = self.noise(img);
+        self.peaks(img, noise)
+    }
+
+    /// The camera noise, counts rms: 1.4826 times the median absolute difference of
+    /// horizontal neighbours over sqrt(2), on every 4th row (robust to sphere edges).
+    fn noise(&mut self, img: &Image) -> f32 {
+        let n = 1usize << img.bit_depth();
+        self.hist.clear();
+        self.hist.resize(n, 0);
+        let mut count = 0u32;
+        for y in (0..img.height()).step_by(4) {
+            for p in img.row(y).chunks_exact(2) {
+                self.hist[usize::from(p[0].abs_diff(p[1])).min(n - 1)] += 1;
+                count += 1;
+            }
+        }
+        let mut acc = 0;
+        for (v, &c) in self.hist.iter().enumerate() {
+            acc += c;
+            if 2 * acc > count {
+                return 1.4826 * v as f32 / std::f32::consts::SQRT_2;
+            }
+        }
+        0.0
+    }
+
+    /// The 20th percentile of every 4th sample of every 4th row: between the spheres.
+    fn background(&mut self, img: &Image) -> f32 {
+        let n = 1usize << img.bit_depth();
+        self.hist.clear();
+        self.hist.resize(n, 0);
+        let mut count = 0u32;
+        for y in (0..img.height()).step_by(4) {
+            for &p in img.row(y).iter().step_by(4) {
+                self.hist[usize::from(p).min(n - 1)] += 1;
+                count += 1;
+            }
+        }
+        let target = count / 5;
+        let mut acc = 0;
+        for (v, &c) in self.hist.iter().enumerate() {
+            acc += c;
+            if acc > target {
+                return v as f32;
+            }
+        }
+        0.0
+    }
+
+    /// Candidates of the whole frame, band by band (in parallel with a pool).
+    fn peaks(&mut self, img: &Image, noise: f32) -> Vec<Peak> {
+        let (w, h) = (img.width(), img.height());
+        let bands: Vec<(usize, usize)> = (0..h)
+            .step_by(BAND_ROWS)
+            .map(|y0| (y0, (y0 + BAND_ROWS).min(h)))
+            .collect();
+        let margin = self.resolved.margin;
+        let bp = &self.bandpass;
+        let src = img.pixels();
+        let serial = self.params.threads == 1;
+        let mut peaks = match &self.pool {
+            _ if serial => {
+                if self.scratch.is_empty() {
+                    self.scratch.push(BandScratch::default());
+                }
+                let s = &mut self.scratch[0];
+                let mut out = Vec::new();
+                for &(y0, y1) in &bands {
+                    bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
+                }
+                out
+            }
+            None => unreachable!("a pool is always built"),
+            Some(pool) => pool.install(|| {
+                bands
+                    .par_iter()
+                    .map_init(BandScratch::default, |s, &(y0, y1)| {
+                        let mut out = Vec::new();
+                        bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
+                        out
+                    })
+                    .collect::<Vec<_>>()
+                    .concat()
+            }),
+        };
+        // Peaks within the noise, or far below the bright ones, are noise on the background.
+        if !peaks.is_empty() {
+            let mut v: Vec<f32> = peaks.iter().map(|p| p.value).collect();
+            let k = (v.len() * 9) / 10;
+            let k = k.min(v.len() - 1);
+            let floor = (0.25 * *v.select_nth_unstable_by(k, f32::total_cmp).1)
+                .max(PEAK_SNR * noise * self.bandpass.noise_gain());
+            peaks.retain(|p| p.value >= floor);
+        }
+        let keep = suppress(
+            peaks.len(),
+            |i| (f64::from(peaks[i].x), f64::from(peaks[i].y)),
+            |i| f64::from(peaks[i].value),
+            self.resolved.separation / 2.0,
+        );
+        keep.into_iter().map(|i| peaks[i]).collect()
+    }
+}
+
+/// A candidate's band-passed value must exceed this many times the band-passed noise.
+const PEAK_SNR: f32 = 6.0;
+
+/// The raw frame as the refinement reads it.
+struct Frame<'a> {
+    px: &'a [u16],
+    w: usize,
+    h: usize,
+    bg: f32,
+}
+
+impl Frame<'_> {
+    #[inline]
+    fn val(&self, x: usize, y: usize) -> f32 {
+        f32::from(self.px[y * self.w + x]) - self.bg
+    }
+}
+
+/// Indices kept when, in decreasing `weight` order, an item is dropped if a kept one lies
+/// closer than `radius`; kept indices come back in increasing order.
+fn suppress(
+    n: usize,
+    pos: impl Fn(usize) -> (f64, f64),
+    weight: impl Fn(usize) -> f64,
+    radius: f64,
+) -> Vec<usize> {
+    if radius <= 0.0 || n == 0 {
+        return (0..n).collect();
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| weight(b).total_cmp(&weight(a)).then(a.cmp(&b)));
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for i in 0..n {
+        let (x, y) = pos(i);
+        x0 = x0.min(x);
+        y0 = y0.min(y);
+        x1 = x1.max(x);
+        y1 = y1.max(y);
+    }
+    let grid = Grid::new(x0, y0, x1, y1, radius);
+    let mut cells: Vec<Vec<u32>> = vec![Vec::new(); grid.nx * grid.ny];
+    let r2 = radius * radius;
+    let mut kept = Vec::new();
+    for i in order {
+        let (x, y) = pos(i);
+        let (gx, gy) = grid.cell(x, y);
+        let mut free = true;
+        'scan: for cy in gy.saturating_sub(1)..=(gy + 1).min(grid.ny - 1) {
+            for cx in gx.saturating_sub(1)..=(gx + 1).min(grid.nx - 1) {
+                for &k in &cells[cy * grid.nx + cx] {
+                    let (kx, ky) = pos(k as usize);
+                    if (kx - x).powi(2) + (ky - y).powi(2) < r2 {
+                        free = false;
+                        break 'scan;
+                    }
+                }
+            }
+        }
+        if free {
+            cells[gy * grid.nx + gx].push(i as u32);
+            kept.push(i);
+        }
+    }
+    kept.sort_unstable();
+    kept
+}
+
+/// Square cells over a bounding box.
+struct Grid {
+    x0: f64,
+    y0: f64,
+    size: f64,
+    nx: usize,
+    ny: usize,
+}
+
+impl Grid {
+    fn new(x0: f64, y0: f64, x1: f64, y1: f64, size: f64) -> Self {
+        Grid {
+            x0,
+            y0,
+            size,
+            nx: (((x1 - x0) / size).floor() as usize + 1).max(1),
+            ny: (((y1 - y0) / size).floor() as usize + 1).max(1),
+        }
+    }
+
+    fn cell(&self, x: f64, y: f64) -> (usize, usize) {
+        (
+            (((x - self.x0) / self.size).max(0.0) as usize).min(self.nx - 1),
+            (((y - self.y0) / self.size).max(0.0) as usize).min(self.ny - 1),
+        )
+    }
+
+    /// Every item's cell, as a CSR list: `start[c]..start[c + 1]` indexes `items`.
+    fn bin(&self, pts: &[[f64; 2]]) -> (Vec<u32>, Vec<u32>) {
+        let nc = self.nx * self.ny;
+        let mut start = vec![0u32; nc + 1];
+        let cells: Vec<usize> = pts
+            .iter()
+            .map(|p| {
+                let (cx, cy) = self.cell(p[0], p[1]);
+                cy * self.nx + cx
+            })
+            .collect();
+        for &c in &cells {
+            start[c + 1] += 1;
+        }
+        for c in 0..nc {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![0u32; pts.len()];
+        for (i, &c) in cells.iter().enumerate() {
+            items[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        (start, items)
+    }
+}
+
+/// Stages 2 to 4 of the module docs.
+fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<Feature> {
+    // One pixel inside the mask radius, so the rim of a touching neighbour does not draw
+    // the mask onto it.
+    let rmi = (r.mask_radius.floor() as i64 - 1).max(1);
+    let offsets: Vec<(i64, i64)> = (-rmi..=rmi)
+        .flat_map(|dy| (-rmi..=rmi).map(move |dx| (dx, dy)))
+        .filter(|&(dx, dy)| dx * dx + dy * dy <= rmi * rmi)
+        .collect();
+    let m = r.margin as i64;
+    // Stage 2, in parallel when called inside a pool.
+    let coarse: Vec<(f64, f64, f64)> = peaks
+        .par_iter()
+        .with_min_len(64)
+        .map(|pk| integer_centroid(f, &offsets, i64::from(pk.x), i64::from(pk.y), m))
+        .collect();
+    let keep = suppress(
+        coarse.len(),
+        |i| (coarse[i].0, coarse[i].1),
+        |i| coarse[i].2,
+        r.separation,
+    );
+    let mut pos: Vec<[f64; 2]> = keep.iter().map(|&i| [coarse[i].0, coarse[i].1]).collect();
+    let signal: Vec<f64> = keep.iter().map(|&i| f64::from(peaks[i].value)).collect();
+    if pos.is_empty() {
+        return Vec::new();
+    }
+    // Stage 3: sweeps of neighbour-corrected centroids, neighbours and the profile from
+    // the previous sweep's positions.
+    let extent = (r.mask_radius + 2.0) as f32;
+    let reach = r.mask_radius + 1.5 + f64::from(extent);
+    let mut scale = vec![1.0f32; pos.len()];
+    let mut profile = None;
+    for sweep in 0..p.sweeps {
+        let nbrs = Neighbours::new(&pos, reach);
+        // The profile from the first sweeps' positions; later sweeps change it little.
+        if sweep < 2 {
+            profile = Some(Profile::estimate(f, &pos, &nbrs, extent));
+        }
+        let profile = profile.as_ref().expect("estimated in the first sweep");
+        let (prev, prev_scale) = (&pos, &scale);
+        let next: Vec<([f64; 2], f32)> = (0..prev.len())
+            .into_par_iter()
+            .with_min_len(64)
+            .map_init(|| (Vec::new(), Vec::new()), |bufs, i| {
+                corrected_centroid(
+                    f,
+                    i,
+                    prev,
+                    prev_scale,
+                    &nbrs,
+                    profile,
+                    r.mask_radius,
+                    m,
+                    bufs,
+                )
+            })
+            .collect();
+        pos = next.iter().map(|q| q.0).collect();
+        scale = next.iter().map(|q| q.1).collect();
+    }
+    // Stage 4: moments and filters.
+    pos.par_iter()
+        .zip(signal.par_iter())
+        .with_min_len(64)
+        .filter_map(|(q, &signal)| {
+            let (mass, size, ecc) = moments(f, q[0], q[1], r.mask_radius);
+            let inside = |v: f64, n: usize| v >= m as f64 && v <= (n as i64 - 1 - m) as f64;
+            let ok = inside(q[0], f.w)
+                && inside(q[1], f.h)
+                && mass >= p.minmass
+                && mass > 0.0
+                && p.maxsize.is_none_or(|s| size <= s)
+                && p.max_ecc.is_none_or(|e| ecc <= e);
+            ok.then_some(Feature {
+                x: q[0],
+                y: q[1],
+                mass,
+                size,
+                ecc,
+                signal,
+            })
+        })
+        .collect()
+}
+
+/// trackpy's `refine_com` on `raw - background`: (x, y, mass).
+fn integer_centroid(f: &Frame, offs: &[(i64, i64)], cx: i64, cy: i64, m: i64) -> (f64, f64, f64) {
+    let (x0, y0) = (cx, cy);
+    let (mut cx, mut cy) = (cx, cy);
+    let (wmax, hmax) = (f.w as i64 - 1 - m, f.h as i64 - 1 - m);
+    let mut result = (cx as f64, cy as f64, 0.0);
+    for _ in 0..10 {
+        let (mut s, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
+        for &(dx, dy) in offs {
+            let v = f.val((cx + dx) as usize, (cy + dy) as usize).max(0.0);
+            s += v;
+            sx += v * dx as f32;
+            sy += v * dy as f32;
+        }
+        if s <= 0.0 {
+            return (cx as f64, cy as f64, 0.0);
+        }
+        let (ox, oy) = (f64::from(sx / s), f64::from(sy / s));
+        result = (cx as f64 + ox, cy as f64 + oy, f64::from(s));
+        if ox.abs() <= 0.5 && oy.abs() <= 0.5 {
+            break;
+        }
+        let nx = (cx + ox.round() as i64)
+            .clamp(m, wmax)
+            .clamp(x0 - 2, x0 + 2);
+        let ny = (cy + oy.round() as i64)
+            .clamp(m, hmax)
+            .clamp(y0 - 2, y0 + 2);
+        if (nx, ny) == (cx, cy) {
+            break;
+        }
+        (cx, cy) = (nx, ny);
+    }
+    result
+}
+
+/// For each feature, the others within `reach` (CSR lists).
+struct Neighbours {
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Neighbours {
+    fn new(pos: &[[f64; 2]], reach: f64) -> Self {
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for q in pos {
+            x0 = x0.min(q[0]);
+            y0 = y0.min(q[1]);
+            x1 = x1.max(q[0]);
+            y1 = y1.max(q[1]);
+        }
+        let grid = Grid::new(x0, y0, x1, y1, reach);
+        let (cs, ci) = grid.bin(pos);
+        let mut start = Vec::with_capacity(pos.len() + 1);
+        let mut items = Vec::with_capacity(pos.len() * 8);
+        start.push(0);
+        for (i, &[x, y]) in pos.iter().enumerate() {
+            let (gx, gy) = grid.cell(x, y);
+            for cy in gy.saturating_sub(1)..=(gy + 1).min(grid.ny - 1) {
+                for cx in gx.saturating_sub(1)..=(gx + 1).min(grid.nx - 1) {
+                    let c = cy * grid.nx + cx;
+                    for &j in &ci[cs[c] as usize..cs[c + 1] as usize] {
+                        let q = pos[j as usize];
+                        let d2 = (q[0] - x).powi(2) + (q[1] - y).powi(2);
+                        if j as usize != i && d2 < reach * reach {
+                            items.push(j);
+                        }
+                    }
+                }
+            }
+            start.push(items.len() as u32);
+        }
+        Neighbours { start, items }
+    }
+
+    fn of(&self, i: usize) -> &[u32] {
+        &self.items[self.start[i] as usize..self.start[i + 1] as usize]
+    }
+}
+
+/// The mean radial profile of `raw - background` about a sphere, measured on the frame
+/// itself, so that it fits discs, Gaussian spots or whatever the lighting makes. Kept as a
+/// table over r², so that evaluating it needs no square root.
+struct Profile {
+    inv_bin2: f32,
+    by_r2: Vec<f32>,
+    /// Past this (px²) the profile is 0.
+    extent2: f32,
+}
+
+/// Radial bins of the estimate, px; bins of the r² table, px².
+const PROFILE_BIN: f32 = 0.25;
+const PROFILE_BIN2: f32 = 0.125;
+
+impl Profile {
+    /// Averages over every sixth feature the pixels within `extent` that lie in its own
+    /// Voronoi cell by a 1 px margin, so neighbours' light hardly enters.
+    fn estimate(f: &Frame, pos: &[[f64; 2]], nbrs: &Neighbours, extent: f32) -> Profile {
+        let nbins = (extent / PROFILE_BIN).ceil() as usize + 2;
+        let mut sum = vec![0.0f64; nbins];
+        let mut cnt = vec![0u32; nbins];
+        let e = f64::from(extent);
+        let mut near: Vec<(f32, f32)> = Vec::new();
+        for i in (0..pos.len()).step_by(6) {
+            let [x, y] = pos[i];
+            let xa = (x - e).ceil().max(0.0) as usize;
+            let xb = ((x + e).floor().max(0.0) as usize).min(f.w - 1);
+            let ya = (y - e).ceil().max(0.0) as usize;
+            let yb = ((y + e).floor().max(0.0) as usize).min(f.h - 1);
+            near.clear();
+            near.extend(nbrs.of(i).iter().map(|&j| {
+                let q = pos[j as usize];
+                ((q[0] - x) as f32, (q[1] - y) as f32)
+            }));
+            for py in ya..=yb {
+                let dy = (py as f64 - y) as f32;
+                for px in xa..=xb {
+                    let dx = (px as f64 - x) as f32;
+                    let r2 = dx * dx + dy * dy;
+                    if r2 >= extent * extent {
+                        continue;
+                    }
+                    let r = r2.sqrt();
+                    let lim = (r + 1.0) * (r + 1.0);
+                    let own = near
+                        .iter()
+                        .all(|&(qx, qy)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
+                    if own {
+                        let k = (r / PROFILE_BIN).round() as usize;
+                        sum[k] += f64::from(f.val(px, py));
+                        cnt[k] += 1;
+                    }
+                }
+            }
+        }
+        let mut radial: Vec<f32> = sum
+            .iter()
+            .zip(&cnt)
+            .map(|(&s, &c)| if c > 0 { (s / f64::from(c)) as f32 } else { f32::NAN })
+            .collect();
+        // Bins no pixel fell in take the previous bin's value; the profile ends at 0.
+        let mut last = 0.0;
+        for v in radial.iter_mut() {
+            if v.is_nan() {
+                *v = last;
+            }
+            last = *v;
+        }
+        let nr = radial.len();
+        radial[nr - 1] = 0.0;
+        let at_r = |r: f32| {
+            let t = r / PROFILE_BIN;
+            let k = (t as usize).min(nr - 2);
+            let fr = (t - k as f32).min(1.0);
+            radial[k] + fr * (radial[k + 1] - radial[k])
+        };
+        let extent2 = extent * extent;
+        let n2 = (extent2 / PROFILE_BIN2).ceil() as usize + 2;
+        let by_r2 = (0..n2)
+            .map(|k| {
+                let r2 = k as f32 * PROFILE_BIN2;
+                if r2 >= extent2 { 0.0 } else { at_r(r2.sqrt()) }
+            })
+            .collect();
+        Profile {
+            inv_bin2: 1.0 / PROFILE_BIN2,
+            by_r2,
+            extent2,
+        }
+    }
+
+    #[inline]
+    fn at_r2(&self, r2: f32) -> f32 {
+        if r2 >= self.extent2 {
+            return 0.0;
+        }
+        let t = r2 * self.inv_bin2;
+        let k = t as usize;
+        let fr = t - k as f32;
+        let (a, b) = (self.by_r2[k], self.by_r2[k + 1]);
+        a + fr * (b - a)
+    }
+}
+
+/// Lanes of the centroid loop: a width the compiler turns into vector instructions.
+const LANES: usize = 8;
+
+/// Centroid iterations stop when a step is below this, px.
+const TOLERANCE: f64 = 1e-3;
+
+/// Stage 3 for feature `i`: the soft-mask centroid of `raw - background` less its
+/// neighbours' modelled light (their scale times the profile), iterated to 1e-3 px, and
+/// the feature's own scale for the next sweep.
+#[allow(clippy::too_many_arguments)]
+fn corrected_centroid(
+    f: &Frame,
+    i: usize,
+    pos: &[[f64; 2]],
+    scale: &[f32],
+    nbrs: &Neighbours,
+    profile: &Profile,
+    rm: f64,
+    m: i64,
+    (patch, coords): &mut (Vec<f32>, Vec<(f32, f32)>),
+) -> ([f64; 2], f32) {
+    let [x0, y0] = pos[i];
+    // The patch holds every pixel the mask can reach within a 1 px move.
+    let reach = rm + 1.5;
+    let half = reach.ceil() as i64;
+    let (cx, cy) = (x0.round() as i64, y0.round() as i64);
+    let xa = (cx - half).max(0) as usize;
+    let xb = ((cx + half) as usize).min(f.w - 1);
+    let ya = (cy - half).max(0) as usize;
+    let yb = ((cy + half) as usize).min(f.h - 1);
+    let pw = xb - xa + 1;
+    patch.clear();
+    for py in ya..=yb {
+        let row = &f.px[py * f.w..(py + 1) * f.w];
+        patch.extend(row[xa..=xb].iter().map(|&v| f32::from(v) - f.bg));
+    }
+    // Neighbours' light, over the part of the patch their profile reaches.
+    let ext = f64::from(profile.extent2.sqrt());
+    for &j in nbrs.of(i) {
+        let [qx, qy] = pos[j as usize];
+        let sj = scale[j as usize];
+        let qxa = ((qx - ext).ceil().max(xa as f64)) as usize;
+        let qxb = ((qx + ext).floor().min(xb as f64)).max(-1.0);
+        let qya = ((qy - ext).ceil().max(ya as f64)) as usize;
+        let qyb = ((qy + ext).floor().min(yb as f64)).max(-1.0);
+        if qxb < qxa as f64 || qyb < qya as f64 {
+            continue;
+        }
+        let (qxb, qyb) = (qxb as usize, qyb as usize);
+        for py in qya..=qyb {
+            let dy = (py as f64 - qy) as f32;
+            let prow = &mut patch[(py - ya) * pw..(py - ya + 1) * pw];
+            for px in qxa..=qxb {
+                let dx = (px as f64 - qx) as f32;
+                prow[px - xa] -= sj * profile.at_r2(dx * dx + dy * dy);
+            }
+        }
+    }
+    let outer = (rm + 0.5) as f32;
+    let (lo_x, lo_y) = ((xa as f64).max(m as f64), (ya as f64).max(m as f64));
+    let hi_x = (xb as f64).min((f.w as i64 - 1 - m) as f64);
+    let hi_y = (yb as f64).min((f.h as i64 - 1 - m) as f64);
+    let (lo_x, hi_x) = (lo_x.max(x0 - 1.0), hi_x.min(x0 + 1.0));
+    let (lo_y, hi_y) = (lo_y.max(y0 - 1.0), hi_y.min(y0 + 1.0));
+    let (mut x, mut y) = (x0, y0);
+    let rows = |y: f64| {
+        let a = ((y - f64::from(outer)).ceil().max(ya as f64)) as usize;
+        let b = ((y + f64::from(outer)).floor().min(yb as f64)) as usize;
+        a..=b
+    };
+    // Pixel coordinates of the patch, padded to whole lanes with empty pixels.
+    let n = patch.len();
+    let padded = n.div_ceil(LANES) * LANES;
+    patch.resize(padded, 0.0);
+    coords.clear();
+    for k in 0..padded.div_ceil(pw) {
+        coords.extend((0..pw).map(|c| (c as f32, k as f32)));
+    }
+    coords.truncate(padded);
+    let mut last = (0.0f64, 0.0f64);
+    for _ in 0..6 {
+        // Relative to the patch origin, in f32: exact to well below 1e-3 px.
+        let (rx, ry) = ((x - xa as f64) as f32, (y - ya as f64) as f32);
+        let mut acc = [[0.0f32; LANES]; 3];
+        for (vs, cs) in patch.chunks_exact(LANES).zip(coords.chunks_exact(LANES)) {
+            for l in 0..LANES {
+                let dx = cs[l].0 - rx;
+                let dy = cs[l].1 - ry;
+                let wgt = (outer - (dx * dx + dy * dy).sqrt()).clamp(0.0, 1.0);
+                let wv = wgt * vs[l];
+                acc[0][l] += wv;
+                acc[1][l] += wv * dx;
+                acc[2][l] += wv * dy;
+            }
+        }
+        let [s, sx, sy] = acc.map(|a| a.iter().sum::<f32>());
+        if s <= 0.0 {
+            break;
+        }
+        let (ox, oy) = (f64::from(sx / s), f64::from(sy / s));
+        // The iteration contracts the error by a steady factor q per axis (the share of the
+        // sphere's light the mask edge leaves out): from two steps, jump to the limit.
+        let jump = |o: f64, prev: f64| {
+            let q = o / prev;
+            if prev.abs() > TOLERANCE && (0.05..0.9).contains(&q) { o / (1.0 - q) } else { o }
+        };
+        let (sx_, sy_) = (jump(ox, last.0), jump(oy, last.1));
+        last = (ox, oy);
+        x = (x + sx_).clamp(lo_x, hi_x);
+        y = (y + sy_).clamp(lo_y, hi_y);
+        if ox.abs() < TOLERANCE && oy.abs() < TOLERANCE {
+            break;
+        }
+    }
+    patch.truncate(n);
+    // The feature's own scale against the profile, for its neighbours' next sweep.
+    let (mut sp, mut spp) = (0.0f32, 0.0f32);
+    for py in rows(y) {
+        let dy = (py as f64 - y) as f32;
+        let prow = &patch[(py - ya) * pw..(py - ya + 1) * pw];
+        for (k, &v) in prow.iter().enumerate() {
+            let dx = ((xa + k) as f64 - x) as f32;
+            let r2 = dx * dx + dy * dy;
+            if r2 < outer * outer {
+                let pr = profile.at_r2(r2);
+                sp += pr * v;
+                spp += pr * pr;
+            }
+        }
+    }
+    let own = if spp > 0.0 { sp / spp } else { scale[i] };
+    ([x, y], own)
+}
+
+/// Mass, radius of gyration and eccentricity of `raw - background` in the soft mask.
+fn moments(f: &Frame, x: f64, y: f64, rm: f64) -> (f64, f64, f64) {
+    let outer = rm + 0.5;
+    let xa = (x - outer).ceil().max(0.0) as usize;
+    let xb = ((x + outer).floor() as usize).min(f.w - 1);
+    let ya = (y - outer).ceil().max(0.0) as usize;
+    let yb = ((y + outer).floor() as usize).min(f.h - 1);
+    let (mut s, mut r2s, mut ec, mut es) = (0.0, 0.0, 0.0, 0.0);
+    for py in ya..=yb {
+        for px in xa..=xb {
+            let (dx, dy) = (px as f64 - x, py as f64 - y);
+            let r2 = dx * dx + dy * dy;
+            let wgt = (outer - r2.sqrt()).clamp(0.0, 1.0);
+            if wgt == 0.0 {
+                continue;
+            }
+            let v = wgt * f64::from(f.val(px, py));
+            s += v;
+            r2s += v * r2;
+            ec += v * (dx * dx - dy * dy);
+            es += v * 2.0 * dx * dy;
+        }
+    }
+    if s <= 0.0 || r2s <= 0.0 {
+        return (s, 0.0, 0.0);
+    }
+    (s, (r2s / s).max(0.0).sqrt(), ec.hypot(es) / r2s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kovacs_sim::render::{RenderConfig, Renderer};
+
+    fn quiet(w: usize, h: usize) -> Renderer {
+        Renderer::new(RenderConfig {
+            width: w,
+            height: h,
+            gain: 0.0,
+            read_noise: 0.0,
+            ..RenderConfig::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn refuses_even_or_tiny_diameters_by_name() {
+        for d in [0, 2, 10] {
+            let e = Locator::new(LocateParams {
+                diameter: d,
+                ..LocateParams::default()
+            })
+            .unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    LocateError::Param {
+                        param: "diameter",
+                        ..
+                    }
+                ),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_isolated_sphere_is_found_where_it_is_at_any_sub_pixel_offset() {
+        let r = quiet(48, 48);
+        let mut loc = Locator::new(LocateParams::default()).unwrap();
+        for k in 0..10 {
+            let (x0, y0) = (20.0 + 0.1 * k as f64, 23.0 + 0.07 * k as f64);
+            let f = loc.locate(&r.render(&[x0], &[y0], 0).into()).unwrap();
+            assert_eq!(f.len(), 1, "{f:?}");
+            assert!(
+                (f[0].x - x0).abs() < 0.02 && (f[0].y - y0).abs() < 0.02,
+                "{f:?} vs {x0} {y0}"
+            );
+        }
+    }
+
+    #[test]
+    fn touching_spheres_are_both_found_without_bias() {
+        let r = quiet(64, 64);
+        let mut loc = Locator::new(LocateParams::default()).unwrap();
+        for k in 0..8 {
+            let a = 0.4 + k as f64 * std::f64::consts::PI / 8.0;
+            let (x0, y0) = (31.3, 30.8);
+            let (x1, y1) = (x0 + 9.5 * a.cos(), y0 + 9.5 * a.sin());
+            let mut f = loc
+                .locate(&r.render(&[x0, x1], &[y0, y1], 0).into())
+                .unwrap();
+            assert_eq!(f.len(), 2, "angle {a}: {f:?}");
+            f.sort_by(|p, q| {
+                (p.x - x0)
+                    .hypot(p.y - y0)
+                    .total_cmp(&(q.x - x0).hypot(q.y - y0))
+            });
+            let e0 = (f[0].x - x0).hypot(f[0].y - y0);
+            let e1 = (f[1].x - x1).hypot(f[1].y - y1);
+            assert!(e0 < 0.1 && e1 < 0.1, "angle {a}: errors {e0} {e1}");
+        }
+    }
+}
+#[cfg(test)]
+mod scan {
+    use super::*;
+    use kovacs_sim::render::{RenderConfig, Renderer};
+    #[test]
+    #[ignore]
+    fn scan_touching() {
+        let r = Renderer::new(RenderConfig {
+            width: 64,
+            height: 64,
+            gain: 0.0,
+            read_noise: 0.0,
+            ..RenderConfig::default()
+        })
+        .unwrap();
+        for (rm, nm) in [
+            (5.5, 0),
+            (5.5, 1),
+            (5.5, 2),
+            (5.5, 3),
+            (5.5, 5),
+            (6.0, 3),
+            (6.5, 3),
+            (5.0, 3),
+        ] {
+            let mut loc = Locator::new(LocateParams {
+                mask_radius: Some(rm),
+                sweeps: nm,
+                ..LocateParams::default()
+            })
+            .unwrap();
+            let mut worst: f64 = 0.0;
+            let mut iso: f64 = 0.0;
+            for k in 0..16 {
+                let a = 0.4 + k as f64 * std::f64::consts::PI / 16.0;
+                let (x0, y0) = (31.3 + 0.05 * k as f64, 30.8);
+                let (x1, y1) = (x0 + 9.5 * a.cos(), y0 + 9.5 * a.sin());
+                let f = loc
+                    .locate(&r.render(&[x0, x1], &[y0, y1], 0).into())
+                    .unwrap();
+                for (tx, ty) in [(x0, y0), (x1, y1)] {
+                    let e = f
+                        .iter()
+                        .map(|p| (p.x - tx).hypot(p.y - ty))
+                        .fold(f64::MAX, f64::min);
+                    worst = worst.max(e);
+                }
+                let f = loc
+                    .locate(&r.render(&[x0], &[y0 + 0.06 * k as f64], 0).into())
+                    .unwrap();
+                iso = iso.max((f[0].x - x0).hypot(f[0].y - y0 - 0.06 * k as f64));
+            }
+            println!("rm {rm} nm {nm}: worst touching {worst:.4} isolated {iso:.4}");
+        }
+    }
+}

@@ -1,0 +1,1061 @@
+//! The engine: state in structure-of-arrays, the contact law, and the integrator.
+//!
+//! # Integration
+//!
+//! Each step is a velocity Verlet whose force sees predicted velocities:
+//!
+//! 1. half kick `v(n+1/2) = v(n) + dt/2 a(n)` (and likewise the spin),
+//! 2. drift `x(n+1) = x(n) + dt v(n+1/2)`,
+//! 3. predict `v~(n+1) = v(n+1/2) + dt/2 a(n)` and evaluate `a(n+1) = a(x(n+1), v~(n+1), t(n+1))`,
+//! 4. half kick `v(n+1) = v(n+1/2) + dt/2 a(n+1)`.
+//!
+//! For position-only forces this is velocity Verlet, second order and symplectic. With the
+//! dashpots the force also depends on the velocity; the predictor `v~(n+1) = v(n) + dt a(n)` is
+//! off the true `v(t + dt)` by O(dt^2), so `a(n+1)` is off by O(dt^2) and enters `v(n+1)` with a
+//! weight dt/2: the local error stays O(dt^3) and the global error O(dt^2). Using `v(n+1/2)` in
+//! the force instead (the common shortcut) would leave an O(dt) error in the force, and a
+//! first-order restitution.
+//!
+//! Spheres need no orientation: the spin enters only through contact velocities, so only the
+//! angular velocity is integrated.
+//!
+//! # Threads
+//!
+//! With one thread, pair forces are scattered straight onto both spheres in pair order. With a
+//! pool, each pair's force is computed into a per-pair buffer in parallel, and every sphere then
+//! gathers the forces of its pairs in the same increasing pair order: the sums, and so the whole
+//! trajectory, are bit-identical for any thread count.
+
+use super::MdError;
+use super::neighbour::NeighbourList;
+use super::params::{GRAVITY, MdParams};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::sync::Arc;
+
+/// Work items per parallel task: fixed, so the partition never depends on the thread count.
+const CHUNK: usize = 256;
+
+/// Sampled moments of the layer, SI.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Observables {
+    /// Simulated time, s.
+    pub time: f64,
+    /// Horizontal temperature T = (m/2) <vx^2 + vy^2>, J.
+    pub t: f64,
+    /// Vertical temperature Tz = m <vz^2>, J.
+    pub tz: f64,
+    /// Horizontal kurtosis <(vx^2 + vy^2)^2> / <vx^2 + vy^2>^2 (2 for a 2D Gaussian); NaN when
+    /// every sphere is at rest horizontally.
+    pub k: f64,
+}
+
+/// Energies per system, J, for checks of conservation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Energy {
+    pub translational: f64,
+    pub rotational: f64,
+    /// Elastic energy of the springs, (1/2) Y m overlap^2 per contact, walls included.
+    pub elastic: f64,
+}
+
+impl Energy {
+    pub fn total(&self) -> f64 {
+        self.translational + self.rotational + self.elastic
+    }
+}
+
+/// The plates' sinusoidal motion, with its phase taken from the step count.
+#[derive(Debug, Clone, Copy)]
+struct Drive {
+    gamma: f64,
+    frequency: f64,
+    amplitude: f64,
+    omega: f64,
+    /// The phase at `step0`; the phase at step k is `phase0 + omega (k - step0) dt`.
+    phase0: f64,
+    step0: u64,
+}
+
+/// Contact-law constants per unit mass, hoisted out of the loops.
+#[derive(Debug, Clone, Copy)]
+struct Law {
+    sigma: f64,
+    sigma2: f64,
+    radius: f64,
+    y: f64,
+    gn: f64,
+    gs: f64,
+    /// Angular acceleration per unit (n x v_t): R gamma_s m / I = 5 gamma_s / sigma.
+    spin: f64,
+}
+
+/// A vibrated layer: spheres, plates, neighbour list and step counter.
+#[derive(Debug, Clone)]
+pub struct MdSystem {
+    params: MdParams,
+    law: Law,
+    dt: f64,
+    l: f64,
+    h: f64,
+    mass: f64,
+    cutoff: f64,
+    /// Plates present (off only for the free-space checks of conservation and collisions).
+    pub(crate) walls: bool,
+    pub(crate) gravity: f64,
+    step: u64,
+    drive: Drive,
+    pub(crate) x: Vec<f64>,
+    pub(crate) y: Vec<f64>,
+    pub(crate) z: Vec<f64>,
+    pub(crate) vx: Vec<f64>,
+    pub(crate) vy: Vec<f64>,
+    pub(crate) vz: Vec<f64>,
+    pub(crate) wx: Vec<f64>,
+    pub(crate) wy: Vec<f64>,
+    pub(crate) wz: Vec<f64>,
+    ax: Vec<f64>,
+    ay: Vec<f64>,
+    az: Vec<f64>,
+    bx: Vec<f64>,
+    by: Vec<f64>,
+    bz: Vec<f64>,
+    pvx: Vec<f64>,
+    pvy: Vec<f64>,
+    pvz: Vec<f64>,
+    qwx: Vec<f64>,
+    qwy: Vec<f64>,
+    qwz: Vec<f64>,
+    nl: NeighbourList,
+    pool: Option<Arc<rayon::ThreadPool>>,
+    threads: usize,
+    pair_f: Vec<[f64; 6]>,
+    pair_on: Vec<bool>,
+}
+
+/// Read-only view of what a pair force needs.
+struct Kin<'a> {
+    x: &'a [f64],
+    y: &'a [f64],
+    z: &'a [f64],
+    pvx: &'a [f64],
+    pvy: &'a [f64],
+    pvz: &'a [f64],
+    qwx: &'a [f64],
+    qwy: &'a [f64],
+    qwz: &'a [f64],
+}
+
+/// The pair law: acceleration of i (j gets its negative) and the angular acceleration both
+/// spheres share, or `None` when apart.
+///
+/// n = (r_i - r_j)/r; contact-point velocity v_ij - R (w_i + w_j) x n; its tangential part v_t;
+/// a_i = (Y (sigma - r) - gamma_n v_n) n - gamma_s v_t; the tangential force acts at -R n from
+/// i and +R n from j, giving both the torque R gamma_s m (n x v_t).
+#[inline(always)]
+fn pair_accel(law: &Law, k: &Kin, i: usize, j: usize, sx: f64, sy: f64) -> Option<[f64; 6]> {
+    let dx = k.x[i] - k.x[j] + sx;
+    let dy = k.y[i] - k.y[j] + sy;
+    let dz = k.z[i] - k.z[j];
+    let r2 = dx * dx + dy * dy + dz * dz;
+    if r2 >= law.sigma2 {
+        return None;
+    }
+    let r = r2.sqrt();
+    let inv = 1.0 / r;
+    let (nx, ny, nz) = (dx * inv, dy * inv, dz * inv);
+    let rvx = k.pvx[i] - k.pvx[j];
+    let rvy = k.pvy[i] - k.pvy[j];
+    let rvz = k.pvz[i] - k.pvz[j];
+    let vn = rvx * nx + rvy * ny + rvz * nz;
+    let sx = k.qwx[i] + k.qwx[j];
+    let sy = k.qwy[i] + k.qwy[j];
+    let sz = k.qwz[i] + k.qwz[j];
+    let vtx = rvx - vn * nx - law.radius * (sy * nz - sz * ny);
+    let vty = rvy - vn * ny - law.radius * (sz * nx - sx * nz);
+    let vtz = rvz - vn * nz - law.radius * (sx * ny - sy * nx);
+    let f = law.y * (law.sigma - r) - law.gn * vn;
+    Some([
+        f * nx - law.gs * vtx,
+        f * ny - law.gs * vty,
+        f * nz - law.gs * vtz,
+        law.spin * (ny * vtz - nz * vty),
+        law.spin * (nz * vtx - nx * vtz),
+        law.spin * (nx * vty - ny * vtx),
+    ])
+}
+
+/// FNV-1a over the bits of a few arrays.
+fn fnv(arrays: &[&[f64]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for a in arrays {
+        for v in a.iter() {
+            for b in v.to_bits().to_le_bytes() {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
+/// What the per-sphere pass of a step needs besides the arrays.
+struct DriftConst {
+    law: Law,
+    walls: bool,
+    g: f64,
+    dt: f64,
+    hdt: f64,
+    fused: bool,
+    zb: f64,
+    zt: f64,
+    w: f64,
+}
+
+/// Half kick(s), drift, predicted velocities, and the new accelerations started with gravity
+/// and the plates, for one run of spheres. Returns the largest squared displacement since the
+/// last rebuild, infinite if any coordinate is not finite.
+///
+/// Written as short element-wise passes over a few arrays each, free of branches, so that they
+/// vectorise; each element sees the same operations in the same order whatever the chunking.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn drift_chunk(
+    c: &DriftConst,
+    pos: [&mut [f64]; 3],
+    vel: [&mut [f64]; 3],
+    spin: [&mut [f64]; 3],
+    acc: [&mut [f64]; 3],
+    ang: [&mut [f64]; 3],
+    pvel: [&mut [f64]; 3],
+    pspin: [&mut [f64]; 3],
+    origin: [&[f64]; 3],
+) -> f64 {
+    let [x, y, z] = pos;
+    let [vx, vy, vz] = vel;
+    let [wx, wy, wz] = spin;
+    let [ax, ay, az] = acc;
+    let [bx, by, bz] = ang;
+    let [pvx, pvy, pvz] = pvel;
+    let [qwx, qwy, qwz] = pspin;
+    kick(c, vx, ax, pvx, Some(&mut *x));
+    kick(c, vy, ay, pvy, Some(&mut *y));
+    kick(c, vz, az, pvz, Some(&mut *z));
+    kick(c, wx, bx, qwx, None);
+    kick(c, wy, by, qwy, None);
+    kick(c, wz, bz, qwz, None);
+    new_accel(
+        c,
+        z,
+        [pvx, pvy, pvz],
+        [qwx, qwy],
+        [ax, ay, az],
+        [bx, by, bz],
+    );
+    max_displacement([x, y, z], origin)
+}
+
+/// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a.
+#[inline(always)]
+fn kick(c: &DriftConst, v: &mut [f64], a: &[f64], pred: &mut [f64], x: Option<&mut [f64]>) {
+    let n = v.len();
+    let (a, pred) = (&a[..n], &mut pred[..n]);
+    let (hdt, dt) = (c.hdt, c.dt);
+    if c.fused {
+        for i in 0..n {
+            v[i] += hdt * a[i];
+        }
+    }
+    for i in 0..n {
+        v[i] += hdt * a[i];
+        pred[i] = v[i] + hdt * a[i];
+    }
+    if let Some(x) = x {
+        let x = &mut x[..n];
+        for i in 0..n {
+            x[i] += dt * v[i];
+        }
+    }
+}
+
+/// Accelerations of gravity and the plates at the predicted velocities (the plates' law: the
+/// pair law with the sphere's own mass, the plate's velocity in v_n, the contact point R below
+/// the centre for the bottom plate, n = +z, and above it for the top one, n = -z).
+#[inline(always)]
+fn new_accel(
+    c: &DriftConst,
+    z: &[f64],
+    [pvx, pvy, pvz]: [&[f64]; 3],
+    [qwx, qwy]: [&[f64]; 2],
+    [ax, ay, az]: [&mut [f64]; 3],
+    [bx, by, bz]: [&mut [f64]; 3],
+) {
+    let n = z.len();
+    let (pvx, pvy, pvz, qwx, qwy) = (&pvx[..n], &pvy[..n], &pvz[..n], &qwx[..n], &qwy[..n]);
+    let (ax, ay, az, bx, by, bz) = (
+        &mut ax[..n],
+        &mut ay[..n],
+        &mut az[..n],
+        &mut bx[..n],
+        &mut by[..n],
+        &mut bz[..n],
+    );
+    bz.fill(0.0);
+    if !c.walls {
+        ax.fill(0.0);
+        ay.fill(0.0);
+        az.fill(-c.g);
+        bx.fill(0.0);
+        by.fill(0.0);
+        return;
+    }
+    let Law {
+        radius: r,
+        y,
+        gn,
+        gs,
+        spin,
+        ..
+    } = c.law;
+    for i in 0..n {
+        let ob = r - (z[i] - c.zb);
+        let ot = r - (c.zt - z[i]);
+        let (inb, intop) = (ob > 0.0, ot > 0.0);
+        let rel = pvz[i] - c.w;
+        // Bottom: v_c = (vx - R wy, vy + R wx); top: (vx + R wy, vy - R wx).
+        let (bxv, byv) = (pvx[i] - r * qwy[i], pvy[i] + r * qwx[i]);
+        let (txv, tyv) = (pvx[i] + r * qwy[i], pvy[i] - r * qwx[i]);
+        let fx = if inb { -(gs * bxv) } else { 0.0 };
+        let fy = if inb { -(gs * byv) } else { 0.0 };
+        let fz = if inb { y * ob - gn * rel } else { 0.0 };
+        let sx = if inb { -(spin * byv) } else { 0.0 };
+        let sy = if inb { spin * bxv } else { 0.0 };
+        ax[i] = if intop { fx - gs * txv } else { fx };
+        ay[i] = if intop { fy - gs * tyv } else { fy };
+        az[i] = (if intop { fz - (y * ot + gn * rel) } else { fz }) - c.g;
+        bx[i] = if intop { sx + spin * tyv } else { sx };
+        by[i] = if intop { sy - spin * txv } else { sy };
+    }
+}
+
+/// Largest squared displacement from `origin`, in four independent lanes; infinite when a
+/// coordinate is not finite.
+#[inline(always)]
+fn max_displacement([x, y, z]: [&mut [f64]; 3], [x0, y0, z0]: [&[f64]; 3]) -> f64 {
+    let n = x.len();
+    let (y, z, x0, y0, z0) = (&y[..n], &z[..n], &x0[..n], &y0[..n], &z0[..n]);
+    let mut lanes = [0.0f64; 4];
+    let mut bad = [false; 4];
+    let d2 = |i: usize| {
+        let (dx, dy, dz) = (x[i] - x0[i], y[i] - y0[i], z[i] - z0[i]);
+        dx * dx + dy * dy + dz * dz
+    };
+    let n4 = n / 4 * 4;
+    let mut i = 0;
+    while i < n4 {
+        for l in 0..4 {
+            let d = d2(i + l);
+            lanes[l] = if d > lanes[l] { d } else { lanes[l] };
+            bad[l] |= !d.is_finite();
+        }
+        i += 4;
+    }
+    for i in n4..n {
+        let d = d2(i);
+        lanes[0] = if d > lanes[0] { d } else { lanes[0] };
+        bad[0] |= !d.is_finite();
+    }
+    if bad.iter().any(|&b| b) {
+        return f64::INFINITY;
+    }
+    lanes[0].max(lanes[1]).max(lanes[2].max(lanes[3]))
+}
+
+impl MdSystem {
+    /// A layer of `params.n` spheres, undriven (Gamma = 0 at `params.frequency`).
+    ///
+    /// Placement: the sites of a centred-rectangular lattice that is as close to hexagonal as
+    /// the square box allows (an even number of rows, alternate rows offset by half a spacing),
+    /// N of them drawn at random, each jittered horizontally by at most half the spare spacing,
+    /// at a uniform random height between the plates. No two spheres overlap, even in
+    /// projection, so the layer starts without stored elastic energy. Velocities are a small
+    /// isotropic Gaussian (rms sqrt(g sigma)/10 per component, zero net momentum): spheres
+    /// placed at rest would only ever fall and bounce vertically and never meet, leaving the
+    /// horizontal degrees of freedom empty. Spins start at zero. Refused when even the lattice
+    /// puts centres closer than sigma.
+    pub fn new(params: &MdParams, seed: u64) -> Result<MdSystem, MdError> {
+        params.validate()?;
+        let l = params.box_size();
+        let n = params.n;
+        let sigma = params.sigma;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let (rows, cols, spacing) = best_lattice(n, l);
+        if spacing < sigma * (1.0 + 1e-9) {
+            return Err(MdError::TooDense {
+                rho_2d: params.rho_2d,
+                n,
+                spacing_over_sigma: spacing / sigma,
+            });
+        }
+        let mut sites: Vec<usize> = (0..rows * cols).collect();
+        sites.shuffle(&mut rng);
+        sites.truncate(n);
+        sites.sort_unstable();
+        let (dx, dy) = (l / cols as f64, l / rows as f64);
+        let jitter = 0.5 * (spacing - sigma) / std::f64::consts::SQRT_2 * 0.999;
+        let h = params.gap();
+        let r = 0.5 * sigma;
+        let (mut x, mut y, mut z) = (Vec::new(), Vec::new(), Vec::new());
+        for s in sites {
+            let (row, col) = (s / cols, s % cols);
+            let off = if row % 2 == 1 { 0.5 } else { 0.0 };
+            let px = (col as f64 + 0.25 + off) * dx + jitter * (2.0 * rng.random::<f64>() - 1.0);
+            let py = (row as f64 + 0.5) * dy + jitter * (2.0 * rng.random::<f64>() - 1.0);
+            x.push(px.rem_euclid(l));
+            y.push(py.rem_euclid(l));
+            z.push(r + (h - 2.0 * r) * rng.random::<f64>());
+        }
+        let v0 = (GRAVITY * sigma).sqrt() / 10.0;
+        let mut vel: [Vec<f64>; 3] = Default::default();
+        for v in vel.iter_mut() {
+            v.extend((0..n).map(|_| v0 * rng.sample::<f64, _>(StandardNormal)));
+            let m = v.iter().sum::<f64>() / n as f64;
+            v.iter_mut().for_each(|c| *c -= m);
+        }
+        MdSystem::from_state(params, l, true, GRAVITY, [x, y, z], vel)
+    }
+
+    /// A system with the given positions and velocities (at rest spinning), box and setup.
+    pub(crate) fn from_state(
+        params: &MdParams,
+        l: f64,
+        walls: bool,
+        gravity: f64,
+        pos: [Vec<f64>; 3],
+        vel: [Vec<f64>; 3],
+    ) -> Result<MdSystem, MdError> {
+        params.validate()?;
+        let n = pos[0].len();
+        let sigma = params.sigma;
+        let cutoff = sigma * (1.0 + params.skin_over_sigma);
+        if NeighbourList::cells_for(l, cutoff).is_none() {
+            return Err(MdError::BoxTooSmall {
+                box_over_sigma: l / sigma,
+                min_over_sigma: 3.0 * cutoff / sigma,
+            });
+        }
+        let law = Law {
+            sigma,
+            sigma2: sigma * sigma,
+            radius: 0.5 * sigma,
+            y: params.stiffness,
+            gn: params.gamma_n,
+            gs: params.gamma_s,
+            spin: 5.0 * params.gamma_s / sigma,
+        };
+        let omega = 2.0 * std::f64::consts::PI * params.frequency;
+        let [x, y, z] = pos;
+        let [vx, vy, vz] = vel;
+        let zeros = vec![0.0; n];
+        let mut s = MdSystem {
+            params: *params,
+            law,
+            dt: params.dt(),
+            l,
+            h: params.gap(),
+            mass: params.mass(),
+            cutoff,
+            walls,
+            gravity,
+            step: 0,
+            drive: Drive {
+                gamma: 0.0,
+                frequency: params.frequency,
+                amplitude: 0.0,
+                omega,
+                phase0: 0.0,
+                step0: 0,
+            },
+            x,
+            y,
+            z,
+            vx,
+            vy,
+            vz,
+            wx: zeros.clone(),
+            wy: zeros.clone(),
+            wz: zeros.clone(),
+            ax: zeros.clone(),
+            ay: zeros.clone(),
+            az: zeros.clone(),
+            bx: zeros.clone(),
+            by: zeros.clone(),
+            bz: zeros.clone(),
+            pvx: zeros.clone(),
+            pvy: zeros.clone(),
+            pvz: zeros.clone(),
+            qwx: zeros.clone(),
+            qwy: zeros.clone(),
+            qwz: zeros,
+            nl: NeighbourList::default(),
+            pool: None,
+            threads: 1,
+            pair_f: Vec::new(),
+            pair_on: Vec::new(),
+        };
+        s.refresh()?;
+        Ok(s)
+    }
+
+    /// Recomputes list and forces from the current positions and velocities, as after an edit
+    /// of the state.
+    pub(crate) fn refresh(&mut self) -> Result<(), MdError> {
+        self.pvx.copy_from_slice(&self.vx);
+        self.pvy.copy_from_slice(&self.vy);
+        self.pvz.copy_from_slice(&self.vz);
+        self.qwx.copy_from_slice(&self.wx);
+        self.qwy.copy_from_slice(&self.wy);
+        self.qwz.copy_from_slice(&self.wz);
+        let (zb, zt, w) = self.plates(self.step);
+        let c = DriftConst {
+            law: self.law,
+            walls: self.walls,
+            g: self.gravity,
+            dt: self.dt,
+            hdt: 0.5 * self.dt,
+            fused: false,
+            zb,
+            zt,
+            w,
+        };
+        new_accel(
+            &c,
+            &self.z,
+            [&self.pvx, &self.pvy, &self.pvz],
+            [&self.qwx, &self.qwy],
+            [&mut self.ax, &mut self.ay, &mut self.az],
+            [&mut self.bx, &mut self.by, &mut self.bz],
+        );
+        self.rebuild()?;
+        self.pair_forces();
+        Ok(())
+    }
+
+    /// Uses `threads` worker threads for each step (1: the calling thread only). The
+    /// trajectory does not depend on it.
+    pub fn set_threads(&mut self, threads: usize) -> Result<(), MdError> {
+        let threads = threads.max(1);
+        self.threads = threads;
+        if threads == 1 {
+            self.pool = None;
+        } else {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| MdError::Threads {
+                    threads,
+                    message: e.to_string(),
+                })?;
+            self.pool = Some(Arc::new(pool));
+            // The list itself stays: rebuilding it now would reorder the pairs and change the
+            // trajectory's rounding.
+            self.nl.build_incidence(self.x.len());
+        }
+        Ok(())
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Drives both plates as z = A sin(phase) with Gamma = A omega^2 / g from the next step on.
+    /// The phase carries on continuously from its value at the current step, so a change of
+    /// frequency never jumps the plates; a change of Gamma moves them to the new amplitude at
+    /// that phase, as a shaker switching level instantly would.
+    pub fn set_drive(&mut self, gamma: f64, frequency_hz: f64) -> Result<(), MdError> {
+        let bad = |reason| {
+            Err(MdError::InvalidDrive {
+                gamma,
+                frequency_hz,
+                reason,
+            })
+        };
+        if !(gamma.is_finite() && gamma >= 0.0) {
+            return bad("Gamma must be finite and >= 0");
+        }
+        if !(frequency_hz.is_finite() && frequency_hz > 0.0) {
+            return bad("frequency must be finite and > 0");
+        }
+        if 1.0 / (frequency_hz * self.dt) < 20.0 {
+            return bad("a drive period must span at least 20 time steps");
+        }
+        let phase = self.phase(self.step).rem_euclid(2.0 * std::f64::consts::PI);
+        let omega = 2.0 * std::f64::consts::PI * frequency_hz;
+        self.drive = Drive {
+            gamma,
+            frequency: frequency_hz,
+            amplitude: gamma * GRAVITY / (omega * omega),
+            omega,
+            phase0: phase,
+            step0: self.step,
+        };
+        Ok(())
+    }
+
+    fn phase(&self, step: u64) -> f64 {
+        self.drive.phase0 + self.drive.omega * ((step - self.drive.step0) as f64 * self.dt)
+    }
+
+    /// Bottom plate height, top plate height and plate velocity at a step.
+    fn plates(&self, step: u64) -> (f64, f64, f64) {
+        let (s, c) = self.phase(step).sin_cos();
+        let zb = self.drive.amplitude * s;
+        (zb, zb + self.h, self.drive.amplitude * self.drive.omega * c)
+    }
+
+    /// Bottom plate height and velocity now.
+    pub fn plate(&self) -> (f64, f64) {
+        let (zb, _, w) = self.plates(self.step);
+        (zb, w)
+    }
+
+    pub fn drive(&self) -> (f64, f64) {
+        (self.drive.gamma, self.drive.frequency)
+    }
+
+    /// Advances `n` steps. Stops with the step and sphere at the first non-finite state, a
+    /// sphere through a plate, or one moving more than sigma/10 per step.
+    pub fn run_steps(&mut self, n: u64) -> Result<(), MdError> {
+        for s in 0..n {
+            self.step_once(s > 0)?;
+        }
+        if n > 0 {
+            self.final_kick();
+        }
+        Ok(())
+    }
+
+    /// One step up to the force evaluation; `fused` first completes the previous step's final
+    /// half kick in the same pass (the same two additions, so the result is bitwise that of
+    /// separate passes).
+    fn step_once(&mut self, fused: bool) -> Result<(), MdError> {
+        let next = self.step + 1;
+        let (zb, zt, w) = self.plates(next);
+        let c = DriftConst {
+            law: self.law,
+            walls: self.walls,
+            g: self.gravity,
+            dt: self.dt,
+            hdt: 0.5 * self.dt,
+            fused,
+            zb,
+            zt,
+            w,
+        };
+        let maxd2 = match &self.pool {
+            None => drift_chunk(
+                &c,
+                [&mut self.x, &mut self.y, &mut self.z],
+                [&mut self.vx, &mut self.vy, &mut self.vz],
+                [&mut self.wx, &mut self.wy, &mut self.wz],
+                [&mut self.ax, &mut self.ay, &mut self.az],
+                [&mut self.bx, &mut self.by, &mut self.bz],
+                [&mut self.pvx, &mut self.pvy, &mut self.pvz],
+                [&mut self.qwx, &mut self.qwy, &mut self.qwz],
+                [&self.nl.x0, &self.nl.y0, &self.nl.z0],
+            ),
+            Some(pool) => {
+                macro_rules! ch {
+                    ($a:expr, $b:expr, $c:expr) => {
+                        (
+                            $a.par_chunks_mut(CHUNK),
+                            $b.par_chunks_mut(CHUNK),
+                            $c.par_chunks_mut(CHUNK),
+                        )
+                    };
+                }
+                let iter = (
+                    ch!(self.x, self.y, self.z),
+                    ch!(self.vx, self.vy, self.vz),
+                    ch!(self.wx, self.wy, self.wz),
+                    ch!(self.ax, self.ay, self.az),
+                    ch!(self.bx, self.by, self.bz),
+                    ch!(self.pvx, self.pvy, self.pvz),
+                    ch!(self.qwx, self.qwy, self.qwz),
+                    (
+                        self.nl.x0.par_chunks(CHUNK),
+                        self.nl.y0.par_chunks(CHUNK),
+                        self.nl.z0.par_chunks(CHUNK),
+                    ),
+                );
+                pool.install(|| {
+                    iter.into_par_iter()
+                        .map(|(p, v, w, a, b, pv, qw, r0)| {
+                            drift_chunk(
+                                &c,
+                                [p.0, p.1, p.2],
+                                [v.0, v.1, v.2],
+                                [w.0, w.1, w.2],
+                                [a.0, a.1, a.2],
+                                [b.0, b.1, b.2],
+                                [pv.0, pv.1, pv.2],
+                                [qw.0, qw.1, qw.2],
+                                [r0.0, r0.1, r0.2],
+                            )
+                        })
+                        .reduce(|| 0.0, f64::max)
+                })
+            }
+        };
+        self.step = next;
+        let half_skin = 0.5 * (self.cutoff - self.law.sigma);
+        if maxd2 > half_skin * half_skin {
+            self.rebuild()?;
+        }
+        self.pair_forces();
+        Ok(())
+    }
+
+    fn final_kick(&mut self) {
+        let hdt = 0.5 * self.dt;
+        let pairs = [
+            (&mut self.vx, &self.ax),
+            (&mut self.vy, &self.ay),
+            (&mut self.vz, &self.az),
+            (&mut self.wx, &self.bx),
+            (&mut self.wy, &self.by),
+            (&mut self.wz, &self.bz),
+        ];
+        match &self.pool {
+            None => {
+                for (v, a) in pairs {
+                    for (v, a) in v.iter_mut().zip(a.iter()) {
+                        *v += hdt * a;
+                    }
+                }
+            }
+            Some(pool) => pool.install(|| {
+                pairs.into_par_iter().for_each(|(v, a)| {
+                    v.par_chunks_mut(CHUNK)
+                        .zip(a.par_chunks(CHUNK))
+                        .for_each(|(v, a)| {
+                            for (v, a) in v.iter_mut().zip(a.iter()) {
+                                *v += hdt * a;
+                            }
+                        })
+                })
+            }),
+        }
+    }
+
+    /// Checks the state, wraps positions into the box and rebuilds the neighbour list.
+    fn rebuild(&mut self) -> Result<(), MdError> {
+        let n = self.n();
+        let vmax = 0.1 * self.law.sigma / self.dt;
+        let (zb, zt, _) = self.plates(self.step);
+        for i in 0..n {
+            let finite = [
+                self.x[i], self.y[i], self.z[i], self.vx[i], self.vy[i], self.vz[i], self.wx[i],
+                self.wy[i], self.wz[i],
+            ]
+            .iter()
+            .all(|v| v.is_finite());
+            if !finite {
+                return Err(MdError::NonFinite {
+                    step: self.step,
+                    particle: i,
+                });
+            }
+            if self.walls && !(self.z[i] > zb && self.z[i] < zt) {
+                return Err(MdError::BlowUp {
+                    step: self.step,
+                    particle: i,
+                    reason: "its centre crossed a plate",
+                });
+            }
+            let v2 = self.vx[i].powi(2) + self.vy[i].powi(2) + self.vz[i].powi(2);
+            if v2 > vmax * vmax {
+                return Err(MdError::BlowUp {
+                    step: self.step,
+                    particle: i,
+                    reason: "it moves more than sigma/10 per step",
+                });
+            }
+            let l = self.l;
+            for c in [&mut self.x[i], &mut self.y[i]] {
+                if *c < 0.0 {
+                    *c += l;
+                } else if *c >= l {
+                    *c -= l;
+                }
+                if !(0.0..l).contains(c) {
+                    *c = c.rem_euclid(l);
+                }
+            }
+        }
+        self.nl.build(
+            &self.x,
+            &self.y,
+            &self.z,
+            self.l,
+            self.cutoff,
+            self.pool.is_some(),
+        );
+        Ok(())
+    }
+
+    /// Adds the pair forces to the accelerations already holding gravity and the plates.
+    fn pair_forces(&mut self) {
+        let law = self.law;
+        let kin = Kin {
+            x: &self.x,
+            y: &self.y,
+            z: &self.z,
+            pvx: &self.pvx,
+            pvy: &self.pvy,
+            pvz: &self.pvz,
+            qwx: &self.qwx,
+            qwy: &self.qwy,
+            qwz: &self.qwz,
+        };
+        let nl = &self.nl;
+        let Some(pool) = &self.pool else {
+            let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
+            let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
+            for p in 0..nl.len() {
+                let (i, j) = (nl.pair_i[p] as usize, nl.pair_j[p] as usize);
+                if let Some(f) = pair_accel(&law, &kin, i, j, nl.shift_x[p], nl.shift_y[p]) {
+                    ax[i] += f[0];
+                    ay[i] += f[1];
+                    az[i] += f[2];
+                    bx[i] += f[3];
+                    by[i] += f[4];
+                    bz[i] += f[5];
+                    ax[j] -= f[0];
+                    ay[j] -= f[1];
+                    az[j] -= f[2];
+                    bx[j] += f[3];
+                    by[j] += f[4];
+                    bz[j] += f[5];
+                }
+            }
+            return;
+        };
+        let np = nl.len();
+        self.pair_f.resize(np, [0.0; 6]);
+        self.pair_on.resize(np, false);
+        let (pair_f, pair_on) = (&mut self.pair_f, &mut self.pair_on);
+        let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
+        let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
+        pool.install(|| {
+            pair_f
+                .par_chunks_mut(CHUNK)
+                .zip(pair_on.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(c, (fs, ons))| {
+                    for (k, (f, on)) in fs.iter_mut().zip(ons.iter_mut()).enumerate() {
+                        let p = c * CHUNK + k;
+                        let (i, j) = (nl.pair_i[p] as usize, nl.pair_j[p] as usize);
+                        match pair_accel(&law, &kin, i, j, nl.shift_x[p], nl.shift_y[p]) {
+                            Some(v) => {
+                                *f = v;
+                                *on = true;
+                            }
+                            None => *on = false,
+                        }
+                    }
+                });
+            let pair_f = &*pair_f;
+            let pair_on = &*pair_on;
+            (
+                ax.par_chunks_mut(CHUNK),
+                ay.par_chunks_mut(CHUNK),
+                az.par_chunks_mut(CHUNK),
+                bx.par_chunks_mut(CHUNK),
+                by.par_chunks_mut(CHUNK),
+                bz.par_chunks_mut(CHUNK),
+            )
+                .into_par_iter()
+                .enumerate()
+                .for_each(|(c, (ax, ay, az, bx, by, bz))| {
+                    for k in 0..ax.len() {
+                        let s = c * CHUNK + k;
+                        let (b, e) = (
+                            nl.incident_start[s] as usize,
+                            nl.incident_start[s + 1] as usize,
+                        );
+                        for &(p, sign) in &nl.incident[b..e] {
+                            let p = p as usize;
+                            if !pair_on[p] {
+                                continue;
+                            }
+                            let f = &pair_f[p];
+                            if sign > 0.0 {
+                                ax[k] += f[0];
+                                ay[k] += f[1];
+                                az[k] += f[2];
+                            } else {
+                                ax[k] -= f[0];
+                                ay[k] -= f[1];
+                                az[k] -= f[2];
+                            }
+                            bx[k] += f[3];
+                            by[k] += f[4];
+                            bz[k] += f[5];
+                        }
+                    }
+                });
+        });
+    }
+
+    /// Simulated time, s: the step count times dt.
+    pub fn time(&self) -> f64 {
+        self.step as f64 * self.dt
+    }
+
+    pub fn step_count(&self) -> u64 {
+        self.step
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn params(&self) -> &MdParams {
+        &self.params
+    }
+
+    /// T, Tz and K from the velocities at the current step (not half-step ones).
+    pub fn observables(&self) -> Observables {
+        let n = self.n() as f64;
+        let (mut s2, mut s4, mut sz) = (0.0, 0.0, 0.0);
+        for i in 0..self.n() {
+            let v2 = self.vx[i] * self.vx[i] + self.vy[i] * self.vy[i];
+            s2 += v2;
+            s4 += v2 * v2;
+            sz += self.vz[i] * self.vz[i];
+        }
+        let m2 = s2 / n;
+        Observables {
+            time: self.time(),
+            t: 0.5 * self.mass * m2,
+            tz: self.mass * sz / n,
+            k: if m2 > 0.0 {
+                (s4 / n) / (m2 * m2)
+            } else {
+                f64::NAN
+            },
+        }
+    }
+
+    /// Kinetic and elastic energies now (brute force over the neighbour list: for checks only).
+    pub fn energy(&self) -> Energy {
+        let m = self.mass;
+        let inertia = m * self.law.sigma * self.law.sigma / 10.0;
+        let mut e = Energy {
+            translational: 0.0,
+            rotational: 0.0,
+            elastic: 0.0,
+        };
+        for i in 0..self.n() {
+            e.translational +=
+                0.5 * m * (self.vx[i].powi(2) + self.vy[i].powi(2) + self.vz[i].powi(2));
+            e.rotational +=
+                0.5 * inertia * (self.wx[i].powi(2) + self.wy[i].powi(2) + self.wz[i].powi(2));
+        }
+        let y = self.law.y * m;
+        for p in 0..self.nl.len() {
+            let (i, j) = (self.nl.pair_i[p] as usize, self.nl.pair_j[p] as usize);
+            let dx = self.x[i] - self.x[j] + self.nl.shift_x[p];
+            let dy = self.y[i] - self.y[j] + self.nl.shift_y[p];
+            let dz = self.z[i] - self.z[j];
+            let r = (dx * dx + dy * dy + dz * dz).sqrt();
+            if r < self.law.sigma {
+                e.elastic += 0.5 * y * (self.law.sigma - r).powi(2);
+            }
+        }
+        if self.walls {
+            let (zb, zt, _) = self.plates(self.step);
+            for &z in &self.z {
+                let r = self.law.radius;
+                e.elastic +=
+                    0.5 * y * ((r - (z - zb)).max(0.0).powi(2) + (r - (zt - z)).max(0.0).powi(2));
+            }
+        }
+        e
+    }
+
+    /// A hash of the bits of positions, velocities and spins: equal digests, equal states.
+    pub fn digest(&self) -> u64 {
+        fnv(&[
+            &self.x, &self.y, &self.z, &self.vx, &self.vy, &self.vz, &self.wx, &self.wy, &self.wz,
+        ])
+    }
+
+    /// Positions, m. Wrapped into [0, L) at each neighbour rebuild; in between a coordinate may
+    /// lie up to skin/2 outside.
+    pub fn positions(&self) -> (&[f64], &[f64], &[f64]) {
+        (&self.x, &self.y, &self.z)
+    }
+
+    /// Velocities at the current step, m/s.
+    pub fn velocities(&self) -> (&[f64], &[f64], &[f64]) {
+        (&self.vx, &self.vy, &self.vz)
+    }
+
+    /// Angular velocities, rad/s.
+    pub fn spins(&self) -> (&[f64], &[f64], &[f64]) {
+        (&self.wx, &self.wy, &self.wz)
+    }
+
+    pub fn box_size(&self) -> f64 {
+        self.l
+    }
+
+    pub fn n(&self) -> usize {
+        self.x.len()
+    }
+
+    pub fn mass(&self) -> f64 {
+        self.mass
+    }
+
+    /// Sphere-sphere contacts now (a diagnostic: a pass over the neighbour list).
+    pub fn contacts(&self) -> usize {
+        (0..self.nl.len())
+            .filter(|&p| {
+                let (i, j) = (self.nl.pair_i[p] as usize, self.nl.pair_j[p] as usize);
+                let dx = self.x[i] - self.x[j] + self.nl.shift_x[p];
+                let dy = self.y[i] - self.y[j] + self.nl.shift_y[p];
+                let dz = self.z[i] - self.z[j];
+                dx * dx + dy * dy + dz * dz < self.law.sigma2
+            })
+            .count()
+    }
+
+    /// Pairs in the neighbour list now, and the rebuilds so far (for tuning the skin).
+    pub fn neighbour_stats(&self) -> (usize, u64) {
+        (self.nl.len(), self.nl.builds)
+    }
+}
+
+/// Rows (even), columns and nearest-site distance of the most open centred-rectangular lattice
+/// with at least `n` sites in a square of side `l`.
+fn best_lattice(n: usize, l: f64) -> (usize, usize, f64) {
+    let mut best = (2, n.div_ceil(2).max(1), 0.0);
+    let mut rows = 2;
+    while rows <= 2 * n + 2 {
+        let cols = n.div_ceil(rows).max(1);
+        let (dx, dy) = (l / cols as f64, l / rows as f64);
+        // Same-row neighbours dx apart, next-row ones offset by dx/2, same column 2dy apart.
+        let d = dx.min((0.25 * dx * dx + dy * dy).sqrt()).min(2.0 * dy);
+        if d > best.2 {
+            best = (rows, cols, d);
+        }
+        rows += 2;
+    }
+    best
+}

@@ -1,0 +1,104 @@
+//! The whole five-step protocol on the MD scene: spheres between vibrating plates, a camera
+//! that sees their positions, temperatures from frame differences as in the lab, and the exact
+//! moments recorded beside them so that the frame-difference bias is measured.
+
+use crate::common::{block_on, run_protocol};
+use kovacs_daemon::protocol::Protocol;
+use kovacs_sim::{Scene, Sim, SimPool};
+use std::sync::Arc;
+
+/// The cheapest protocol the MD scene can answer: one Gamma_w, two realizations, windows long
+/// enough that 64 spheres' temperature fluctuations do not pass for drifts.
+const MD_SMOKE: &str = r#"
+name = "md-smoke"
+frequency = 643.217
+gamma_0 = 12.5
+gamma_s = 5.0
+gamma_w = [8.5]
+realizations = 2
+camera_fps = 1000.0
+seed = 3
+
+[steady]
+window = 0.1
+rel_tol = 0.05
+z = 3.0
+consecutive = 2
+max_wait = 10.0
+average = 0.2
+level_cycles = 64
+level_tolerance = 0.05
+
+[relaxation]
+pre = 0.02
+record = 1.0
+
+[kovacs]
+record = 0.3
+"#;
+
+#[test]
+fn the_five_steps_run_on_particles_with_frame_difference_temperatures() {
+    let scene = Scene::from_toml(
+        include_str!("../../sim-backend/scenes/md-small.toml"),
+        "md-small",
+    )
+    .unwrap();
+    let protocol = Protocol::from_toml(MD_SMOKE, "md-smoke").unwrap();
+    let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
+    let (outcome, mcap) = block_on(run_protocol::<Sim, _>(
+        pool,
+        &protocol,
+        &scene,
+        &scene.name,
+        "md-protocol.mcap",
+    ));
+    let results = outcome.expect("the protocol runs to its end on the MD scene");
+
+    // Steady states: hotter at the stronger drive, in the kinetic regime's order of magnitude
+    // (T of order m (A omega)^2).
+    let t_of = |role: &str| {
+        results
+            .steady
+            .iter()
+            .find(|s| s.role == role)
+            .unwrap()
+            .temperature
+    };
+    let (t0, ts) = (t_of("gamma_0"), t_of("gamma_s"));
+    assert!(t0 > 1.5 * ts, "T_0 = {t0:e}, T_s = {ts:e}");
+    let w = &results.waiting_times[0];
+    assert!(
+        w.t_s_star > ts && w.t_s_star < t0,
+        "T_s*(8.5) = {:e} between T_s and T_0",
+        w.t_s_star
+    );
+    assert!(w.t_w > 0.0 && w.t_w < 1.0, "t_w = {}", w.t_w);
+    let k = &results.kovacs[0];
+    assert_eq!(k.realizations, 2);
+    assert!(k.h_min.is_finite() && k.t_min.is_finite());
+
+    // The camera's frames were positions: the recording holds the exact moments beside the
+    // frame-difference ones, and their bias is small (1 ms is short against the mean free
+    // time) and negative (collisions within the interval shorten the displacement).
+    let bytes = std::fs::read(&mcap).unwrap();
+    let mut biases = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/camera/exact" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            let measured = v["measured"].as_array().unwrap();
+            let exact = v["exact"].as_array().unwrap();
+            assert_eq!(measured.len(), exact.len());
+            assert!(!measured.is_empty());
+            biases.push(v["bias"].as_f64().unwrap());
+        }
+    }
+    assert!(!biases.is_empty(), "no /camera/exact messages");
+    let mean = biases.iter().sum::<f64>() / biases.len() as f64;
+    eprintln!(
+        "frame-difference T bias over {} clips: mean {mean:.3e}",
+        biases.len()
+    );
+    assert!(mean < 0.0 && mean > -0.1, "bias {mean}");
+}
