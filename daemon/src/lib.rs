@@ -3,10 +3,13 @@
 
 pub mod analysis;
 pub mod emulate;
+pub mod family_run;
 pub mod md_cli;
+pub mod plot;
 pub mod protocol;
 pub mod recorder;
 pub mod results;
 pub mod tracking;
 pub mod runner;
+pub mod scaleout;
 pub mod serve;

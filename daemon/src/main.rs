@@ -17,6 +17,8 @@ use tokio_util::sync::CancellationToken;
 use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
 
+mod split_cli;
+
 #[derive(Parser)]
 #[command(name = "kovacsd", version, about = "The Kovacs rig daemon")]
 struct Cli {
@@ -28,6 +30,8 @@ struct Cli {
 enum Command {
     /// Run the Kovacs protocol of Appendix C on the simulated rig.
     Run(RunArgs),
+    /// Locate (and link) spheres in PNG/TIFF frames or a .cine file; write frame,x,y[,particle].
+    Track(kovacs_daemon::tracking::cli::TrackArgs),
     /// Print the linear kinetic theory: r = Tz_s/T_s, lambda_1, lambda_2 and s_min.
     Theory(TheoryArgs),
     /// Serve a simulated rig through the emulators of the lab's instruments.
@@ -45,6 +49,24 @@ enum Command {
     },
     /// The MD engine on its own: steady states, throughput, binary collisions.
     Md(kovacs_daemon::md_cli::MdArgs),
+    /// Figures (SVG and PNG) of a results.json: Kovacs humps, step-down collapse, Tz(T).
+    Plot(kovacs_daemon::plot::PlotArgs),
+    /// Merge the part files of a run split over machines (docs/SLURM.md): phase-1 parts into
+    /// plan.json, or the plan and phase-2 parts into results.json.
+    Merge {
+        /// `relaxation` (parts of `run --phase relaxation` into plan.json) or `kovacs`.
+        #[arg(long, default_value = "kovacs")]
+        phase: String,
+        /// Part files, or the directories holding them (and, for `kovacs`, the plan).
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// The plan of phase `kovacs`, if not among the parts.
+        #[arg(long)]
+        plan: Option<PathBuf>,
+        /// Directory for plan.json or results.json.
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+    },
     /// Summarise a recorded run: topics, message counts, time span, protocol.
     Inspect {
         /// The MCAP file.
@@ -75,6 +97,16 @@ struct RunArgs {
     /// Simulated seconds per wall-clock second, for demos; as fast as possible by default.
     #[arg(long)]
     pace: Option<f64>,
+    /// Run one phase of a run split over machines (docs/SLURM.md): `relaxation` (steps 1-3)
+    /// or `kovacs` (step 5, from --plan); writes a part file for `kovacsd merge`.
+    #[arg(long)]
+    phase: Option<String>,
+    /// The realizations of this phase, A..B (A to B - 1); all by default.
+    #[arg(long, requires = "phase")]
+    realizations: Option<String>,
+    /// The plan.json of `kovacsd merge --phase relaxation`, for `--phase kovacs`.
+    #[arg(long, requires = "phase")]
+    plan: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -165,7 +197,17 @@ fn main() -> Result<ExitCode> {
         Command::Serve(args) => serve_daemon(args),
         Command::Recover { path, json } => recover(&path, json),
         Command::Theory(args) => theory(args),
+        Command::Track(args) => kovacs_daemon::tracking::cli::track(&args)
+            .map(|_| ExitCode::SUCCESS)
+            .map_err(Into::into),
         Command::Md(args) => kovacs_daemon::md_cli::run(args),
+        Command::Merge {
+            phase,
+            parts,
+            plan,
+            out,
+        } => split_cli::merge(&phase, &parts, plan.as_deref(), &out),
+        Command::Plot(args) => kovacs_daemon::plot::run(args),
         Command::Inspect { file, json } => {
             let report = recorder::inspect(&file)
                 .with_context(|| format!("cannot inspect {}", file.display()))?;
@@ -223,6 +265,22 @@ fn default_jobs() -> usize {
 }
 
 fn run(args: RunArgs) -> Result<ExitCode> {
+    if let Some(phase) = args.phase {
+        return split_cli::run_phase(split_cli::PhaseArgs {
+            phase,
+            realizations: args.realizations,
+            plan: args.plan,
+            protocol: args.protocol,
+            scene: args.scene,
+            rig: args.rig,
+            out: args.out,
+            jobs: args.jobs.unwrap_or_else(default_jobs),
+            pace: args.pace,
+        });
+    }
+    if let Some(family) = family_protocol(&args.protocol)? {
+        return run_family(args, family);
+    }
     // Everything that can be wrong with the input is refused before anything is created.
     let protocol = Arc::new(runner::load_protocol(&args.protocol)?);
     let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
@@ -271,6 +329,89 @@ fn run(args: RunArgs) -> Result<ExitCode> {
                 progress: None,
                 log_layer: Some(&LOG_LAYER),
             },
+        )
+        .await;
+        watcher.abort();
+        let report = report?;
+        if let Some(results) = &report.results {
+            println!("{}", results.table());
+            println!("results: {}", results_path.display());
+        }
+        println!(
+            "recording: {} ({} messages, {:.1} MB)",
+            report.recording.path.display(),
+            report.recording.messages,
+            report.recording.bytes as f64 / 1e6
+        );
+        Ok(match report.outcome {
+            Outcome::Finished => ExitCode::SUCCESS,
+            Outcome::Aborted => ExitCode::from(130),
+            Outcome::Failed => ExitCode::FAILURE,
+        })
+    })
+}
+
+/// The step-down or manifold protocol in the file `spec`; `None` for a Kovacs protocol (by
+/// file or embedded name).
+fn family_protocol(
+    spec: &str,
+) -> Result<Option<Arc<kovacs_daemon::protocol::family::FamilyProtocol>>> {
+    use kovacs_daemon::protocol::family::FamilyProtocol;
+    use kovacs_daemon::protocol::kinds::ProtocolKind;
+    let path = Path::new(spec);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read protocol file {spec}"))?;
+    Ok(match ProtocolKind::of_toml(&text, spec)? {
+        ProtocolKind::Kovacs => None,
+        _ => Some(Arc::new(FamilyProtocol::from_toml(&text, spec)?)),
+    })
+}
+
+/// `kovacsd run` of a step-down or manifold protocol.
+fn run_family(
+    args: RunArgs,
+    protocol: Arc<kovacs_daemon::protocol::family::FamilyProtocol>,
+) -> Result<ExitCode> {
+    let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
+    let pace = runner::check_pace(args.pace)?;
+    let jobs = args.jobs.unwrap_or_else(default_jobs);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let target = Target::connect(&rig, jobs, pace).await?;
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+        recover_out_dir(&args.out, &rig, &target).await;
+        let base = runner::run_id(&protocol.name, SystemTime::now());
+        let mut id = base.clone();
+        for n in 2.. {
+            if !args.out.join(format!("{id}.mcap")).exists() {
+                break;
+            }
+            id = format!("{base}-{n}");
+        }
+        let cancel = CancellationToken::new();
+        let watcher = {
+            let cancel = cancel.clone();
+            tokio::spawn(async move {
+                shutdown_signal().await;
+                tracing::warn!("interrupted: stopping every shaker and closing the recording");
+                cancel.cancel();
+            })
+        };
+        let results_path = args.out.join("results.json");
+        let report = kovacs_daemon::family_run::execute_family(
+            &target,
+            &rig,
+            &id,
+            protocol,
+            args.out.join(format!("{id}.mcap")),
+            results_path.clone(),
+            cancel,
         )
         .await;
         watcher.abort();

@@ -2,6 +2,7 @@
 //! measured is `null`, never a made-up number; the units are stated in the file itself.
 
 use crate::analysis::AveragedCurve;
+use crate::analysis::bootstrap::Spread;
 use crate::protocol::measure::SteadyValue;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -80,7 +81,7 @@ impl SteadyEntry {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct WaitingTime {
     pub gamma_w: f64,
     /// Where the averaged relaxation crosses T_s*(Gamma_w).
@@ -117,12 +118,41 @@ pub struct KovacsEntry {
     #[serde(rename = "H_end")]
     pub h_end: f64,
     pub realizations: u32,
+    /// Bootstrap error bars of H_min, t_min and t_m over realizations; null when the
+    /// protocol's bootstrap is off or there is a single realization.
+    pub bootstrap: Option<KovacsBootstrap>,
+}
+
+/// Bootstrap spreads of the hump's estimates (method in `docs/BOOTSTRAP.md`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct KovacsBootstrap {
+    pub resamples: u32,
+    #[serde(rename = "H_min")]
+    pub h_min: Option<Spread>,
+    pub t_min: Option<Spread>,
+    /// Null when the frames carry no kurtosis, or fewer than two resamples settle.
+    pub t_m: Option<Spread>,
+}
+
+/// A pointwise bootstrap band of an averaged curve: on the curve's own grid, the standard
+/// error and the 68 % percentile interval of the resampled means (NaN, written null, where
+/// fewer than two resamples cover a point).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CurveBand {
+    pub resamples: u32,
+    pub t: Vec<f64>,
+    pub stderr: Vec<f64>,
+    pub lo68: Vec<f64>,
+    pub hi68: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Curves {
     /// Step 3: T and, where measured, Tz and K against t from the quench.
     pub relaxation: BTreeMap<String, AveragedCurve>,
+    /// The bootstrap band of the relaxation's T(t).
+    #[serde(rename = "relaxation_T_bootstrap", skip_serializing_if = "Option::is_none")]
+    pub relaxation_t_bootstrap: Option<CurveBand>,
     /// Step 5: per Gamma_w, H(t) and, where measured, Tz and K against t from the switch.
     pub kovacs: Vec<KovacsCurves>,
 }
@@ -131,6 +161,9 @@ pub struct Curves {
 pub struct KovacsCurves {
     pub gamma_w: f64,
     pub curves: BTreeMap<String, AveragedCurve>,
+    /// The bootstrap band of T(t).
+    #[serde(rename = "T_bootstrap", skip_serializing_if = "Option::is_none")]
+    pub t_bootstrap: Option<CurveBand>,
 }
 
 impl Results {
@@ -142,19 +175,24 @@ impl Results {
             self.protocol, self.scene, self.realizations
         ));
         s.push_str(
-            "  Gamma_w     T_s* (J)     t_w (s)   T(t_w)/T_s*-1      H_min     ±err   t_min (s)   t_m (s)\n",
+            "  Gamma_w     T_s* (J)     t_w (s)   T(t_w)/T_s*-1      H_min     ±err    ±boot   t_min (s)    ±boot   t_m (s)    ±boot\n",
         );
+        let boot = |x: Option<Spread>| x.map_or("-".to_string(), |x| format!("{:.1e}", x.stderr));
         for k in &self.kovacs {
+            let b = k.bootstrap.as_ref();
             s.push_str(&format!(
-                "  {:>7.2}  {:>11.4e}  {:>10.5}  {:>14.2e}  {:>9.3e}  {:>7.1e}  {:>10.5}  {:>8}\n",
+                "  {:>7.2}  {:>11.4e}  {:>10.5}  {:>14.2e}  {:>9.3e}  {:>7.1e}  {:>7}  {:>10.5}  {:>7}  {:>8}  {:>7}\n",
                 k.gamma_w,
                 k.t_s_star,
                 k.t_w,
                 k.switch_mismatch,
                 k.h_min,
                 k.h_min_err,
+                boot(b.and_then(|b| b.h_min)),
                 k.t_min,
+                boot(b.and_then(|b| b.t_min)),
                 k.t_m.map_or("null".to_string(), |t| format!("{t:.4}")),
+                boot(b.and_then(|b| b.t_m)),
             ));
         }
         s

@@ -4,6 +4,7 @@
 mod common;
 mod lab_emulated;
 mod mcap_file;
+mod merge;
 mod md_protocol;
 mod protocol;
 mod switch_location;

@@ -2,6 +2,7 @@
 //! ensemble averages on a common time axis, waiting-time crossings, and the Kovacs hump.
 //! Nothing here touches a rig, so all of it is tested on synthetic curves with known answers.
 
+pub mod bootstrap;
 pub mod ensemble;
 pub mod hump;
 pub mod stats;

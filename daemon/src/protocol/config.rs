@@ -31,6 +31,9 @@ pub enum ProtocolError {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawProtocol {
+    /// Only "kovacs" here; the other kinds have their own files (see [`super::kinds`]).
+    #[serde(default)]
+    kind: Option<String>,
     name: String,
     #[serde(default)]
     description: String,
@@ -47,6 +50,10 @@ struct RawProtocol {
     kovacs: KovacsRecord,
     #[serde(default)]
     kurtosis: KurtosisCriterion,
+    /// Read where it is used, from the source (see `BootstrapSpec::of`); parsed here so that
+    /// its errors name the file like every other field's.
+    #[serde(default, rename = "bootstrap")]
+    _bootstrap: crate::analysis::bootstrap::BootstrapSpec,
 }
 
 fn default_seed() -> u64 {
@@ -181,6 +188,14 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
             Err(bad(field, format!("must be finite and > 0, got {v}")))
         }
     };
+    if let Some(kind) = raw.kind.as_deref()
+        && kind != "kovacs"
+    {
+        return Err(bad(
+            "kind",
+            format!("= \"{kind}\" is not a Kovacs protocol; run it with `kovacsd run`, which reads every kind"),
+        ));
+    }
     let frequency = Hertz::new(raw.frequency).map_err(|_| {
         bad(
             "frequency",

@@ -20,13 +20,18 @@
 use super::config::Protocol;
 use super::measure::{self, Series, SteadyValue};
 use super::progress::Progress;
+use crate::analysis::bootstrap::{Spread, resample};
 use crate::analysis::{AveragedCurve, Ensemble, crossing_time, hump, kurtosis_time};
 use crate::recorder::{Recorder, Topic};
-use crate::results::{Curves, KovacsCurves, KovacsEntry, Results, SteadyEntry, WaitingTime};
+use crate::results::{
+    CurveBand, Curves, KovacsBootstrap, KovacsCurves, KovacsEntry, Results, SteadyEntry,
+    WaitingTime,
+};
 use kovacs_drivers::edges::EdgeError;
 use kovacs_drivers::{Clock, DriverError, Gamma, Rig, RigKind, RigPool, RigTime, Shaker};
 use serde::Serialize;
 use std::collections::BTreeMap;
+use std::ops::Range;
 use std::sync::Arc;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
@@ -196,7 +201,7 @@ struct StopRecord {
 
 /// A deterministic, well-mixed seed for every (step, group, realization), so a rerun with the
 /// same protocol seed reproduces every realization, whatever the order jobs ran in.
-fn seed_of(base: u64, step: u64, group: u64, realization: u64) -> u64 {
+pub(crate) fn seed_of(base: u64, step: u64, group: u64, realization: u64) -> u64 {
     let mut z = base
         ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
         ^ group.rotate_left(21)
@@ -261,24 +266,45 @@ where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
+    let jobs = jobs
+        .into_iter()
+        .enumerate()
+        .map(|(i, (group, job))| (group, i as u32, job))
+        .collect();
+    run_indexed_jobs::<K, P>(pool, ctx, step_no, jobs).await
+}
+
+/// Like [`run_jobs`], with every job's index in its step given: (group, index, job). The
+/// index, not the job's place in `jobs`, fixes its seed and its realization number, so that a
+/// slice of a step run on another machine repeats exactly those realizations of the whole.
+async fn run_indexed_jobs<K, P>(
+    pool: &Arc<P>,
+    ctx: &Ctx,
+    step_no: u64,
+    jobs: Vec<(u64, u32, Job)>,
+) -> Result<Vec<Output>, RunError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+{
     let permits = Arc::new(Semaphore::new(pool.capacity()));
     let cancel = ctx.cancel.child_token();
     let total = jobs.len();
     let mut set = tokio::task::JoinSet::new();
-    for (i, (group, job)) in jobs.into_iter().enumerate() {
+    for (i, (group, index, job)) in jobs.into_iter().enumerate() {
         let (pool, permits) = (pool.clone(), permits.clone());
         let mut job_ctx = ctx.clone();
         job_ctx.cancel = cancel.clone();
-        let seed = seed_of(ctx.protocol.seed, step_no, group, i as u64);
+        let seed = seed_of(ctx.protocol.seed, step_no, group, u64::from(index));
         set.spawn(async move {
             let _permit = permits.acquire_owned().await;
             let progress = job_ctx.progress.clone();
             if let Some(p) = &progress {
-                p.realization_started(i as u32);
+                p.realization_started(index);
             }
-            let r = realization::<K, P>(pool, job_ctx, job, seed, i as u32).await;
+            let r = realization::<K, P>(pool, job_ctx, job, seed, index).await;
             if let Some(p) = &progress {
-                p.realization_done(job.step(), i as u32);
+                p.realization_done(job.step(), index);
             }
             (i, r)
         });
@@ -337,6 +363,17 @@ fn average(
     t_start: f64,
     t_end: f64,
 ) -> BTreeMap<String, AveragedCurve> {
+    average_of(series.iter(), fps, t_start, t_end)
+}
+
+/// [`average`] of series in the order given: the order fixes every rounding of the running
+/// mean, so whoever needs the same bits must add the same series in the same order.
+fn average_of<'a>(
+    series: impl IntoIterator<Item = &'a Series>,
+    fps: f64,
+    t_start: f64,
+    t_end: f64,
+) -> BTreeMap<String, AveragedCurve> {
     let dt = 1.0 / fps;
     let k0 = (t_start / dt).ceil();
     let len = ((t_end / dt).floor() - k0 + 1.0).max(0.0) as usize;
@@ -382,14 +419,21 @@ async fn boundary(ctx: &Ctx, at: RigTime, step: &str, detail: String) -> Result<
         .map_err(|e| RunError::Task(format!("recorder: {e}")))
 }
 
-/// The whole Kovacs protocol on rigs from `pool`.
-pub async fn run_kovacs<K, P>(pool: Arc<P>, ctx: Ctx) -> Result<Results, RunError>
+/// Steps 1 and 2: the steady values at Gamma_0, Gamma_s and every Gamma_w.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SteadyStates {
+    pub gamma_0: SteadyValue,
+    pub gamma_s: SteadyValue,
+    pub gamma_w: Vec<SteadyValue>,
+}
+
+/// Steps 1 and 2 on rigs from `pool`, with their step boundaries.
+pub async fn steady_steps<K, P>(pool: &Arc<P>, ctx: &Ctx) -> Result<SteadyStates, RunError>
 where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
     let p = ctx.protocol.clone();
-    let n = p.realizations;
     let t0 = RigTime::EPOCH;
 
     // Step 1.
@@ -400,8 +444,8 @@ where
     );
     ctx.step_started("1-steady", 1, 2);
     let outs = run_jobs::<K, P>(
-        &pool,
-        &ctx,
+        pool,
+        ctx,
         1,
         vec![
             (
@@ -423,7 +467,7 @@ where
     .await?;
     let (steady_0, steady_s) = (*steady_of(&outs[0]), *steady_of(&outs[1]));
     boundary(
-        &ctx,
+        ctx,
         t0,
         "1-steady",
         format!(
@@ -454,28 +498,377 @@ where
         })
         .collect();
     ctx.step_started("2-steady-gamma_w", 2, p.gamma_w.len());
-    let outs = run_jobs::<K, P>(&pool, &ctx, 2, jobs).await?;
+    let outs = run_jobs::<K, P>(pool, ctx, 2, jobs).await?;
     let steady_w: Vec<SteadyValue> = outs.iter().map(|o| *steady_of(o)).collect();
     boundary(
-        &ctx,
+        ctx,
         t0,
         "2-steady-gamma_w",
         format!("{} steady states", steady_w.len()),
     )
     .await?;
     ctx.pause_point("2-steady-gamma_w").await?;
+    Ok(SteadyStates {
+        gamma_0: steady_0,
+        gamma_s: steady_s,
+        gamma_w: steady_w,
+    })
+}
+
+/// The relaxations (step 3) of realizations `range`, each the one of that index in the whole
+/// run, in index order.
+pub async fn relaxation_runs<K, P>(
+    pool: &Arc<P>,
+    ctx: &Ctx,
+    range: Range<u32>,
+) -> Result<Vec<Series>, RunError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+{
+    let jobs = range.map(|i| (0, i, Job::Relaxation)).collect();
+    Ok(run_indexed_jobs::<K, P>(pool, ctx, 3, jobs)
+        .await?
+        .into_iter()
+        .map(series_of)
+        .collect())
+}
+
+/// The averaged relaxation of step 3, from every realization's series in index order.
+pub fn relaxation_curves(p: &Protocol, series: &[Series]) -> BTreeMap<String, AveragedCurve> {
+    average(
+        series,
+        p.camera_fps.value(),
+        -p.relaxation.pre,
+        p.relaxation.record,
+    )
+}
+
+/// Step 4: where the averaged relaxation `t_curve` crosses each T_s*(Gamma_w).
+pub fn waiting_times(
+    t_curve: &AveragedCurve,
+    steady_w: &[SteadyValue],
+) -> Result<Vec<WaitingTime>, RunError> {
+    steady_w
+        .iter()
+        .map(|s| {
+            let t_w =
+                crossing_time(t_curve, s.temperature, 0.0).ok_or(RunError::NoCrossing {
+                    gamma_w: s.gamma,
+                    t_star: s.temperature,
+                    t_first: t_curve.mean.first().copied().unwrap_or(f64::NAN),
+                    t_last: t_curve.mean.last().copied().unwrap_or(f64::NAN),
+                })?;
+            Ok(WaitingTime {
+                gamma_w: s.gamma,
+                t_w,
+                t_s_star: s.temperature,
+            })
+        })
+        .collect()
+}
+
+/// The Kovacs runs (step 5) of realizations `range` for every Gamma_w: per Gamma_w, its
+/// series in index order. Job g * N_r + r of the whole run is realization r of Gamma_w
+/// number g, so its seed is the one a single run gives it.
+pub async fn kovacs_runs<K, P>(
+    pool: &Arc<P>,
+    ctx: &Ctx,
+    waiting: &[WaitingTime],
+    range: Range<u32>,
+) -> Result<Vec<Vec<Series>>, RunError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+{
+    let p = &ctx.protocol;
+    let n = p.realizations;
+    let mut jobs = Vec::new();
+    for (g, w) in waiting.iter().enumerate() {
+        let gamma_w = p.gamma_w[g];
+        for r in range.clone() {
+            jobs.push((
+                g as u64,
+                g as u32 * n + r,
+                Job::Kovacs {
+                    gamma_w,
+                    t_w: w.t_w,
+                },
+            ));
+        }
+    }
+    let mut series = run_indexed_jobs::<K, P>(pool, ctx, 5, jobs)
+        .await?
+        .into_iter()
+        .map(series_of);
+    let per_group = range.len();
+    Ok(waiting
+        .iter()
+        .map(|_| series.by_ref().take(per_group).collect())
+        .collect())
+}
+
+/// One Gamma_w's analysis of step 5.
+#[derive(Debug, Clone)]
+pub struct KovacsAnalysis {
+    pub entry: KovacsEntry,
+    /// The averaged T, Tz and K (where measured).
+    pub curves: BTreeMap<String, AveragedCurve>,
+    pub t_band: Option<CurveBand>,
+}
+
+/// What one bootstrap resample of a Kovacs group gives.
+struct Resampled {
+    hump: Option<crate::analysis::Hump>,
+    t_m: Option<f64>,
+    t: Option<AveragedCurve>,
+}
+
+/// Averages of `resamples` bootstrap resamples of `series`, each reduced by `reduce`; resample
+/// b is drawn from the seed (protocol seed, `stream`, `group`, b), in parallel but in order.
+fn bootstrap_of<R: Send>(
+    p: &Protocol,
+    stream: u64,
+    group: u64,
+    series: &[Series],
+    (t_start, t_end): (f64, f64),
+    reduce: impl Fn(BTreeMap<String, AveragedCurve>) -> R + Sync,
+) -> Vec<R> {
+    use rayon::prelude::*;
+    let fps = p.camera_fps.value();
+    (0..resamples_of(p))
+        .into_par_iter()
+        .map(|b| {
+            let idx = resample(seed_of(p.seed, stream, group, u64::from(b)), series.len());
+            reduce(average_of(idx.iter().map(|&i| &series[i]), fps, t_start, t_end))
+        })
+        .collect()
+}
+
+/// The pointwise band of `reference` from resampled curves.
+fn band_of(reference: &AveragedCurve, resampled: &[AveragedCurve], resamples: u32) -> CurveBand {
+    let mut band = CurveBand {
+        resamples,
+        t: reference.t.clone(),
+        stderr: Vec::with_capacity(reference.t.len()),
+        lo68: Vec::with_capacity(reference.t.len()),
+        hi68: Vec::with_capacity(reference.t.len()),
+    };
+    let mut values = Vec::with_capacity(resampled.len());
+    for &t in &reference.t {
+        values.clear();
+        values.extend(resampled.iter().filter_map(|c| c.at(t)));
+        let s = Spread::of(&mut values);
+        band.stderr.push(s.map_or(f64::NAN, |s| s.stderr));
+        band.lo68.push(s.map_or(f64::NAN, |s| s.lo68));
+        band.hi68.push(s.map_or(f64::NAN, |s| s.hi68));
+    }
+    band
+}
+
+/// B, from the protocol's `[bootstrap]` table.
+fn resamples_of(p: &Protocol) -> u32 {
+    crate::analysis::bootstrap::BootstrapSpec::of_source(&p.source).resamples
+}
+
+fn bootstrap_on(p: &Protocol, series: &[Series]) -> bool {
+    resamples_of(p) > 0 && series.len() > 1
+}
+
+/// The bootstrap band of the averaged relaxation's T(t).
+pub fn relaxation_band(
+    p: &Protocol,
+    series: &[Series],
+    relaxation: &BTreeMap<String, AveragedCurve>,
+) -> Option<CurveBand> {
+    let reference = relaxation.get("T")?;
+    if !bootstrap_on(p, series) {
+        return None;
+    }
+    let curves: Vec<AveragedCurve> = bootstrap_of(
+        p,
+        7,
+        0,
+        series,
+        (-p.relaxation.pre, p.relaxation.record),
+        |mut c| c.remove("T"),
+    )
+    .into_iter()
+    .flatten()
+    .collect();
+    Some(band_of(reference, &curves, resamples_of(p)))
+}
+
+/// Step 5's analysis of Gamma_w number `g`: its realizations' series in index order, its
+/// waiting time and steady state.
+pub fn analyse_kovacs(
+    p: &Protocol,
+    g: usize,
+    w: &WaitingTime,
+    steady: &SteadyValue,
+    group: &[Series],
+) -> Result<KovacsAnalysis, RunError> {
+    let span = (-p.relaxation.pre.min(w.t_w), p.kovacs.record);
+    let fps = p.camera_fps.value();
+    let curves = average(group, fps, span.0, span.1);
+    let t = curves
+        .get("T")
+        .ok_or(RunError::Internal("no Kovacs curve"))?;
+    let h = hump(t, w.t_s_star).ok_or(RunError::Internal("empty Kovacs curve"))?;
+    let steady_k = steady.kurtosis;
+    let band = p.kurtosis.band;
+    let t_m_of = |c: &BTreeMap<String, AveragedCurve>| match (c.get("K"), steady_k) {
+        (Some(k), Some(ks)) => kurtosis_time(k, ks, band),
+        _ => None,
+    };
+    let t_m = t_m_of(&curves);
+    let at_switch = t.at(0.0).unwrap_or(f64::NAN);
+    let located: Vec<f64> = group
+        .iter()
+        .filter_map(Series::span_between_switches)
+        .collect();
+    let (bootstrap, t_band) = if bootstrap_on(p, group) {
+        let resampled = bootstrap_of(p, 6, g as u64, group, span, |mut c| Resampled {
+            hump: c.get("T").and_then(|t| hump(t, w.t_s_star)),
+            t_m: t_m_of(&c),
+            t: c.remove("T"),
+        });
+        let spread = |f: &dyn Fn(&Resampled) -> Option<f64>| {
+            Spread::of(&mut resampled.iter().filter_map(f).collect::<Vec<_>>())
+        };
+        let boot = KovacsBootstrap {
+            resamples: resamples_of(p),
+            h_min: spread(&|r| r.hump.map(|h| h.h_min)),
+            t_min: spread(&|r| r.hump.map(|h| h.t_min)),
+            t_m: spread(&|r| r.t_m),
+        };
+        let t_curves: Vec<AveragedCurve> =
+            resampled.into_iter().filter_map(|r| r.t).collect();
+        (
+            Some(boot),
+            Some(band_of(t, &t_curves, resamples_of(p))),
+        )
+    } else {
+        (None, None)
+    };
+    let entry = KovacsEntry {
+        gamma_w: w.gamma_w,
+        t_w: w.t_w,
+        t_w_located: located.iter().sum::<f64>() / located.len().max(1) as f64,
+        t_s_star: w.t_s_star,
+        t_at_switch: at_switch,
+        switch_mismatch: at_switch / w.t_s_star - 1.0,
+        switch_tolerance: switch_tolerance(p),
+        h_min: h.h_min,
+        h_min_err: h.h_min_err,
+        t_min: h.t_min,
+        t_m,
+        h_end: t.mean.last().map_or(f64::NAN, |&x| x / w.t_s_star - 1.0),
+        realizations: group.len() as u32,
+        bootstrap,
+    };
+    if entry.switch_mismatch.abs() > entry.switch_tolerance {
+        // Not an error: the curve is still what the rig did. But its hump is not the
+        // Kovacs hump of a switch at T = T_s*, and whoever reads the table must know.
+        tracing::warn!(
+            "Gamma_w = {}: T(t_w)/T_s* - 1 = {:.2e} is beyond the tolerance {:.1e} \
+             (a slow ramp or latency shifts the switch; check ramps and t_w_located)",
+            entry.gamma_w,
+            entry.switch_mismatch,
+            entry.switch_tolerance
+        );
+    }
+    Ok(KovacsAnalysis {
+        entry,
+        curves,
+        t_band,
+    })
+}
+
+/// The curves of one Gamma_w as `results.json` holds them: T, Tz, K and H = T/T_s* - 1.
+pub fn kovacs_curves(a: KovacsAnalysis) -> KovacsCurves {
+    let t_s_star = a.entry.t_s_star;
+    let mut named = a.curves;
+    if let Some(t) = named.get("T") {
+        let h_curve = h_of(t, t_s_star);
+        named.insert("H".into(), h_curve);
+    }
+    KovacsCurves {
+        gamma_w: a.entry.gamma_w,
+        curves: named,
+        t_bootstrap: a.t_band,
+    }
+}
+
+fn h_of(t: &AveragedCurve, t_s_star: f64) -> AveragedCurve {
+    AveragedCurve {
+        mean: t.mean.iter().map(|x| x / t_s_star - 1.0).collect(),
+        stderr: t.stderr.iter().map(|x| x / t_s_star).collect(),
+        ..t.clone()
+    }
+}
+
+/// Everything that goes into `results.json` but the run id and the recording.
+pub struct Assembly<'a> {
+    pub protocol: &'a Protocol,
+    pub rig_name: &'a str,
+    pub steady: &'a SteadyStates,
+    pub waiting: Vec<WaitingTime>,
+    pub relaxation: BTreeMap<String, AveragedCurve>,
+    pub relaxation_band: Option<CurveBand>,
+    pub kovacs: Vec<KovacsEntry>,
+    pub kovacs_curves: Vec<KovacsCurves>,
+}
+
+/// The results of a whole run.
+pub fn assemble(a: Assembly<'_>) -> Results {
+    let mut steady = vec![
+        SteadyEntry::new("gamma_0", &a.steady.gamma_0),
+        SteadyEntry::new("gamma_s", &a.steady.gamma_s),
+    ];
+    steady.extend(
+        a.steady
+            .gamma_w
+            .iter()
+            .map(|s| SteadyEntry::new("gamma_w", s)),
+    );
+    Results {
+        run_id: String::new(),
+        mcap: String::new(),
+        units: crate::results::units(),
+        protocol: a.protocol.name.clone(),
+        scene: a.rig_name.to_string(),
+        software_version: env!("CARGO_PKG_VERSION").to_string(),
+        realizations: a.protocol.realizations,
+        steady,
+        waiting_times: a.waiting,
+        kovacs: a.kovacs,
+        curves: Curves {
+            relaxation: a.relaxation,
+            relaxation_t_bootstrap: a.relaxation_band,
+            kovacs: a.kovacs_curves,
+        },
+    }
+}
+
+/// The whole Kovacs protocol on rigs from `pool`.
+pub async fn run_kovacs<K, P>(pool: Arc<P>, ctx: Ctx) -> Result<Results, RunError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+{
+    let p = ctx.protocol.clone();
+    let n = p.realizations;
+    let t0 = RigTime::EPOCH;
+
+    // Steps 1 and 2.
+    let steady = steady_steps::<K, P>(&pool, &ctx).await?;
 
     // Step 3.
     tracing::info!("step 3/5: {n} relaxations Gamma_0 -> Gamma_s");
     ctx.step_started("3-relaxation", 3, n as usize);
-    let jobs = (0..n).map(|_| (0, Job::Relaxation)).collect();
-    let relax: Vec<Series> = run_jobs::<K, P>(&pool, &ctx, 3, jobs)
-        .await?
-        .into_iter()
-        .map(series_of)
-        .collect();
-    let fps = p.camera_fps.value();
-    let relaxation = average(&relax, fps, -p.relaxation.pre, p.relaxation.record);
+    let relax = relaxation_runs::<K, P>(&pool, &ctx, 0..n).await?;
+    let relaxation = relaxation_curves(&p, &relax);
     for (name, curve) in &relaxation {
         ctx.recorder
             .json(
@@ -491,6 +884,8 @@ where
     if let (Some(progress), Some(t)) = (&ctx.progress, relaxation.get("T")) {
         progress.relaxation(t);
     }
+    let relaxation_band = relaxation_band(&p, &relax, &relaxation);
+    drop(relax);
     boundary(
         &ctx,
         t0,
@@ -505,20 +900,7 @@ where
     let t_curve = relaxation
         .get("T")
         .ok_or(RunError::Internal("no relaxation curve"))?;
-    let mut waiting = Vec::with_capacity(p.gamma_w.len());
-    for s in &steady_w {
-        let t_w = crossing_time(t_curve, s.temperature, 0.0).ok_or(RunError::NoCrossing {
-            gamma_w: s.gamma,
-            t_star: s.temperature,
-            t_first: t_curve.mean.first().copied().unwrap_or(f64::NAN),
-            t_last: t_curve.mean.last().copied().unwrap_or(f64::NAN),
-        })?;
-        waiting.push(WaitingTime {
-            gamma_w: s.gamma,
-            t_w,
-            t_s_star: s.temperature,
-        });
-    }
+    let waiting = waiting_times(t_curve, &steady.gamma_w)?;
     for w in &waiting {
         ctx.recorder.json(Topic::AnalysisResults, t0, w).await;
     }
@@ -540,104 +922,34 @@ where
         waiting.len()
     );
     ctx.step_started("5-kovacs", 5, waiting.len() * n as usize);
-    let mut jobs = Vec::new();
-    for (g, w) in waiting.iter().enumerate() {
-        let gamma_w = p.gamma_w[g];
-        for _ in 0..n {
-            jobs.push((
-                g as u64,
-                Job::Kovacs {
-                    gamma_w,
-                    t_w: w.t_w,
-                },
-            ));
-        }
-    }
-    let mut series: Vec<Series> = run_jobs::<K, P>(&pool, &ctx, 5, jobs)
-        .await?
-        .into_iter()
-        .map(series_of)
-        .collect();
+    let mut groups = kovacs_runs::<K, P>(&pool, &ctx, &waiting, 0..n).await?;
     let mut kovacs = Vec::with_capacity(waiting.len());
-    let mut kovacs_curves = Vec::with_capacity(waiting.len());
+    let mut curves = Vec::with_capacity(waiting.len());
     for (g, w) in waiting.iter().enumerate().rev() {
-        let group: Vec<Series> = series.split_off(g * n as usize);
-        let curves = average(&group, fps, -p.relaxation.pre.min(w.t_w), p.kovacs.record);
-        let t = curves
-            .get("T")
-            .ok_or(RunError::Internal("no Kovacs curve"))?;
-        let h = hump(t, w.t_s_star).ok_or(RunError::Internal("empty Kovacs curve"))?;
-        let steady_k = steady_w[g].kurtosis;
-        let t_m = match (curves.get("K"), steady_k) {
-            (Some(k), Some(ks)) => kurtosis_time(k, ks, p.kurtosis.band),
-            _ => None,
-        };
-        let at_switch = t.at(0.0).unwrap_or(f64::NAN);
-        let located: Vec<f64> = group
-            .iter()
-            .filter_map(Series::span_between_switches)
-            .collect();
-        let entry = KovacsEntry {
-            gamma_w: w.gamma_w,
-            t_w: w.t_w,
-            t_w_located: located.iter().sum::<f64>() / located.len().max(1) as f64,
-            t_s_star: w.t_s_star,
-            t_at_switch: at_switch,
-            switch_mismatch: at_switch / w.t_s_star - 1.0,
-            switch_tolerance: switch_tolerance(&p),
-            h_min: h.h_min,
-            h_min_err: h.h_min_err,
-            t_min: h.t_min,
-            t_m,
-            h_end: t.mean.last().map_or(f64::NAN, |&x| x / w.t_s_star - 1.0),
-            realizations: group.len() as u32,
-        };
-        if entry.switch_mismatch.abs() > entry.switch_tolerance {
-            // Not an error: the curve is still what the rig did. But its hump is not the
-            // Kovacs hump of a switch at T = T_s*, and whoever reads the table must know.
-            tracing::warn!(
-                "Gamma_w = {}: T(t_w)/T_s* - 1 = {:.2e} is beyond the tolerance {:.1e} \
-                 (a slow ramp or latency shifts the switch; check ramps and t_w_located)",
-                entry.gamma_w,
-                entry.switch_mismatch,
-                entry.switch_tolerance
-            );
-        }
-        ctx.recorder.json(Topic::AnalysisResults, t0, &entry).await;
-        let mut named = BTreeMap::new();
-        for (name, curve) in curves {
+        let group = groups.pop().ok_or(RunError::Internal("no Kovacs group"))?;
+        let a = analyse_kovacs(&p, g, w, &steady.gamma_w[g], &group)?;
+        drop(group);
+        ctx.recorder.json(Topic::AnalysisResults, t0, &a.entry).await;
+        for (name, curve) in &a.curves {
             ctx.recorder
                 .json(
                     Topic::AnalysisCurve,
                     t0,
                     &CurveRecord {
                         name: format!("kovacs/{}/{name}", w.gamma_w),
-                        curve: &curve,
+                        curve,
                     },
                 )
                 .await;
-            named.insert(name, curve);
         }
-        if let Some(t) = named.remove("T") {
-            let h_curve = AveragedCurve {
-                mean: t.mean.iter().map(|x| x / w.t_s_star - 1.0).collect(),
-                stderr: t.stderr.iter().map(|x| x / w.t_s_star).collect(),
-                ..t.clone()
-            };
-            if let Some(progress) = &ctx.progress {
-                progress.kovacs(g, &entry, &h_curve);
-            }
-            named.insert("T".into(), t);
-            named.insert("H".into(), h_curve);
+        if let (Some(progress), Some(t)) = (&ctx.progress, a.curves.get("T")) {
+            progress.kovacs(g, &a.entry, &h_of(t, w.t_s_star));
         }
-        kovacs.push(entry);
-        kovacs_curves.push(KovacsCurves {
-            gamma_w: w.gamma_w,
-            curves: named,
-        });
+        kovacs.push(a.entry.clone());
+        curves.push(kovacs_curves(a));
     }
     kovacs.reverse();
-    kovacs_curves.reverse();
+    curves.reverse();
     boundary(
         &ctx,
         t0,
@@ -646,27 +958,16 @@ where
     )
     .await?;
 
-    let mut steady = vec![
-        SteadyEntry::new("gamma_0", &steady_0),
-        SteadyEntry::new("gamma_s", &steady_s),
-    ];
-    steady.extend(steady_w.iter().map(|s| SteadyEntry::new("gamma_w", s)));
-    Ok(Results {
-        run_id: String::new(),
-        mcap: String::new(),
-        units: crate::results::units(),
-        protocol: p.name.clone(),
-        scene: ctx.rig_name.clone(),
-        software_version: env!("CARGO_PKG_VERSION").to_string(),
-        realizations: n,
-        steady,
-        waiting_times: waiting,
+    Ok(assemble(Assembly {
+        protocol: &p,
+        rig_name: &ctx.rig_name,
+        steady: &steady,
+        waiting,
+        relaxation,
+        relaxation_band,
         kovacs,
-        curves: Curves {
-            relaxation,
-            kovacs: kovacs_curves,
-        },
-    })
+        kovacs_curves: curves,
+    }))
 }
 
 /// How far T(t_w) may sit from T_s*: the steady-state criterion bounds both the steady values

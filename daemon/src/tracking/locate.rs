@@ -498,30 +498,51 @@ fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<
     let reach = r.mask_radius + 1.5 + f64::from(extent);
     let mut scale = vec![1.0f32; pos.len()];
     let mut profile = None;
+    // How far each feature moved in the last sweep: one whose neighbours all stayed put
+    // would come out the same, and is skipped.
+    let mut moved = vec![f32::INFINITY; pos.len()];
     for sweep in 0..p.sweeps {
         let nbrs = Neighbours::new(&pos, reach);
-        // The profile from the first sweeps' positions; later sweeps change it little.
+        // The profile from the first two sweeps' positions (the first are pixel-locked
+        // by the integer mask); later sweeps change it little.
         if sweep < 2 {
             profile = Some(Profile::estimate(f, &pos, &nbrs, extent));
         }
         let profile = profile.as_ref().expect("estimated in the first sweep");
-        let (prev, prev_scale) = (&pos, &scale);
+        let (prev, prev_scale, prev_moved) = (&pos, &scale, &moved);
         let next: Vec<([f64; 2], f32)> = (0..prev.len())
             .into_par_iter()
             .with_min_len(64)
-            .map_init(|| (Vec::new(), Vec::new()), |bufs, i| {
-                corrected_centroid(
-                    f,
-                    i,
-                    prev,
-                    prev_scale,
-                    &nbrs,
-                    profile,
-                    r.mask_radius,
-                    m,
-                    bufs,
-                )
-            })
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |bufs, i| {
+                    let stale = sweep < 2
+                        || nbrs
+                            .of(i)
+                            .iter()
+                            .any(|&j| prev_moved[j as usize] > SKIP_BELOW);
+                    if !stale {
+                        return (prev[i], prev_scale[i]);
+                    }
+                    corrected_centroid(
+                        f,
+                        i,
+                        prev,
+                        prev_scale,
+                        &nbrs,
+                        profile,
+                        r.mask_radius,
+                        m,
+                        sweep == 0,
+                        bufs,
+                    )
+                },
+            )
+            .collect();
+        moved = next
+            .iter()
+            .zip(&pos)
+            .map(|(q, o)| ((q.0[0] - o[0]).hypot(q.0[1] - o[1])) as f32)
             .collect();
         pos = next.iter().map(|q| q.0).collect();
         scale = next.iter().map(|q| q.1).collect();
@@ -738,6 +759,10 @@ impl Profile {
 /// Lanes of the centroid loop: a width the compiler turns into vector instructions.
 const LANES: usize = 8;
 
+/// A feature is refined again only when a neighbour moved more than this in the last
+/// sweep, px.
+const SKIP_BELOW: f32 = 2e-3;
+
 /// Centroid iterations stop when a step is below this, px.
 const TOLERANCE: f64 = 1e-3;
 
@@ -754,6 +779,7 @@ fn corrected_centroid(
     profile: &Profile,
     rm: f64,
     m: i64,
+    want_scale: bool,
     (patch, coords): &mut (Vec<f32>, Vec<(f32, f32)>),
 ) -> ([f64; 2], f32) {
     let [x0, y0] = pos[i];
@@ -850,7 +876,11 @@ fn corrected_centroid(
         }
     }
     patch.truncate(n);
-    // The feature's own scale against the profile, for its neighbours' next sweep.
+    // The feature's own scale against the profile, for its neighbours' next sweeps (once:
+    // brightness does not move).
+    if !want_scale {
+        return ([x, y], scale[i]);
+    }
     let (mut sp, mut spp) = (0.0f32, 0.0f32);
     for py in rows(y) {
         let dy = (py as f64 - y) as f32;

@@ -11,6 +11,7 @@
 pub mod branch;
 pub mod collide;
 mod error;
+mod kernels;
 mod neighbour;
 pub mod params;
 pub mod steady;

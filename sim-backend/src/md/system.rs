@@ -22,11 +22,14 @@
 //! # Threads
 //!
 //! With one thread, pair forces are scattered straight onto both spheres in pair order. With a
-//! pool, each pair's force is computed into a per-pair buffer in parallel, and every sphere then
-//! gathers the forces of its pairs in the same increasing pair order: the sums, and so the whole
-//! trajectory, are bit-identical for any thread count.
+//! pool, each pair's force is computed into a per-pair buffer in parallel, and every sphere
+//! gathers the forces of its pairs in the same increasing pair order at the start of the next
+//! per-sphere pass (so a step costs two fork-joins): the sums, and so the whole trajectory, are
+//! bit-identical for any thread count. Chunks are fixed (256 spheres or pairs), never sized by
+//! the thread count.
 
 use super::MdError;
+use super::kernels::{DriftConst, Kin, Law, drift_chunk, new_accel, pair_accel};
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
 use rand::seq::SliceRandom;
@@ -80,19 +83,6 @@ struct Drive {
     step0: u64,
 }
 
-/// Contact-law constants per unit mass, hoisted out of the loops.
-#[derive(Debug, Clone, Copy)]
-struct Law {
-    sigma: f64,
-    sigma2: f64,
-    radius: f64,
-    y: f64,
-    gn: f64,
-    gs: f64,
-    /// Angular acceleration per unit (n x v_t): R gamma_s m / I = 5 gamma_s / sigma.
-    spin: f64,
-}
-
 /// A vibrated layer: spheres, plates, neighbour list and step counter.
 #[derive(Debug, Clone)]
 pub struct MdSystem {
@@ -134,58 +124,47 @@ pub struct MdSystem {
     threads: usize,
     pair_f: Vec<[f64; 6]>,
     pair_on: Vec<bool>,
+    /// Threaded steps only: the pair buffer holds forces not yet gathered into the
+    /// accelerations (the gather rides on the next per-sphere pass).
+    pending_gather: bool,
 }
 
-/// Read-only view of what a pair force needs.
-struct Kin<'a> {
-    x: &'a [f64],
-    y: &'a [f64],
-    z: &'a [f64],
-    pvx: &'a [f64],
-    pvy: &'a [f64],
-    pvz: &'a [f64],
-    qwx: &'a [f64],
-    qwy: &'a [f64],
-    qwz: &'a [f64],
-}
-
-/// The pair law: acceleration of i (j gets its negative) and the angular acceleration both
-/// spheres share, or `None` when apart.
-///
-/// n = (r_i - r_j)/r; contact-point velocity v_ij - R (w_i + w_j) x n; its tangential part v_t;
-/// a_i = (Y (sigma - r) - gamma_n v_n) n - gamma_s v_t; the tangential force acts at -R n from
-/// i and +R n from j, giving both the torque R gamma_s m (n x v_t).
-#[inline(always)]
-fn pair_accel(law: &Law, k: &Kin, i: usize, j: usize, sx: f64, sy: f64) -> Option<[f64; 6]> {
-    let dx = k.x[i] - k.x[j] + sx;
-    let dy = k.y[i] - k.y[j] + sy;
-    let dz = k.z[i] - k.z[j];
-    let r2 = dx * dx + dy * dy + dz * dz;
-    if r2 >= law.sigma2 {
-        return None;
+/// Adds to spheres `base..` the buffered forces of their pairs, in increasing pair order: the
+/// order in which the serial loop scatters them, so the sums come out bit-identical.
+fn gather_chunk(
+    base: usize,
+    [ax, ay, az]: [&mut [f64]; 3],
+    [bx, by, bz]: [&mut [f64]; 3],
+    nl: &NeighbourList,
+    pair_f: &[[f64; 6]],
+    pair_on: &[bool],
+) {
+    for k in 0..ax.len() {
+        let s = base + k;
+        let (b, e) = (
+            nl.incident_start[s] as usize,
+            nl.incident_start[s + 1] as usize,
+        );
+        for &(p, sign) in &nl.incident[b..e] {
+            let p = p as usize;
+            if !pair_on[p] {
+                continue;
+            }
+            let f = &pair_f[p];
+            if sign > 0.0 {
+                ax[k] += f[0];
+                ay[k] += f[1];
+                az[k] += f[2];
+            } else {
+                ax[k] -= f[0];
+                ay[k] -= f[1];
+                az[k] -= f[2];
+            }
+            bx[k] += f[3];
+            by[k] += f[4];
+            bz[k] += f[5];
+        }
     }
-    let r = r2.sqrt();
-    let inv = 1.0 / r;
-    let (nx, ny, nz) = (dx * inv, dy * inv, dz * inv);
-    let rvx = k.pvx[i] - k.pvx[j];
-    let rvy = k.pvy[i] - k.pvy[j];
-    let rvz = k.pvz[i] - k.pvz[j];
-    let vn = rvx * nx + rvy * ny + rvz * nz;
-    let sx = k.qwx[i] + k.qwx[j];
-    let sy = k.qwy[i] + k.qwy[j];
-    let sz = k.qwz[i] + k.qwz[j];
-    let vtx = rvx - vn * nx - law.radius * (sy * nz - sz * ny);
-    let vty = rvy - vn * ny - law.radius * (sz * nx - sx * nz);
-    let vtz = rvz - vn * nz - law.radius * (sx * ny - sy * nx);
-    let f = law.y * (law.sigma - r) - law.gn * vn;
-    Some([
-        f * nx - law.gs * vtx,
-        f * ny - law.gs * vty,
-        f * nz - law.gs * vtz,
-        law.spin * (ny * vtz - nz * vty),
-        law.spin * (nz * vtx - nx * vtz),
-        law.spin * (nx * vty - ny * vtx),
-    ])
 }
 
 /// FNV-1a over the bits of a few arrays.
@@ -200,178 +179,6 @@ fn fnv(arrays: &[&[f64]]) -> u64 {
         }
     }
     h
-}
-
-/// What the per-sphere pass of a step needs besides the arrays.
-struct DriftConst {
-    law: Law,
-    walls: bool,
-    g: f64,
-    dt: f64,
-    hdt: f64,
-    fused: bool,
-    zb: f64,
-    zt: f64,
-    w: f64,
-}
-
-/// Half kick(s), drift, predicted velocities, and the new accelerations started with gravity
-/// and the plates, for one run of spheres. Returns the largest squared displacement since the
-/// last rebuild, infinite if any coordinate is not finite.
-///
-/// Written as short element-wise passes over a few arrays each, free of branches, so that they
-/// vectorise; each element sees the same operations in the same order whatever the chunking.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn drift_chunk(
-    c: &DriftConst,
-    pos: [&mut [f64]; 3],
-    vel: [&mut [f64]; 3],
-    spin: [&mut [f64]; 3],
-    acc: [&mut [f64]; 3],
-    ang: [&mut [f64]; 3],
-    pvel: [&mut [f64]; 3],
-    pspin: [&mut [f64]; 3],
-    origin: [&[f64]; 3],
-) -> f64 {
-    let [x, y, z] = pos;
-    let [vx, vy, vz] = vel;
-    let [wx, wy, wz] = spin;
-    let [ax, ay, az] = acc;
-    let [bx, by, bz] = ang;
-    let [pvx, pvy, pvz] = pvel;
-    let [qwx, qwy, qwz] = pspin;
-    kick(c, vx, ax, pvx, Some(&mut *x));
-    kick(c, vy, ay, pvy, Some(&mut *y));
-    kick(c, vz, az, pvz, Some(&mut *z));
-    kick(c, wx, bx, qwx, None);
-    kick(c, wy, by, qwy, None);
-    kick(c, wz, bz, qwz, None);
-    new_accel(
-        c,
-        z,
-        [pvx, pvy, pvz],
-        [qwx, qwy],
-        [ax, ay, az],
-        [bx, by, bz],
-    );
-    max_displacement([x, y, z], origin)
-}
-
-/// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a.
-#[inline(always)]
-fn kick(c: &DriftConst, v: &mut [f64], a: &[f64], pred: &mut [f64], x: Option<&mut [f64]>) {
-    let n = v.len();
-    let (a, pred) = (&a[..n], &mut pred[..n]);
-    let (hdt, dt) = (c.hdt, c.dt);
-    if c.fused {
-        for i in 0..n {
-            v[i] += hdt * a[i];
-        }
-    }
-    for i in 0..n {
-        v[i] += hdt * a[i];
-        pred[i] = v[i] + hdt * a[i];
-    }
-    if let Some(x) = x {
-        let x = &mut x[..n];
-        for i in 0..n {
-            x[i] += dt * v[i];
-        }
-    }
-}
-
-/// Accelerations of gravity and the plates at the predicted velocities (the plates' law: the
-/// pair law with the sphere's own mass, the plate's velocity in v_n, the contact point R below
-/// the centre for the bottom plate, n = +z, and above it for the top one, n = -z).
-#[inline(always)]
-fn new_accel(
-    c: &DriftConst,
-    z: &[f64],
-    [pvx, pvy, pvz]: [&[f64]; 3],
-    [qwx, qwy]: [&[f64]; 2],
-    [ax, ay, az]: [&mut [f64]; 3],
-    [bx, by, bz]: [&mut [f64]; 3],
-) {
-    let n = z.len();
-    let (pvx, pvy, pvz, qwx, qwy) = (&pvx[..n], &pvy[..n], &pvz[..n], &qwx[..n], &qwy[..n]);
-    let (ax, ay, az, bx, by, bz) = (
-        &mut ax[..n],
-        &mut ay[..n],
-        &mut az[..n],
-        &mut bx[..n],
-        &mut by[..n],
-        &mut bz[..n],
-    );
-    bz.fill(0.0);
-    if !c.walls {
-        ax.fill(0.0);
-        ay.fill(0.0);
-        az.fill(-c.g);
-        bx.fill(0.0);
-        by.fill(0.0);
-        return;
-    }
-    let Law {
-        radius: r,
-        y,
-        gn,
-        gs,
-        spin,
-        ..
-    } = c.law;
-    for i in 0..n {
-        let ob = r - (z[i] - c.zb);
-        let ot = r - (c.zt - z[i]);
-        let (inb, intop) = (ob > 0.0, ot > 0.0);
-        let rel = pvz[i] - c.w;
-        // Bottom: v_c = (vx - R wy, vy + R wx); top: (vx + R wy, vy - R wx).
-        let (bxv, byv) = (pvx[i] - r * qwy[i], pvy[i] + r * qwx[i]);
-        let (txv, tyv) = (pvx[i] + r * qwy[i], pvy[i] - r * qwx[i]);
-        let fx = if inb { -(gs * bxv) } else { 0.0 };
-        let fy = if inb { -(gs * byv) } else { 0.0 };
-        let fz = if inb { y * ob - gn * rel } else { 0.0 };
-        let sx = if inb { -(spin * byv) } else { 0.0 };
-        let sy = if inb { spin * bxv } else { 0.0 };
-        ax[i] = if intop { fx - gs * txv } else { fx };
-        ay[i] = if intop { fy - gs * tyv } else { fy };
-        az[i] = (if intop { fz - (y * ot + gn * rel) } else { fz }) - c.g;
-        bx[i] = if intop { sx + spin * tyv } else { sx };
-        by[i] = if intop { sy - spin * txv } else { sy };
-    }
-}
-
-/// Largest squared displacement from `origin`, in four independent lanes; infinite when a
-/// coordinate is not finite.
-#[inline(always)]
-fn max_displacement([x, y, z]: [&mut [f64]; 3], [x0, y0, z0]: [&[f64]; 3]) -> f64 {
-    let n = x.len();
-    let (y, z, x0, y0, z0) = (&y[..n], &z[..n], &x0[..n], &y0[..n], &z0[..n]);
-    let mut lanes = [0.0f64; 4];
-    let mut bad = [false; 4];
-    let d2 = |i: usize| {
-        let (dx, dy, dz) = (x[i] - x0[i], y[i] - y0[i], z[i] - z0[i]);
-        dx * dx + dy * dy + dz * dz
-    };
-    let n4 = n / 4 * 4;
-    let mut i = 0;
-    while i < n4 {
-        for l in 0..4 {
-            let d = d2(i + l);
-            lanes[l] = if d > lanes[l] { d } else { lanes[l] };
-            bad[l] |= !d.is_finite();
-        }
-        i += 4;
-    }
-    for i in n4..n {
-        let d = d2(i);
-        lanes[0] = if d > lanes[0] { d } else { lanes[0] };
-        bad[0] |= !d.is_finite();
-    }
-    if bad.iter().any(|&b| b) {
-        return f64::INFINITY;
-    }
-    lanes[0].max(lanes[1]).max(lanes[2].max(lanes[3]))
 }
 
 impl MdSystem {
@@ -505,6 +312,7 @@ impl MdSystem {
             threads: 1,
             pair_f: Vec::new(),
             pair_on: Vec::new(),
+            pending_gather: false,
         };
         s.refresh()?;
         Ok(s)
@@ -540,7 +348,7 @@ impl MdSystem {
             [&mut self.bx, &mut self.by, &mut self.bz],
         );
         self.rebuild()?;
-        self.pair_forces();
+        self.pair_forces(true);
         Ok(())
     }
 
@@ -548,6 +356,7 @@ impl MdSystem {
     /// trajectory does not depend on it.
     pub fn set_threads(&mut self, threads: usize) -> Result<(), MdError> {
         let threads = threads.max(1);
+        self.flush_gather();
         self.threads = threads;
         if threads == 1 {
             self.pool = None;
@@ -691,9 +500,22 @@ impl MdSystem {
                         self.nl.z0.par_chunks(CHUNK),
                     ),
                 );
+                let gather = self.pending_gather;
+                let (nl, pair_f, pair_on) = (&self.nl, &self.pair_f, &self.pair_on);
                 pool.install(|| {
                     iter.into_par_iter()
-                        .map(|(p, v, w, a, b, pv, qw, r0)| {
+                        .enumerate()
+                        .map(|(ci, (p, v, w, a, b, pv, qw, r0))| {
+                            if gather {
+                                gather_chunk(
+                                    ci * CHUNK,
+                                    [&mut *a.0, &mut *a.1, &mut *a.2],
+                                    [&mut *b.0, &mut *b.1, &mut *b.2],
+                                    nl,
+                                    pair_f,
+                                    pair_on,
+                                );
+                            }
                             drift_chunk(
                                 &c,
                                 [p.0, p.1, p.2],
@@ -710,16 +532,18 @@ impl MdSystem {
                 })
             }
         };
+        self.pending_gather = false;
         self.step = next;
         let half_skin = 0.5 * (self.cutoff - self.law.sigma);
         if maxd2 > half_skin * half_skin {
             self.rebuild()?;
         }
-        self.pair_forces();
+        self.pair_forces(false);
         Ok(())
     }
 
     fn final_kick(&mut self) {
+        self.flush_gather();
         let hdt = 0.5 * self.dt;
         let pairs = [
             (&mut self.vx, &self.ax),
@@ -807,8 +631,10 @@ impl MdSystem {
         Ok(())
     }
 
-    /// Adds the pair forces to the accelerations already holding gravity and the plates.
-    fn pair_forces(&mut self) {
+    /// Adds the pair forces to the accelerations already holding gravity and the plates. With a
+    /// pool the forces go to the per-pair buffer, and are gathered now if `gather_now`, else by
+    /// the next per-sphere pass (or [`MdSystem::flush_gather`]).
+    fn pair_forces(&mut self, gather_now: bool) {
         let law = self.law;
         let kin = Kin {
             x: &self.x,
@@ -848,8 +674,6 @@ impl MdSystem {
         self.pair_f.resize(np, [0.0; 6]);
         self.pair_on.resize(np, false);
         let (pair_f, pair_on) = (&mut self.pair_f, &mut self.pair_on);
-        let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
-        let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
         pool.install(|| {
             pair_f
                 .par_chunks_mut(CHUNK)
@@ -868,8 +692,23 @@ impl MdSystem {
                         }
                     }
                 });
-            let pair_f = &*pair_f;
-            let pair_on = &*pair_on;
+        });
+        self.pending_gather = true;
+        if gather_now {
+            self.flush_gather();
+        }
+    }
+
+    /// Gathers buffered pair forces into the accelerations, if any are pending.
+    fn flush_gather(&mut self) {
+        let Some(pool) = &self.pool else { return };
+        if !self.pending_gather {
+            return;
+        }
+        let (nl, pair_f, pair_on) = (&self.nl, &self.pair_f, &self.pair_on);
+        let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
+        let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
+        pool.install(|| {
             (
                 ax.par_chunks_mut(CHUNK),
                 ay.par_chunks_mut(CHUNK),
@@ -881,34 +720,10 @@ impl MdSystem {
                 .into_par_iter()
                 .enumerate()
                 .for_each(|(c, (ax, ay, az, bx, by, bz))| {
-                    for k in 0..ax.len() {
-                        let s = c * CHUNK + k;
-                        let (b, e) = (
-                            nl.incident_start[s] as usize,
-                            nl.incident_start[s + 1] as usize,
-                        );
-                        for &(p, sign) in &nl.incident[b..e] {
-                            let p = p as usize;
-                            if !pair_on[p] {
-                                continue;
-                            }
-                            let f = &pair_f[p];
-                            if sign > 0.0 {
-                                ax[k] += f[0];
-                                ay[k] += f[1];
-                                az[k] += f[2];
-                            } else {
-                                ax[k] -= f[0];
-                                ay[k] -= f[1];
-                                az[k] -= f[2];
-                            }
-                            bx[k] += f[3];
-                            by[k] += f[4];
-                            bz[k] += f[5];
-                        }
-                    }
+                    gather_chunk(c * CHUNK, [ax, ay, az], [bx, by, bz], nl, pair_f, pair_on)
                 });
         });
+        self.pending_gather = false;
     }
 
     /// Simulated time, s: the step count times dt.

@@ -540,6 +540,14 @@ fn branched_states_are_decorrelated() {
     );
     // They are distinct states of one trajectory.
     assert_ne!(b.states[0].digest(), b.states[1].digest());
+    // Control: one cycle apart, the same trajectory's T is strongly correlated, so the check
+    // above can tell.
+    let mut s = b.states[0].clone();
+    let [t, _, _] = super::steady::sample_cycles(&mut s, GAMMA, p.frequency, 200).unwrap();
+    let m = t.iter().sum::<f64>() / t.len() as f64;
+    let c0: f64 = t.iter().map(|v| (v - m).powi(2)).sum();
+    let c1: f64 = t.windows(2).map(|w| (w[0] - m) * (w[1] - m)).sum();
+    assert!(c1 / c0 > 0.5, "lag-1 correlation at one cycle {}", c1 / c0);
 }
 
 #[test]

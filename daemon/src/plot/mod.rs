@@ -1,0 +1,175 @@
+//! `kovacsd plot RESULTS.json --out DIR`: the paper's figures from a run's results, as SVG
+//! and PNG. The kind of figure follows the results' kind: the Kovacs humps H(t nu) of Fig. 3
+//! (with the linear kinetic theory beside them), the step-down collapse of Fig. 4a, or the
+//! Tz(T) manifold of Fig. 4b.
+//!
+//! Text is drawn with a DejaVu Sans font compiled into the binary (see [`font`]), so the
+//! PNGs read the same on a machine without fontconfig or any installed font.
+
+pub mod font;
+pub mod kovacs;
+pub mod manifold;
+pub mod stepdown;
+pub mod style;
+
+use clap::Args;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{} is not JSON: {source}", path.display())]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("the results lack {0}")]
+    Missing(String),
+    #[error("cannot create {}: {source}", path.display())]
+    Create {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("drawing failed: {0}")]
+    Draw(String),
+}
+
+/// Turns a plotters error, whatever its backend, into a [`PlotError`].
+pub(crate) trait OrDraw<T> {
+    fn or_draw(self) -> Result<T, PlotError>;
+}
+
+impl<T, E: std::fmt::Debug> OrDraw<T> for Result<T, E> {
+    fn or_draw(self) -> Result<T, PlotError> {
+        self.map_err(|e| PlotError::Draw(format!("{e:?}")))
+    }
+}
+
+/// A figure that draws on any plotters backend.
+pub trait Figure {
+    /// The file stem of the figure (`kovacs`, `collapse`, `manifold`).
+    fn stem(&self) -> &'static str;
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError>;
+}
+
+/// Pixel size of every figure.
+pub const SIZE: (u32, u32) = (1200, 720);
+
+/// Writes `figure` as `DIR/STEM.svg` and `DIR/STEM.png`; returns both paths.
+pub fn write(figure: &impl Figure, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    font::register();
+    std::fs::create_dir_all(dir).map_err(|source| PlotError::Create {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let svg = dir.join(format!("{}.svg", figure.stem()));
+    let png = dir.join(format!("{}.png", figure.stem()));
+    {
+        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        figure.draw(&root)?;
+        root.present().or_draw()?;
+    }
+    {
+        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+        figure.draw(&root)?;
+        root.present().or_draw()?;
+    }
+    Ok(vec![svg, png])
+}
+
+/// The figures of one results file.
+pub fn plot_file(results: &Path, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    let text = std::fs::read_to_string(results).map_err(|source| PlotError::Read {
+        path: results.to_path_buf(),
+        source,
+    })?;
+    let v: Value = serde_json::from_str(&text).map_err(|source| PlotError::Json {
+        path: results.to_path_buf(),
+        source,
+    })?;
+    match v.get("kind").and_then(Value::as_str).unwrap_or("kovacs") {
+        "step-down" => write(&stepdown::CollapseFigure::from_json(&v)?, dir),
+        "manifold" => write(&manifold::ManifoldFigure::from_json(&v)?, dir),
+        _ => write(&kovacs::KovacsFigure::from_json(&v)?, dir),
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// A results.json written by `kovacsd run` (any kind).
+    pub results: PathBuf,
+    /// Directory for the SVG and PNG files.
+    #[arg(long, default_value = "figures")]
+    pub out: PathBuf,
+}
+
+pub fn run(args: PlotArgs) -> anyhow::Result<ExitCode> {
+    for p in plot_file(&args.results, &args.out)? {
+        println!("{}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// JSON helpers shared by the figures.
+pub(crate) mod json {
+    use super::PlotError;
+    use serde_json::Value;
+
+    pub fn f64_at(v: &Value, key: &str) -> Result<f64, PlotError> {
+        v.get(key)
+            .and_then(Value::as_f64)
+            .ok_or_else(|| PlotError::Missing(key.to_string()))
+    }
+
+    pub fn opt_f64(v: &Value, key: &str) -> Option<f64> {
+        v.get(key).and_then(Value::as_f64)
+    }
+
+    pub fn vec_at(v: &Value, key: &str) -> Result<Vec<f64>, PlotError> {
+        v.get(key)
+            .and_then(Value::as_array)
+            .map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
+            .ok_or_else(|| PlotError::Missing(key.to_string()))
+    }
+
+    /// An averaged curve's (t, mean, stderr).
+    pub type Curve = (Vec<f64>, Vec<f64>, Vec<f64>);
+
+    pub fn curve(v: &Value, what: &str) -> Result<Curve, PlotError> {
+        let c = v.get(what).ok_or_else(|| PlotError::Missing(what.into()))?;
+        Ok((vec_at(c, "t")?, vec_at(c, "mean")?, vec_at(c, "stderr")?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_file_and_bad_json_are_errors() {
+        let dir = std::env::temp_dir().join(format!("kovacs-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = plot_file(&dir.join("none.json"), &dir).unwrap_err();
+        assert!(matches!(e, PlotError::Read { .. }), "{e}");
+        let bad = dir.join("bad.json");
+        std::fs::write(&bad, "{").unwrap();
+        assert!(matches!(
+            plot_file(&bad, &dir).unwrap_err(),
+            PlotError::Json { .. }
+        ));
+        std::fs::write(&bad, "{\"kind\": \"step-down\"}").unwrap();
+        assert!(matches!(
+            plot_file(&bad, &dir).unwrap_err(),
+            PlotError::Missing(_)
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,86 @@
+#!/usr/bin/env python3
+"""trackpy on the frames written by the tracking bench: time per frame after warm-up (the
+numba JIT excluded) and accuracy against truth.csv, printed as one JSON line.
+
+Usage: trackpy_bench.py DIR [--diameter 11] [--separation 5.5] [--minmass 0]
+                            [--search-range 4] [--sphere-diameter 9.5]
+"""
+import argparse
+import glob
+import json
+import os
+import time
+
+import numpy as np
+import pandas as pd
+import trackpy as tp
+from PIL import Image
+from scipy.spatial import cKDTree
+
+
+def load(path):
+    return np.asarray(Image.open(path)).astype(np.uint16)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dir")
+    ap.add_argument("--diameter", type=int, default=11)
+    ap.add_argument("--separation", type=float, default=5.5)
+    ap.add_argument("--minmass", type=float, default=0.0)
+    ap.add_argument("--search-range", type=float, default=4.0)
+    ap.add_argument("--sphere-diameter", type=float, default=9.5)
+    a = ap.parse_args()
+    tp.quiet()
+    paths = sorted(glob.glob(os.path.join(a.dir, "frame_*.png")))
+    frames = [load(p) for p in paths]
+    kw = dict(diameter=a.diameter, separation=a.separation, minmass=a.minmass,
+              engine="numba", preprocess=True)
+    # Warm-up: the numba JIT compiles on the first calls.
+    for _ in range(2):
+        tp.locate(frames[0], **kw)
+    per_frame = []
+    found = []
+    for t, f in enumerate(frames):
+        t0 = time.perf_counter()
+        df = tp.locate(f, **kw)
+        per_frame.append(time.perf_counter() - t0)
+        df["frame"] = t
+        found.append(df)
+    feats = pd.concat(found, ignore_index=True)
+    t0 = time.perf_counter()
+    tp.link(feats, a.search_range, memory=0)
+    link_s = (time.perf_counter() - t0) / len(frames)
+
+    truth = pd.read_csv(os.path.join(a.dir, "truth.csv"))
+    h, w = frames[0].shape
+    margin = a.diameter // 2 + 1
+    n_in = hit = fp = 0
+    se, nm = 0.0, 0
+    for t in range(len(frames)):
+        tr = truth[truth.frame == t][["x", "y"]].to_numpy()
+        fe = feats[feats.frame == t][["x", "y"]].to_numpy()
+        d, k = cKDTree(fe).query(tr, distance_upper_bound=a.sphere_diameter / 2)
+        ok = np.isfinite(d)
+        inside = ((tr >= margin + 1) & (tr <= np.array([w, h]) - 2 - margin)).all(axis=1)
+        n_in += inside.sum()
+        hit += (ok & inside).sum()
+        used = np.zeros(len(fe), bool)
+        used[k[ok]] = True
+        fp += (~used).sum()
+        se += (d[ok] ** 2).sum()
+        nm += ok.sum()
+    print(json.dumps({
+        "trackpy": tp.__version__,
+        "frames": len(frames),
+        "locate_ms": 1e3 * float(np.median(per_frame)),
+        "link_ms": 1e3 * link_s,
+        "recall": float(hit / n_in),
+        "false_positives": int(fp),
+        "rms_px": float(np.sqrt(se / nm)),
+        "params": vars(a),
+    }))
+
+
+if __name__ == "__main__":
+    main()

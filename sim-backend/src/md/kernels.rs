@@ -1,0 +1,253 @@
+//! The contact law and the per-sphere passes of a step: the arithmetic of the hot loops, kept
+//! apart from the bookkeeping in [`super::system`]. Every function here is element-wise or per
+//! pair, so that serial and threaded steps share it and give identical bits.
+
+/// Contact-law constants per unit mass, hoisted out of the loops.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Law {
+    pub(super) sigma: f64,
+    pub(super) sigma2: f64,
+    pub(super) radius: f64,
+    pub(super) y: f64,
+    pub(super) gn: f64,
+    pub(super) gs: f64,
+    /// Angular acceleration per unit (n x v_t): R gamma_s m / I = 5 gamma_s / sigma.
+    pub(super) spin: f64,
+}
+
+/// Read-only view of what a pair force needs.
+pub(super) struct Kin<'a> {
+    pub(super) x: &'a [f64],
+    pub(super) y: &'a [f64],
+    pub(super) z: &'a [f64],
+    pub(super) pvx: &'a [f64],
+    pub(super) pvy: &'a [f64],
+    pub(super) pvz: &'a [f64],
+    pub(super) qwx: &'a [f64],
+    pub(super) qwy: &'a [f64],
+    pub(super) qwz: &'a [f64],
+}
+
+/// The pair law: acceleration of i (j gets its negative) and the angular acceleration both
+/// spheres share, or `None` when apart.
+///
+/// n = (r_i - r_j)/r; contact-point velocity v_ij - R (w_i + w_j) x n; its tangential part v_t;
+/// a_i = (Y (sigma - r) - gamma_n v_n) n - gamma_s v_t; the tangential force acts at -R n from
+/// i and +R n from j, giving both the torque R gamma_s m (n x v_t).
+#[inline(always)]
+pub(super) fn pair_accel(
+    law: &Law,
+    k: &Kin,
+    i: usize,
+    j: usize,
+    sx: f64,
+    sy: f64,
+) -> Option<[f64; 6]> {
+    let dx = k.x[i] - k.x[j] + sx;
+    let dy = k.y[i] - k.y[j] + sy;
+    let dz = k.z[i] - k.z[j];
+    let r2 = dx * dx + dy * dy + dz * dz;
+    if r2 >= law.sigma2 {
+        return None;
+    }
+    let r = r2.sqrt();
+    let inv = 1.0 / r;
+    let (nx, ny, nz) = (dx * inv, dy * inv, dz * inv);
+    let rvx = k.pvx[i] - k.pvx[j];
+    let rvy = k.pvy[i] - k.pvy[j];
+    let rvz = k.pvz[i] - k.pvz[j];
+    let vn = rvx * nx + rvy * ny + rvz * nz;
+    let sx = k.qwx[i] + k.qwx[j];
+    let sy = k.qwy[i] + k.qwy[j];
+    let sz = k.qwz[i] + k.qwz[j];
+    let vtx = rvx - vn * nx - law.radius * (sy * nz - sz * ny);
+    let vty = rvy - vn * ny - law.radius * (sz * nx - sx * nz);
+    let vtz = rvz - vn * nz - law.radius * (sx * ny - sy * nx);
+    let f = law.y * (law.sigma - r) - law.gn * vn;
+    Some([
+        f * nx - law.gs * vtx,
+        f * ny - law.gs * vty,
+        f * nz - law.gs * vtz,
+        law.spin * (ny * vtz - nz * vty),
+        law.spin * (nz * vtx - nx * vtz),
+        law.spin * (nx * vty - ny * vtx),
+    ])
+}
+
+/// What the per-sphere pass of a step needs besides the arrays.
+pub(super) struct DriftConst {
+    pub(super) law: Law,
+    pub(super) walls: bool,
+    pub(super) g: f64,
+    pub(super) dt: f64,
+    pub(super) hdt: f64,
+    pub(super) fused: bool,
+    pub(super) zb: f64,
+    pub(super) zt: f64,
+    pub(super) w: f64,
+}
+
+/// Half kick(s), drift, predicted velocities, and the new accelerations started with gravity
+/// and the plates, for one run of spheres. Returns the largest squared displacement since the
+/// last rebuild, infinite if any coordinate is not finite.
+///
+/// Written as short element-wise passes over a few arrays each, free of branches, so that they
+/// vectorise; each element sees the same operations in the same order whatever the chunking.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) fn drift_chunk(
+    c: &DriftConst,
+    pos: [&mut [f64]; 3],
+    vel: [&mut [f64]; 3],
+    spin: [&mut [f64]; 3],
+    acc: [&mut [f64]; 3],
+    ang: [&mut [f64]; 3],
+    pvel: [&mut [f64]; 3],
+    pspin: [&mut [f64]; 3],
+    origin: [&[f64]; 3],
+) -> f64 {
+    let [x, y, z] = pos;
+    let [vx, vy, vz] = vel;
+    let [wx, wy, wz] = spin;
+    let [ax, ay, az] = acc;
+    let [bx, by, bz] = ang;
+    let [pvx, pvy, pvz] = pvel;
+    let [qwx, qwy, qwz] = pspin;
+    kick(c, vx, ax, pvx, Some(&mut *x));
+    kick(c, vy, ay, pvy, Some(&mut *y));
+    kick(c, vz, az, pvz, Some(&mut *z));
+    kick(c, wx, bx, qwx, None);
+    kick(c, wy, by, qwy, None);
+    kick(c, wz, bz, qwz, None);
+    new_accel(
+        c,
+        z,
+        [pvx, pvy, pvz],
+        [qwx, qwy],
+        [ax, ay, az],
+        [bx, by, bz],
+    );
+    max_displacement([x, y, z], origin)
+}
+
+/// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a.
+#[inline(always)]
+pub(super) fn kick(
+    c: &DriftConst,
+    v: &mut [f64],
+    a: &[f64],
+    pred: &mut [f64],
+    x: Option<&mut [f64]>,
+) {
+    let n = v.len();
+    let (a, pred) = (&a[..n], &mut pred[..n]);
+    let (hdt, dt) = (c.hdt, c.dt);
+    if c.fused {
+        for i in 0..n {
+            v[i] += hdt * a[i];
+        }
+    }
+    for i in 0..n {
+        v[i] += hdt * a[i];
+        pred[i] = v[i] + hdt * a[i];
+    }
+    if let Some(x) = x {
+        let x = &mut x[..n];
+        for i in 0..n {
+            x[i] += dt * v[i];
+        }
+    }
+}
+
+/// Accelerations of gravity and the plates at the predicted velocities (the plates' law: the
+/// pair law with the sphere's own mass, the plate's velocity in v_n, the contact point R below
+/// the centre for the bottom plate, n = +z, and above it for the top one, n = -z).
+#[inline(always)]
+pub(super) fn new_accel(
+    c: &DriftConst,
+    z: &[f64],
+    [pvx, pvy, pvz]: [&[f64]; 3],
+    [qwx, qwy]: [&[f64]; 2],
+    [ax, ay, az]: [&mut [f64]; 3],
+    [bx, by, bz]: [&mut [f64]; 3],
+) {
+    let n = z.len();
+    let (pvx, pvy, pvz, qwx, qwy) = (&pvx[..n], &pvy[..n], &pvz[..n], &qwx[..n], &qwy[..n]);
+    let (ax, ay, az, bx, by, bz) = (
+        &mut ax[..n],
+        &mut ay[..n],
+        &mut az[..n],
+        &mut bx[..n],
+        &mut by[..n],
+        &mut bz[..n],
+    );
+    bz.fill(0.0);
+    if !c.walls {
+        ax.fill(0.0);
+        ay.fill(0.0);
+        az.fill(-c.g);
+        bx.fill(0.0);
+        by.fill(0.0);
+        return;
+    }
+    let Law {
+        radius: r,
+        y,
+        gn,
+        gs,
+        spin,
+        ..
+    } = c.law;
+    for i in 0..n {
+        let ob = r - (z[i] - c.zb);
+        let ot = r - (c.zt - z[i]);
+        let (inb, intop) = (ob > 0.0, ot > 0.0);
+        let rel = pvz[i] - c.w;
+        // Bottom: v_c = (vx - R wy, vy + R wx); top: (vx + R wy, vy - R wx).
+        let (bxv, byv) = (pvx[i] - r * qwy[i], pvy[i] + r * qwx[i]);
+        let (txv, tyv) = (pvx[i] + r * qwy[i], pvy[i] - r * qwx[i]);
+        let fx = if inb { -(gs * bxv) } else { 0.0 };
+        let fy = if inb { -(gs * byv) } else { 0.0 };
+        let fz = if inb { y * ob - gn * rel } else { 0.0 };
+        let sx = if inb { -(spin * byv) } else { 0.0 };
+        let sy = if inb { spin * bxv } else { 0.0 };
+        ax[i] = if intop { fx - gs * txv } else { fx };
+        ay[i] = if intop { fy - gs * tyv } else { fy };
+        az[i] = (if intop { fz - (y * ot + gn * rel) } else { fz }) - c.g;
+        bx[i] = if intop { sx + spin * tyv } else { sx };
+        by[i] = if intop { sy - spin * txv } else { sy };
+    }
+}
+
+/// Largest squared displacement from `origin`, in four independent lanes; infinite when a
+/// coordinate is not finite.
+#[inline(always)]
+pub(super) fn max_displacement([x, y, z]: [&mut [f64]; 3], [x0, y0, z0]: [&[f64]; 3]) -> f64 {
+    let n = x.len();
+    let (y, z, x0, y0, z0) = (&y[..n], &z[..n], &x0[..n], &y0[..n], &z0[..n]);
+    let mut lanes = [0.0f64; 4];
+    let mut bad = [false; 4];
+    let d2 = |i: usize| {
+        let (dx, dy, dz) = (x[i] - x0[i], y[i] - y0[i], z[i] - z0[i]);
+        dx * dx + dy * dy + dz * dz
+    };
+    let n4 = n / 4 * 4;
+    let mut i = 0;
+    while i < n4 {
+        for l in 0..4 {
+            let d = d2(i + l);
+            lanes[l] = if d > lanes[l] { d } else { lanes[l] };
+            bad[l] |= !d.is_finite();
+        }
+        i += 4;
+    }
+    for i in n4..n {
+        let d = d2(i);
+        lanes[0] = if d > lanes[0] { d } else { lanes[0] };
+        bad[0] |= !d.is_finite();
+    }
+    if bad.iter().any(|&b| b) {
+        return f64::INFINITY;
+    }
+    lanes[0].max(lanes[1]).max(lanes[2].max(lanes[3]))
+}
