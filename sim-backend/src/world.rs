@@ -409,6 +409,41 @@ mod tests {
     }
 
     #[test]
+    fn md_frames_carry_positions_on_the_trigger_grid_and_follow_the_drive() {
+        let mut scene = Scene::from_toml(include_str!("../scenes/md-small.toml"), "md-small")
+            .expect("the MD scene parses");
+        scene.md.n = 48;
+        let mut w = World::new(Arc::new(scene), 3).unwrap();
+        w.command_level(12.5, Some(643.217));
+        w.advance_to(0.3).unwrap();
+        let (t_driven, _) = w.moments();
+        w.camera = Some(Recording {
+            fps: 1000.0,
+            trigger: Some(0.3),
+            next_index: 0,
+            frames: Vec::new(),
+        });
+        w.emit_due_frames_now();
+        w.advance_to(0.31).unwrap();
+        let rec = w.camera.take().unwrap();
+        assert_eq!(rec.frames.len(), 11);
+        for (k, f) in rec.frames.iter().enumerate() {
+            assert!((f.t - k as f64 * 1e-3).abs() < 1e-12);
+            let FrameData::Particles(p) = &f.data else {
+                panic!("MD frames carry particles");
+            };
+            assert_eq!(p.x.len(), 48);
+            assert!(p.x.iter().all(|&x| x >= 0.0 && f64::from(x) <= p.box_size));
+            assert!(p.exact.unwrap().temperature > 0.0);
+        }
+        // Stopping the drive cools the layer: the world follows the commanded level.
+        w.command_level(0.0, None);
+        w.advance_to(1.0).unwrap();
+        let (t_stopped, _) = w.moments();
+        assert!(t_stopped < 0.2 * t_driven, "{t_driven:e} -> {t_stopped:e}");
+    }
+
+    #[test]
     fn frames_fall_on_the_trigger_grid_and_the_layer_heats_when_driven() {
         let mut w = world(0.0, 0.0);
         w.command_level(5.0, Some(643.217));
