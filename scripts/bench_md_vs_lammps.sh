@@ -6,7 +6,7 @@
 # the restitution of a head-on pair and sphere-wall collision against the analytic values, and
 # the steady horizontal temperature at Gamma = 12.5 with block standard errors.
 #
-#   scripts/bench_md_vs_lammps.sh            # everything (about 5 minutes on 2 cores)
+#   scripts/bench_md_vs_lammps.sh            # everything (5-8 minutes on 2 cores after the build)
 #   LAMMPS_ONLY=1 scripts/bench_md_vs_lammps.sh
 #
 # Knobs (environment): BENCH_OUT (results folder), BENCH_SECONDS (target loop time of each
@@ -158,7 +158,7 @@ echo
 # --- steady temperature ---------------------------------------------------------------------
 echo "== steady state, Gamma = $GAMMA, N = 1000"
 # fix ave/time rows span 1105 steps, about 10 drive cycles of 110.55 steps.
-period_steps=$(python3 -c "import json,subprocess,sys; p=json.loads(sys.argv[1]); print(p['period']/p['dt'])" \
+period_steps=$(python3 -c "import json,sys; p=json.loads(sys.argv[1]); print(p['period']/p['dt'])" \
   "$(python3 "$TOOLS" params)")
 rows=$(python3 -c "import math,sys; print(max(16, math.ceil(float(sys.argv[1])*float(sys.argv[2])/1105/16)*16))" \
   "$STEADY_CYCLES" "$period_steps")

@@ -30,17 +30,18 @@ for line in open(f"{d}/ours.txt"):
 tp = json.loads(open(f"{d}/trackpy.json").read().strip().splitlines()[-1])
 rows = [
     ("ours, 1 thread", float(ours[1]["locate_ms"]), float(ours[1]["link_ms"]),
-     ours[1]["recall"], ours[1]["fp"], ours[1]["rms"]),
+     float(ours[1]["cpu_ms"]), ours[1]["recall"], ours[1]["fp"], ours[1]["rms"]),
     ("ours, 2 threads", float(ours[2]["locate_ms"]), float(ours[2]["link_ms"]),
-     ours[2]["recall"], ours[2]["fp"], ours[2]["rms"]),
-    (f"trackpy {tp['trackpy']} (numba)", tp["locate_ms"], tp["link_ms"],
+     float(ours[2]["cpu_ms"]), ours[2]["recall"], ours[2]["fp"], ours[2]["rms"]),
+    (f"trackpy {tp['trackpy']} (numba)", tp["locate_ms"], tp["link_ms"], tp["cpu_ms"],
      f"{tp['recall']:.5f}", tp["false_positives"], f"{tp['rms_px']:.4f}"),
 ]
 t1 = rows[0][1] + rows[0][2]
 print()
-print("| pipeline | locate ms/frame | link ms/frame | total ms/frame | vs ours (1 thread) | recall | false positives | rms error px |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-for name, lo, li, rec, fp, rms in rows:
+print("| pipeline | locate ms/frame | link ms/frame | total ms/frame | trackpy / this (wall) | CPU ms/frame | recall | false positives | rms error px |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+ttp = rows[2][1] + rows[2][2]
+for name, lo, li, cpu, rec, fp, rms in rows:
     tot = lo + li
-    print(f"| {name} | {lo:.2f} | {li:.2f} | {tot:.2f} | {tot / t1:.1f}x | {rec} | {fp} | {rms} |")
+    print(f"| {name} | {lo:.2f} | {li:.2f} | {tot:.2f} | {ttp / tot:.1f}x | {cpu:.2f} | {rec} | {fp} | {rms} |")
 PY

@@ -41,6 +41,7 @@ def main():
         tp.locate(frames[0], **kw)
     per_frame = []
     found = []
+    cpu0 = time.process_time()
     for t, f in enumerate(frames):
         t0 = time.perf_counter()
         df = tp.locate(f, **kw)
@@ -51,6 +52,7 @@ def main():
     t0 = time.perf_counter()
     tp.link(feats, a.search_range, memory=0)
     link_s = (time.perf_counter() - t0) / len(frames)
+    cpu_s = (time.process_time() - cpu0) / len(frames)
 
     truth = pd.read_csv(os.path.join(a.dir, "truth.csv"))
     h, w = frames[0].shape
@@ -75,6 +77,7 @@ def main():
         "frames": len(frames),
         "locate_ms": 1e3 * float(np.median(per_frame)),
         "link_ms": 1e3 * link_s,
+        "cpu_ms": 1e3 * cpu_s,
         "recall": float(hit / n_in),
         "false_positives": int(fp),
         "rms_px": float(np.sqrt(se / nm)),

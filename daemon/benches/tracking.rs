@@ -74,6 +74,7 @@ fn main() {
         .unwrap();
         // Warm-up: buffers and the thread pool.
         loc.locate(&frames[0]).unwrap();
+        let cpu0 = cpu_seconds();
         let mut best_locate = f64::MAX;
         let mut best_link = f64::MAX;
         let mut found = Vec::new();
@@ -99,26 +100,41 @@ fn main() {
             best_link = best_link.min(t1.elapsed().as_secs_f64() / FRAMES as f64);
             link_ok = links_right(&truth, &found, &steps);
         }
+        let cpu = (cpu_seconds() - cpu0) / (ROUNDS * FRAMES) as f64;
         match &reference {
             None => reference = Some(found.clone()),
             Some(r) => assert_eq!(r, &found, "results differ between 1 and {threads} threads"),
         }
         let (recall, fp, rms) = accuracy(&truth, &found, loc.margin() as f64);
         println!(
-            "threads {threads}: locate {:.2} ms/frame, link {:.2} ms/frame, total {:.2} ms/frame; \
-             recall {recall:.5}, false positives {fp}, rms {rms:.4} px, links right {}/{}",
+            "threads {threads}: locate {:.2} ms/frame, link {:.2} ms/frame, total {:.2} ms/frame \
+             (CPU {:.2} ms/frame); recall {recall:.5}, false positives {fp}, rms {rms:.4} px, \
+             links right {}/{}",
             best_locate * 1e3,
             best_link * 1e3,
             (best_locate + best_link) * 1e3,
+            cpu * 1e3,
             link_ok.0,
             link_ok.1
         );
         println!(
-            "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4}",
+            "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} cpu_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4}",
             best_locate * 1e3,
-            best_link * 1e3
+            best_link * 1e3,
+            cpu * 1e3
         );
     }
+}
+
+/// User plus system CPU time of the whole process (all threads), from /proc (Linux; clock
+/// ticks of 10 ms); 0 where unavailable.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the command name in parentheses: utime and stime are the 12th and 13th.
+    let rest = stat.rsplit_once(')').map(|r| r.1).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let at = |k: usize| f.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (at(11) + at(12)) / 100.0
 }
 
 /// For each truth of a frame, the feature within D/2.

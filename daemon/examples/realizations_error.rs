@@ -3,7 +3,7 @@
 //! frame noise of tracking ~4700 spheres (sim-backend/scenes/kinetic-tracked.toml).
 //!
 //! ```text
-//! cargo run --release -p kovacs-daemon --example realizations_error -- [GAMMA_W] [N...]
+//! [SCENE=scene.toml] cargo run --release -p kovacs-daemon --example realizations_error -- [GAMMA_W] [N...]
 //! ```
 //!
 //! Prints a Markdown table: N_r, H_min, its standard error at the minimum (H_min_err), its
@@ -19,11 +19,13 @@ use tokio_util::sync::CancellationToken;
 
 /// User plus system CPU seconds of this process, from /proc (Linux); wall time elsewhere.
 fn cpu_seconds(start: std::time::Instant) -> f64 {
-    let ticks = std::fs::read_to_string("/proc/self/stat").ok().and_then(|s| {
-        let rest = s.rsplit_once(')')?.1;
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        Some(f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?)
-    });
+    let ticks = std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = s.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some(f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?)
+        });
     // USER_HZ is 100 on every Linux configuration in use.
     ticks.map_or(start.elapsed().as_secs_f64(), |t| t / 100.0)
 }
@@ -37,11 +39,15 @@ fn main() {
     } else {
         ns
     };
-    let scene = Scene::from_toml(
-        include_str!("../../sim-backend/scenes/kinetic-tracked.toml"),
-        "kinetic-tracked",
-    )
-    .expect("scene");
+    // SCENE=path compares with another scene (e.g. the noise-free kinetic.toml).
+    let scene = match std::env::var_os("SCENE") {
+        Some(path) => Scene::load(std::path::Path::new(&path)).expect("scene"),
+        None => Scene::from_toml(
+            include_str!("../../sim-backend/scenes/kinetic-tracked.toml"),
+            "kinetic-tracked",
+        )
+        .expect("scene"),
+    };
     let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "| N_r | H_min | H_min_err | bootstrap stderr | 68 % interval | t_min (s) | ± bootstrap | CPU s |"
@@ -90,7 +96,10 @@ fn main() {
         let _ = std::fs::remove_file(&path);
         let k = &results.kovacs[0];
         let b = k.bootstrap.as_ref().expect("bootstrap");
-        let (h, t) = (b.h_min.expect("H_min spread"), b.t_min.expect("t_min spread"));
+        let (h, t) = (
+            b.h_min.expect("H_min spread"),
+            b.t_min.expect("t_min spread"),
+        );
         println!(
             "| {n} | {:.3e} | {:.2e} | {:.2e} | [{:.3e}, {:.3e}] | {:.4} | {:.1e} | {:.1} |",
             k.h_min, k.h_min_err, h.stderr, h.lo68, h.hi68, k.t_min, t.stderr, cpu

@@ -80,6 +80,7 @@ enum Command {
 #[derive(Args)]
 struct RunArgs {
     /// Protocol file, or the name of an embedded protocol (paper-simulation, paper-experiment).
+    /// A file's top-level `kind` picks the experiment: kovacs (default), step-down, manifold.
     #[arg(long, default_value = "paper-simulation")]
     protocol: String,
     /// Scene file of the simulated rig; the embedded kinetic scene by default.

@@ -151,7 +151,10 @@ pub struct Curves {
     /// Step 3: T and, where measured, Tz and K against t from the quench.
     pub relaxation: BTreeMap<String, AveragedCurve>,
     /// The bootstrap band of the relaxation's T(t).
-    #[serde(rename = "relaxation_T_bootstrap", skip_serializing_if = "Option::is_none")]
+    #[serde(
+        rename = "relaxation_T_bootstrap",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub relaxation_t_bootstrap: Option<CurveBand>,
     /// Step 5: per Gamma_w, H(t) and, where measured, Tz and K against t from the switch.
     pub kovacs: Vec<KovacsCurves>,

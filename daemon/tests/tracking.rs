@@ -188,22 +188,6 @@ fn a_lab_frame_is_located_and_linked_against_the_truth() {
         s1.false_positives,
         s1.rms
     );
-    if std::env::var_os("DIAG").is_some() {
-        let linked: std::collections::HashSet<usize> = links.pairs.iter().map(|p| p.0).collect();
-        for i in (0..xs.len())
-            .filter(|&i| s0.matched[i].is_some() && s1.matched[i].is_some())
-            .take(4000)
-        {
-            let a = s0.matched[i].unwrap();
-            if !linked.contains(&a) {
-                let b = s1.matched[i].unwrap();
-                eprintln!(
-                    "unlinked truth {i} at ({:.1},{:.1}) d=({:.2},{:.2}) meas ({:.2},{:.2})->({:.2},{:.2})",
-                    xs[i], ys[i], dx[i], dy[i], f0[a].x, f0[a].y, f1[b].x, f1[b].y
-                );
-            }
-        }
-    }
     eprintln!(
         "links: {} made, {right} right of {both_found} possible ({frac:.6}); {} subnets",
         links.pairs.len(),
@@ -306,46 +290,5 @@ fn render_locate_link_and_temperature_on_a_tiny_scene() {
             );
         }
         prev = pos;
-    }
-}
-
-#[test]
-#[ignore]
-fn diagnose_missing() {
-    let renderer = Renderer::new(RenderConfig::default()).unwrap();
-    let (xs, ys) = lab_scene(11);
-    let img: Image = renderer.render(&xs, &ys, 1).into();
-    let mut loc = Locator::new(LocateParams {
-        separation: Some(std::env::var("SEP").unwrap().parse().unwrap()),
-        sweeps: std::env::var("SW").unwrap().parse().unwrap(),
-        ..LocateParams::default()
-    })
-    .unwrap();
-    let f0 = loc.locate(&img).unwrap();
-    let s0 = score(&xs, &ys, &f0, loc.margin() as f64, 1024.0);
-    let peaks = loc.candidates(&img);
-    let mut shown = 0;
-    eprintln!("recall {}", s0.recall);
-    for i in 0..xs.len() {
-        if s0.matched[i].is_none() && shown < 25 {
-            shown += 1;
-            let nf = f0
-                .iter()
-                .map(|p| (p.x - xs[i]).hypot(p.y - ys[i]))
-                .fold(f64::MAX, f64::min);
-            let mut nt: Vec<f64> = (0..xs.len())
-                .filter(|&j| j != i)
-                .map(|j| (xs[j] - xs[i]).hypot(ys[j] - ys[i]))
-                .collect();
-            nt.sort_by(f64::total_cmp);
-            let np = peaks
-                .iter()
-                .map(|p| (f64::from(p.x) - xs[i]).hypot(f64::from(p.y) - ys[i]))
-                .fold(f64::MAX, f64::min);
-            eprintln!(
-                "miss ({:.1},{:.1}) peak {np:.2} nearest feature {nf:.2} nearest truths {:.2} {:.2} {:.2}",
-                xs[i], ys[i], nt[0], nt[1], nt[2]
-            );
-        }
     }
 }

@@ -93,6 +93,7 @@ struct Split {
 
 /// Phase 1 on `slices_1`, merge, phase 2 on `slices_2`, each slice on its own pool.
 fn split_run(
+    tag: &str,
     p: &Protocol,
     scene: &Scene,
     slices_1: &[(u32, u32)],
@@ -102,7 +103,7 @@ fn split_run(
     block_on(async {
         let mut parts: Vec<RelaxationPart> = Vec::new();
         for (i, &(a, b)) in slices_1.iter().enumerate() {
-            let (c, rec) = ctx(p, scene, &format!("merge-relax-{a}-{b}.mcap"));
+            let (c, rec) = ctx(p, scene, &format!("merge-{tag}-relax-{a}-{b}.mcap"));
             let part = relaxation_phase::<Sim, _>(pool(scene, 1 + i % 3), c, origin.clone(), a..b)
                 .await
                 .unwrap();
@@ -118,7 +119,7 @@ fn split_run(
         let plan = via_file!(&scaleout::merge_relaxation(parts).unwrap(), Plan);
         let mut kovacs = Vec::new();
         for (i, &(a, b)) in slices_2.iter().enumerate() {
-            let (c, rec) = ctx(p, scene, &format!("merge-kovacs-{a}-{b}.mcap"));
+            let (c, rec) = ctx(p, scene, &format!("merge-{tag}-kovacs-{a}-{b}.mcap"));
             let part = kovacs_phase::<Sim, _>(pool(scene, 1 + i % 2), c, &plan, a..b)
                 .await
                 .unwrap();
@@ -139,6 +140,7 @@ fn merged_slices_equal_one_machine_bit_for_bit() {
         r
     });
     let split = split_run(
+        "equal",
         &p,
         &scene,
         &[(0, 1), (1, 4), (4, 6)],
@@ -180,7 +182,7 @@ fn merged_slices_equal_one_machine_bit_for_bit() {
 #[test]
 fn merges_refuse_parts_that_do_not_make_a_run() {
     let (p, scene) = (protocol(), scene());
-    let split = split_run(&p, &scene, &[(0, 3), (3, 6)], &[(0, 3), (3, 6)]);
+    let split = split_run("refuse", &p, &scene, &[(0, 3), (3, 6)], &[(0, 3), (3, 6)]);
     // A slice missing.
     let e = scaleout::merge_kovacs(&split.plan, split.kovacs[..1].to_vec()).unwrap_err();
     assert!(matches!(e, ScaleoutError::Coverage { .. }), "{e}");

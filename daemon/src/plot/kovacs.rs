@@ -149,6 +149,8 @@ impl Figure for KovacsFigure {
             .configure_mesh()
             .x_desc("t ν (drive cycles after the switch to Γ_w)")
             .y_desc("H = T/T_s* − 1")
+            .y_label_formatter(&|y| format!("{:.2}", if y.abs() < 1e-9 { 0.0 } else { *y }))
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .label_style((FAMILY, 16))
             .axis_desc_style((FAMILY, 18))
             .light_line_style(WHITE.mix(0.0))
@@ -178,18 +180,29 @@ impl Figure for KovacsFigure {
                 });
             if let Some(th) = self.theory_curve(h, t_end) {
                 let pts: Vec<(f64, f64)> = th.into_iter().map(|(t, y)| (t * nu, y)).collect();
-                chart
+                let drawn = chart
                     .draw_series(DashedLineSeries::new(
                         pts,
                         6,
                         4,
-                        color.mix(0.9).stroke_width(1),
+                        color.mix(0.7).stroke_width(1),
                     ))
                     .or_draw()?;
+                if i + 1 == n {
+                    drawn
+                        .label("linear kinetic theory at T_s* (α = 0.95, ε = 1; amplitude matched)")
+                        .legend(|(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1))
+                        });
+                }
             }
-            chart
+            let dot = chart
                 .draw_series([Circle::new((h.t_min * nu, h.h_min), 4, color.filled())])
                 .or_draw()?;
+            if i + 1 == n {
+                dot.label("t_min (dots); arrows: kurtosis time t_m")
+                    .legend(|(x, y)| Circle::new((x + 12, y), 4, BLACK.filled()));
+            }
             if let Some(t_m) = h.t_m {
                 // An arrow down onto the curve at t_m.
                 let x = t_m * nu;
@@ -211,21 +224,6 @@ impl Figure for KovacsFigure {
                     .or_draw()?;
             }
         }
-        chart
-            .draw_series(DashedLineSeries::new(
-                [(0.0, f64::NAN), (0.0, f64::NAN)],
-                6,
-                4,
-                BLACK.stroke_width(1),
-            ))
-            .or_draw()?
-            .label("linear kinetic theory (α = 0.95, ε = 1; amplitude matched)")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1)));
-        chart
-            .draw_series([Circle::new((f64::NAN, f64::NAN), 4, BLACK.filled())])
-            .or_draw()?
-            .label("t_min (dots); arrows: kurtosis time t_m")
-            .legend(|(x, y)| Circle::new((x + 12, y), 4, BLACK.filled()));
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::LowerRight)
@@ -253,6 +251,9 @@ impl Figure for KovacsFigure {
         side.configure_mesh()
             .x_desc("t_w ν")
             .y_desc("H_min")
+            .x_labels(6)
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{:.2}", if y.abs() < 1e-9 { 0.0 } else { *y }))
             .label_style((FAMILY, 14))
             .axis_desc_style((FAMILY, 16))
             .light_line_style(WHITE.mix(0.0))

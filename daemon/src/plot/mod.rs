@@ -154,6 +154,35 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_kovacs_results_file_becomes_an_svg_and_a_png_with_text() {
+        let t: Vec<f64> = (0..200).map(|k| f64::from(k) * 1e-3).collect();
+        let h: Vec<f64> = t
+            .iter()
+            .map(|&x| -0.2 * x * 30.0 * (-x * 30.0).exp())
+            .collect();
+        let v = serde_json::json!({
+            "protocol": "p", "scene": "s", "realizations": 3,
+            "kovacs": [{"gamma_w": 8.5, "t_w": 0.1, "T_s_star": 7e-10, "H_min": -0.074,
+                        "H_min_err": 0.004, "t_min": 0.033, "t_m": 0.1}],
+            "curves": {"kovacs": [{"gamma_w": 8.5, "curves": {"H": {
+                "t": t, "mean": h, "stderr": vec![0.004; 200], "count": vec![3; 200]}}}]}
+        });
+        let dir = std::env::temp_dir().join(format!("kovacs-plot-ok-{}", std::process::id()));
+        let file = dir.join("results.json");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(&file, v.to_string()).unwrap();
+        let out = plot_file(&file, &dir).unwrap();
+        let svg = std::fs::read_to_string(&out[0]).unwrap();
+        assert!(
+            svg.contains("<text") && svg.contains("H_min"),
+            "the SVG carries its text"
+        );
+        let png = std::fs::read(&out[1]).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn a_missing_file_and_bad_json_are_errors() {
         let dir = std::env::temp_dir().join(format!("kovacs-plot-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

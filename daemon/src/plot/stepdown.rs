@@ -143,6 +143,7 @@ impl Figure for CollapseFigure {
                     "t ν (drive cycles after the quench)"
                 })
                 .y_desc("T/T_s − 1")
+                .x_label_formatter(&|x| format!("{x:.0}"))
                 .label_style((FAMILY, 14))
                 .axis_desc_style((FAMILY, 16))
                 .light_line_style(WHITE.mix(0.0))

@@ -597,6 +597,27 @@ noise_z = 3.0
     }
 
     #[test]
+    fn the_md_protocol_files_read() {
+        let p = FamilyProtocol::from_toml(
+            include_str!("../../../protocols/md-stepdown.toml"),
+            "md-stepdown",
+        )
+        .unwrap();
+        assert_eq!(p.kind, ProtocolKind::StepDown);
+        assert_eq!(p.gamma_0.len(), 7);
+        let p = FamilyProtocol::from_toml(
+            include_str!("../../../protocols/md-manifold.toml"),
+            "md-manifold",
+        )
+        .unwrap();
+        assert_eq!(p.kind, ProtocolKind::Manifold);
+        assert_eq!(p.gamma_0.len(), 11);
+        let k = Protocol::from_toml(include_str!("../../../protocols/paper-md.toml"), "paper-md")
+            .unwrap();
+        assert_eq!(k.gamma_w.len(), 7);
+    }
+
+    #[test]
     fn a_valid_file_reads() {
         let p = FamilyProtocol::from_toml(STEP_DOWN, "t").unwrap();
         assert_eq!(p.kind, ProtocolKind::StepDown);

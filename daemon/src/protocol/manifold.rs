@@ -7,8 +7,9 @@
 //! "After the transient" is `transient.skip` seconds after the quench, a few lifetimes of the
 //! fast (kinetic) mode; the protocol file states it. The points of every curve after it are
 //! binned in ln x (`transient.bins` equal bins over the range all curves cover); in each bin
-//! every curve present contributes its mean z there, and the universal curve is the mean of
-//! those over the curves. The spread is the rms of (curve's z - universal z) over every
+//! the universal curve is the straight line in ln x fitted to the points of every curve
+//! there (each curve weighted once), and a curve's deviation is the mean residual of its
+//! points about that line. The spread is the rms of (curve's z - universal z) over every
 //! (curve, bin) pair of bins that two curves or more share, and is compared with the same
 //! number from every point after the quench, transient included, and with the spread the
 //! curves' own standard errors alone would give.
@@ -47,9 +48,32 @@ pub enum ManifoldError {
     NoOverlap,
 }
 
+/// One curve's points in one bin: their count, sums of u = ln x, u^2, z, u z, and the
+/// mean squared standard error of z.
+#[derive(Debug, Clone, Copy, Default)]
+struct Cell {
+    n: usize,
+    su: f64,
+    suu: f64,
+    sz: f64,
+    suz: f64,
+    se2: f64,
+}
+
+impl Cell {
+    fn add(&mut self, o: &Cell) {
+        self.n += o.n;
+        self.su += o.su;
+        self.suu += o.suu;
+        self.sz += o.sz;
+        self.suz += o.suz;
+        self.se2 += o.se2;
+    }
+}
+
 struct Binned {
-    /// Per curve, per bin: (mean z, standard error of it) where the curve has points.
-    cells: Vec<Vec<Option<(f64, f64)>>>,
+    /// Per curve, per bin.
+    cells: Vec<Vec<Cell>>,
     centres: Vec<f64>,
 }
 
@@ -83,57 +107,84 @@ fn bin(
         return None;
     }
     let width = (hi - lo) / bins as f64;
+    let centres: Vec<f64> = (0..bins).map(|k| lo + (k as f64 + 0.5) * width).collect();
     let cells = points
         .iter()
         .map(|pts| {
-            let mut sum = vec![(0.0, 0.0, 0usize); bins];
+            let mut cells = vec![Cell::default(); bins];
             for &(lx, z, e) in pts {
                 let k = (((lx - lo) / width) as usize).min(bins - 1);
-                sum[k].0 += z;
-                sum[k].1 += e * e;
-                sum[k].2 += 1;
+                let u = lx - centres[k];
+                let c = &mut cells[k];
+                c.n += 1;
+                c.su += u;
+                c.suu += u * u;
+                c.sz += z;
+                c.suz += u * z;
+                c.se2 += e * e;
             }
-            sum.into_iter()
-                .map(|(z, e2, n)| {
-                    (n > 0).then(|| {
-                        let nf = n as f64;
-                        // Frames within a bin are correlated: their errors are not divided down.
-                        (z / nf, (e2 / nf).sqrt())
-                    })
-                })
-                .collect()
+            cells
         })
         .collect();
-    let centres = (0..bins)
-        .map(|k| (lo + (k as f64 + 0.5) * width).exp())
-        .collect();
-    Some(Binned { cells, centres })
+    Some(Binned {
+        cells,
+        centres: centres.into_iter().map(f64::exp).collect(),
+    })
 }
 
 /// (rms spread, rms noise, pairs, universal curve, per-curve rms) of binned curves.
 type Spread = (f64, f64, usize, Vec<(f64, f64)>, Vec<f64>);
 
+/// In every bin two curves or more share, the universal curve is the straight line in u
+/// fitted to the pooled points (so that curves whose points sit at different places within
+/// the bin are not told apart by the slope alone), weighted so that every curve counts
+/// once; a curve's deviation is the mean of its points' residuals about that line.
 fn spread(b: &Binned) -> Spread {
     let (mut ss, mut se, mut n) = (0.0, 0.0, 0usize);
     let mut universal = Vec::new();
     let mut per: Vec<(f64, usize)> = vec![(0.0, 0); b.cells.len()];
     for k in 0..b.centres.len() {
-        let present: Vec<(usize, (f64, f64))> = b
+        let present: Vec<(usize, Cell)> = b
             .cells
             .iter()
             .enumerate()
-            .filter_map(|(c, cells)| cells[k].map(|v| (c, v)))
+            .filter(|(_, cells)| cells[k].n > 0)
+            .map(|(c, cells)| (c, cells[k]))
             .collect();
         if present.len() < 2 {
             continue;
         }
-        let m = present.iter().map(|p| p.1.0).sum::<f64>() / present.len() as f64;
-        universal.push((b.centres[k], m));
-        for &(c, (z, e)) in &present {
-            ss += (z - m).powi(2);
-            se += e * e;
+        // Each curve's sums scaled to unit weight.
+        let mut pooled = Cell::default();
+        for (_, c) in &present {
+            let w = 1.0 / c.n as f64;
+            pooled.add(&Cell {
+                n: 1,
+                su: c.su * w,
+                suu: c.suu * w,
+                sz: c.sz * w,
+                suz: c.suz * w,
+                se2: 0.0,
+            });
+        }
+        let m = pooled.n as f64;
+        let (mu, mz) = (pooled.su / m, pooled.sz / m);
+        let var_u = pooled.suu / m - mu * mu;
+        let slope = if var_u > 1e-12 * (1.0 + mu * mu) {
+            (pooled.suz / m - mu * mz) / var_u
+        } else {
+            0.0
+        };
+        let at_centre = mz - slope * mu;
+        universal.push((b.centres[k], at_centre));
+        for &(c, cell) in &present {
+            let nf = cell.n as f64;
+            let dev = cell.sz / nf - (at_centre + slope * cell.su / nf);
+            ss += dev * dev;
+            // Frames within a bin are correlated: their errors are not divided down.
+            se += cell.se2 / nf;
             n += 1;
-            per[c].0 += (z - m).powi(2);
+            per[c].0 += dev * dev;
             per[c].1 += 1;
         }
     }

@@ -552,13 +552,12 @@ pub fn waiting_times(
     steady_w
         .iter()
         .map(|s| {
-            let t_w =
-                crossing_time(t_curve, s.temperature, 0.0).ok_or(RunError::NoCrossing {
-                    gamma_w: s.gamma,
-                    t_star: s.temperature,
-                    t_first: t_curve.mean.first().copied().unwrap_or(f64::NAN),
-                    t_last: t_curve.mean.last().copied().unwrap_or(f64::NAN),
-                })?;
+            let t_w = crossing_time(t_curve, s.temperature, 0.0).ok_or(RunError::NoCrossing {
+                gamma_w: s.gamma,
+                t_star: s.temperature,
+                t_first: t_curve.mean.first().copied().unwrap_or(f64::NAN),
+                t_last: t_curve.mean.last().copied().unwrap_or(f64::NAN),
+            })?;
             Ok(WaitingTime {
                 gamma_w: s.gamma,
                 t_w,
@@ -624,23 +623,104 @@ struct Resampled {
     t: Option<AveragedCurve>,
 }
 
-/// Averages of `resamples` bootstrap resamples of `series`, each reduced by `reduce`; resample
-/// b is drawn from the seed (protocol seed, `stream`, `group`, b), in parallel but in order.
+/// One channel of every realization on the grid of [`average`]: NaN where a realization does
+/// not reach or has no value. Interpolated once, by the ensemble itself, so that a resample
+/// only sums.
+struct Gridded {
+    t: Vec<f64>,
+    values: Vec<Vec<f64>>,
+}
+
+impl Gridded {
+    fn of(
+        series: &[Series],
+        channel: impl Fn(&Series) -> &[f64],
+        fps: f64,
+        (t_start, t_end): (f64, f64),
+    ) -> Option<Gridded> {
+        if series.iter().all(|s| channel(s).is_empty()) {
+            return None;
+        }
+        let dt = 1.0 / fps;
+        let k0 = (t_start / dt).ceil();
+        let len = ((t_end / dt).floor() - k0 + 1.0).max(0.0) as usize;
+        let t: Vec<f64> = (0..len).map(|k| k0 * dt + k as f64 * dt).collect();
+        let values = series
+            .iter()
+            .map(|s| {
+                let mut e = Ensemble::new(k0 * dt, dt, len, 1);
+                e.add(&s.t, &[channel(s)]);
+                let c = e.curve(0);
+                let mut v = vec![f64::NAN; len];
+                for (tk, m) in c.t.iter().zip(&c.mean) {
+                    v[((tk - k0 * dt) / dt).round() as usize] = *m;
+                }
+                v
+            })
+            .collect();
+        Some(Gridded { t, values })
+    }
+
+    /// The mean curve of the realizations taken `weights[i]` times each.
+    fn mean(&self, weights: &[u32]) -> AveragedCurve {
+        let len = self.t.len();
+        let (mut sum, mut count) = (vec![0.0; len], vec![0u32; len]);
+        for (v, &w) in self.values.iter().zip(weights) {
+            if w == 0 {
+                continue;
+            }
+            for k in 0..len {
+                if v[k].is_finite() {
+                    sum[k] += f64::from(w) * v[k];
+                    count[k] += w;
+                }
+            }
+        }
+        let keep: Vec<usize> = (0..len).filter(|&k| count[k] > 0).collect();
+        AveragedCurve {
+            t: keep.iter().map(|&k| self.t[k]).collect(),
+            mean: keep.iter().map(|&k| sum[k] / f64::from(count[k])).collect(),
+            stderr: vec![0.0; keep.len()],
+            count: keep.iter().map(|&k| count[k]).collect(),
+        }
+    }
+}
+
+/// The mean T and K curves (where measured) of `resamples` bootstrap resamples of `series`,
+/// each reduced by `reduce`; resample b is drawn from the seed (protocol seed, `stream`,
+/// `group`, b), in parallel but collected in order. Their standard errors are not computed
+/// (zero): a resample's estimates need its means only.
 fn bootstrap_of<R: Send>(
     p: &Protocol,
     stream: u64,
     group: u64,
     series: &[Series],
-    (t_start, t_end): (f64, f64),
+    span: (f64, f64),
     reduce: impl Fn(BTreeMap<String, AveragedCurve>) -> R + Sync,
 ) -> Vec<R> {
     use rayon::prelude::*;
     let fps = p.camera_fps.value();
+    let channels: Vec<(&str, Gridded)> = [
+        ("T", Gridded::of(series, |s| &s.temperature, fps, span)),
+        ("K", Gridded::of(series, |s| &s.kurtosis, fps, span)),
+    ]
+    .into_iter()
+    .filter_map(|(name, g)| Some((name, g?)))
+    .collect();
     (0..resamples_of(p))
         .into_par_iter()
         .map(|b| {
-            let idx = resample(seed_of(p.seed, stream, group, u64::from(b)), series.len());
-            reduce(average_of(idx.iter().map(|&i| &series[i]), fps, t_start, t_end))
+            let mut weights = vec![0u32; series.len()];
+            for i in resample(seed_of(p.seed, stream, group, u64::from(b)), series.len()) {
+                weights[i] += 1;
+            }
+            reduce(
+                channels
+                    .iter()
+                    .map(|(name, g)| (name.to_string(), g.mean(&weights)))
+                    .filter(|(_, c)| !c.t.is_empty())
+                    .collect(),
+            )
         })
         .collect()
 }
@@ -742,12 +822,8 @@ pub fn analyse_kovacs(
             t_min: spread(&|r| r.hump.map(|h| h.t_min)),
             t_m: spread(&|r| r.t_m),
         };
-        let t_curves: Vec<AveragedCurve> =
-            resampled.into_iter().filter_map(|r| r.t).collect();
-        (
-            Some(boot),
-            Some(band_of(t, &t_curves, resamples_of(p))),
-        )
+        let t_curves: Vec<AveragedCurve> = resampled.into_iter().filter_map(|r| r.t).collect();
+        (Some(boot), Some(band_of(t, &t_curves, resamples_of(p))))
     } else {
         (None, None)
     };
@@ -929,7 +1005,9 @@ where
         let group = groups.pop().ok_or(RunError::Internal("no Kovacs group"))?;
         let a = analyse_kovacs(&p, g, w, &steady.gamma_w[g], &group)?;
         drop(group);
-        ctx.recorder.json(Topic::AnalysisResults, t0, &a.entry).await;
+        ctx.recorder
+            .json(Topic::AnalysisResults, t0, &a.entry)
+            .await;
         for (name, curve) in &a.curves {
             ctx.recorder
                 .json(

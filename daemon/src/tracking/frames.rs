@@ -207,7 +207,7 @@ mod tests {
     #[test]
     fn bad_files_are_named() {
         let missing = tmp("missing.png");
-        let e = FrameSource::open(&[missing.clone()]).unwrap_err();
+        let e = FrameSource::open(std::slice::from_ref(&missing)).unwrap_err();
         assert!(e.to_string().contains("missing.png"), "{e}");
         let junk = tmp("junk.png");
         std::fs::write(&junk, b"not an image").unwrap();

@@ -137,7 +137,7 @@ impl Locator {
     pub fn new(params: LocateParams) -> Result<Self, LocateError> {
         let bad = |param, message: String| Err(LocateError::Param { param, message });
         let d = params.diameter;
-        if d < 3 || d % 2 == 0 {
+        if d < 3 || d.is_multiple_of(2) {
             return bad("diameter", format!("{d}: must be odd and at least 3 px"));
         }
         let separation = params.separation.unwrap_or(0.5 * d as f64);
@@ -151,7 +151,7 @@ impl Locator {
             );
         }
         let box_size = params.smoothing_size.unwrap_or(2 * d - 1);
-        if box_size % 2 == 0 || box_size < 3 {
+        if box_size.is_multiple_of(2) || box_size < 3 {
             return bad(
                 "smoothing_size",
                 format!("{box_size}: must be odd and at least 3"),
@@ -499,7 +499,7 @@ fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<
     let mut scale = vec![1.0f32; pos.len()];
     let mut profile = None;
     // How far each feature moved in the last sweep: one whose neighbours all stayed put
-    // would come out the same, and is skipped.
+    // comes out the same, and is skipped.
     let mut moved = vec![f32::INFINITY; pos.len()];
     for sweep in 0..p.sweeps {
         let nbrs = Neighbours::new(&pos, reach);
@@ -533,7 +533,7 @@ fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<
                         profile,
                         r.mask_radius,
                         m,
-                        sweep == 0,
+                        sweep + 1 < p.sweeps,
                         bufs,
                     )
                 },
@@ -710,7 +710,13 @@ impl Profile {
         let mut radial: Vec<f32> = sum
             .iter()
             .zip(&cnt)
-            .map(|(&s, &c)| if c > 0 { (s / f64::from(c)) as f32 } else { f32::NAN })
+            .map(|(&s, &c)| {
+                if c > 0 {
+                    (s / f64::from(c)) as f32
+                } else {
+                    f32::NAN
+                }
+            })
             .collect();
         // Bins no pixel fell in take the previous bin's value; the profile ends at 0.
         let mut last = 0.0;
@@ -760,8 +766,10 @@ impl Profile {
 const LANES: usize = 8;
 
 /// A feature is refined again only when a neighbour moved more than this in the last
-/// sweep, px.
-const SKIP_BELOW: f32 = 2e-3;
+/// sweep, px: 0, so that only features with no neighbour at all (whose result cannot
+/// change) are skipped. Skipping features whose neighbours moved by less than 2e-3 px
+/// left them short of convergence and biased T by -0.3 %.
+const SKIP_BELOW: f32 = 0.0;
 
 /// Centroid iterations stop when a step is below this, px.
 const TOLERANCE: f64 = 1e-3;
@@ -865,7 +873,11 @@ fn corrected_centroid(
         // sphere's light the mask edge leaves out): from two steps, jump to the limit.
         let jump = |o: f64, prev: f64| {
             let q = o / prev;
-            if prev.abs() > TOLERANCE && (0.05..0.9).contains(&q) { o / (1.0 - q) } else { o }
+            if prev.abs() > TOLERANCE && (0.05..0.9).contains(&q) {
+                o / (1.0 - q)
+            } else {
+                o
+            }
         };
         let (sx_, sy_) = (jump(ox, last.0), jump(oy, last.1));
         last = (ox, oy);
@@ -876,8 +888,9 @@ fn corrected_centroid(
         }
     }
     patch.truncate(n);
-    // The feature's own scale against the profile, for its neighbours' next sweeps (once:
-    // brightness does not move).
+    // The feature's own scale against the profile, for its neighbours' next sweep (not
+    // after the last; computed once only, from the first sweep's positions, it biased T by
+    // -0.3 %).
     if !want_scale {
         return ([x, y], scale[i]);
     }
@@ -1000,62 +1013,6 @@ mod tests {
             let e0 = (f[0].x - x0).hypot(f[0].y - y0);
             let e1 = (f[1].x - x1).hypot(f[1].y - y1);
             assert!(e0 < 0.1 && e1 < 0.1, "angle {a}: errors {e0} {e1}");
-        }
-    }
-}
-#[cfg(test)]
-mod scan {
-    use super::*;
-    use kovacs_sim::render::{RenderConfig, Renderer};
-    #[test]
-    #[ignore]
-    fn scan_touching() {
-        let r = Renderer::new(RenderConfig {
-            width: 64,
-            height: 64,
-            gain: 0.0,
-            read_noise: 0.0,
-            ..RenderConfig::default()
-        })
-        .unwrap();
-        for (rm, nm) in [
-            (5.5, 0),
-            (5.5, 1),
-            (5.5, 2),
-            (5.5, 3),
-            (5.5, 5),
-            (6.0, 3),
-            (6.5, 3),
-            (5.0, 3),
-        ] {
-            let mut loc = Locator::new(LocateParams {
-                mask_radius: Some(rm),
-                sweeps: nm,
-                ..LocateParams::default()
-            })
-            .unwrap();
-            let mut worst: f64 = 0.0;
-            let mut iso: f64 = 0.0;
-            for k in 0..16 {
-                let a = 0.4 + k as f64 * std::f64::consts::PI / 16.0;
-                let (x0, y0) = (31.3 + 0.05 * k as f64, 30.8);
-                let (x1, y1) = (x0 + 9.5 * a.cos(), y0 + 9.5 * a.sin());
-                let f = loc
-                    .locate(&r.render(&[x0, x1], &[y0, y1], 0).into())
-                    .unwrap();
-                for (tx, ty) in [(x0, y0), (x1, y1)] {
-                    let e = f
-                        .iter()
-                        .map(|p| (p.x - tx).hypot(p.y - ty))
-                        .fold(f64::MAX, f64::min);
-                    worst = worst.max(e);
-                }
-                let f = loc
-                    .locate(&r.render(&[x0], &[y0 + 0.06 * k as f64], 0).into())
-                    .unwrap();
-                iso = iso.max((f[0].x - x0).hypot(f[0].y - y0 - 0.06 * k as f64));
-            }
-            println!("rm {rm} nm {nm}: worst touching {worst:.4} isolated {iso:.4}");
         }
     }
 }
