@@ -25,6 +25,27 @@ pub enum FrameData {
     /// Sphere positions, as a tracker finds them in the lab's images: velocities, and so T,
     /// come from the displacements between frames, as in the lab.
     Particles(Particles),
+    /// A top-view image, as the lab's camera takes it: positions, and so T, come from tracking.
+    Image(CameraImage),
+}
+
+/// A gray frame with what tracking needs to turn it into temperatures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraImage {
+    pub width: usize,
+    pub height: usize,
+    /// Significant bits per sample (8, 12 or 16).
+    pub bit_depth: u8,
+    /// `width * height` samples, rows from the top.
+    pub pixels: Vec<u16>,
+    /// Metres per pixel in the plane of the spheres.
+    pub pixel_size_m: f64,
+    /// A sphere's apparent diameter, px: sets the tracker's feature size.
+    pub sphere_diameter_px: f64,
+    /// Mass of one sphere, kg.
+    pub mass: f64,
+    /// Moments of the exact velocities, where the source knows them (simulations).
+    pub exact: Option<Moments>,
 }
 
 /// The spheres seen from above in one frame, with identities kept from frame to frame.
@@ -57,7 +78,7 @@ impl Frame {
     pub fn moments(&self) -> Option<&Moments> {
         match &self.data {
             FrameData::Moments(m) => Some(m),
-            FrameData::Particles(_) => None,
+            FrameData::Particles(_) | FrameData::Image(_) => None,
         }
     }
 }

@@ -6,6 +6,7 @@
 
 use crate::kinetic::{KineticParams, SolverConfig};
 use crate::md::MdParams;
+use crate::render::RenderConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -157,7 +158,7 @@ impl Default for ScopeFidelity {
     }
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraFidelity {
     /// Seconds from the trigger edge to the middle of frame 0.
@@ -165,6 +166,22 @@ pub struct CameraFidelity {
     /// Relative rms noise on each frame's temperature, as tracking a finite number of spheres
     /// gives (about 1/sqrt(N) for N spheres); 0 gives the exact moments.
     pub temperature_noise: f64,
+    /// What an MD scene's camera delivers: sphere positions, or rendered images that the
+    /// daemon tracks as it tracks the lab's.
+    pub output: CameraOutput,
+    /// How images are rendered (`output = "images"`). The image shows the whole periodic box,
+    /// at the profile's sphere diameter in pixels: width, height and pixel size follow from
+    /// the box and are not read from here.
+    pub render: RenderConfig,
+}
+
+/// See [`CameraFidelity::output`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraOutput {
+    #[default]
+    Positions,
+    Images,
 }
 
 impl Default for CameraFidelity {
@@ -172,6 +189,11 @@ impl Default for CameraFidelity {
         CameraFidelity {
             trigger_latency: 0.0,
             temperature_noise: 0.0,
+            output: CameraOutput::Positions,
+            render: RenderConfig {
+                wrap: true,
+                ..RenderConfig::default()
+            },
         }
     }
 }
@@ -212,6 +234,22 @@ impl Scene {
             field: "kinetic".into(),
             message: e.to_string(),
         })?;
+        if self.camera.output == CameraOutput::Images {
+            if self.model != ModelKind::Md {
+                return Err(bad(
+                    "camera.output",
+                    "images need particles: set model = \"md\"",
+                ));
+            }
+            self.camera
+                .render
+                .validate()
+                .map_err(|e| SceneError::Invalid {
+                    origin: origin.to_string(),
+                    field: "camera.render".into(),
+                    message: e.to_string(),
+                })?;
+        }
         if self.model == ModelKind::Md {
             self.md.validate().map_err(|e| SceneError::Invalid {
                 origin: origin.to_string(),

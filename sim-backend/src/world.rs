@@ -8,9 +8,10 @@
 
 use crate::kinetic::KineticEngine;
 use crate::md_world::MdLayer;
-use crate::scene::{ModelKind, Scene};
+use crate::render::{Profile, Renderer};
+use crate::scene::{CameraOutput, ModelKind, Scene};
 use kovacs_drivers::units::G0;
-use kovacs_drivers::{Frame, FrameData, Moments};
+use kovacs_drivers::{CameraImage, Frame, FrameData, Moments};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -67,6 +68,8 @@ pub(crate) struct World {
     pub rng: ChaCha8Rng,
     /// Frame instants of the segment being integrated, scratch reused between segments.
     sample_times: Vec<f64>,
+    /// The camera's renderer and the box it shows, when an MD scene's camera takes images.
+    renderer: Option<(Renderer, f64)>,
 }
 
 /// The physics could not go on (an integrator limit, a non-finite state).
@@ -100,6 +103,10 @@ impl World {
                 }
             })?)),
         };
+        let renderer = match (scene.model, scene.camera.output) {
+            (ModelKind::Md, CameraOutput::Images) => Some(md_renderer(&scene)?),
+            _ => None,
+        };
         Ok(World {
             scene,
             t: 0.0,
@@ -113,6 +120,7 @@ impl World {
             truth: Truth::default(),
             rng: ChaCha8Rng::seed_from_u64(seed),
             sample_times: Vec::new(),
+            renderer,
         })
     }
 
@@ -316,6 +324,25 @@ impl World {
         {
             m.temperature *= 1.0 + noise * self.gaussian();
         }
+        if let Some((renderer, box_m)) = &self.renderer
+            && let FrameData::Particles(p) = &data
+        {
+            let xs: Vec<f64> = p.x.iter().map(|&v| f64::from(v)).collect();
+            let ys: Vec<f64> = p.y.iter().map(|&v| f64::from(v)).collect();
+            let seed = rand::Rng::random::<u64>(&mut self.rng);
+            let (img, _, _) = renderer.render_m(&xs, &ys, [*box_m, *box_m], seed);
+            let c = renderer.config();
+            data = FrameData::Image(CameraImage {
+                width: img.width,
+                height: img.height,
+                bit_depth: img.bit_depth,
+                pixels: img.pixels,
+                pixel_size_m: c.pixel_size_m,
+                sphere_diameter_px: self.scene.md.sigma / c.pixel_size_m,
+                mass: p.mass,
+                exact: p.exact,
+            });
+        }
         let latency = self.scene.camera.trigger_latency;
         let Some(rec) = self.camera.as_mut() else {
             return;
@@ -357,6 +384,28 @@ impl World {
             Engine::Md(e) => e.moments(),
         }
     }
+}
+
+/// The renderer of an MD scene's camera: the whole periodic box, wrapped, at the profile's
+/// sphere diameter in pixels.
+fn md_renderer(scene: &Scene) -> Result<(Renderer, f64), SimError> {
+    let fail = |message: String| SimError { t: 0.0, message };
+    let mut config = scene.camera.render.clone();
+    let diameter_px = match config.profile {
+        Profile::Disc { diameter_px } => diameter_px,
+        // A Gaussian spot of standard deviation s looks about 4 s across.
+        Profile::Gaussian { sigma_px } => 4.0 * sigma_px,
+    };
+    let box_m = scene.md.box_size();
+    config.pixel_size_m = scene.md.sigma / diameter_px;
+    let side = (box_m / config.pixel_size_m).round().max(1.0) as usize;
+    config.width = side;
+    config.height = side;
+    // The box is exactly `side` pixels: the pixel size follows from it.
+    config.pixel_size_m = box_m / side as f64;
+    config.wrap = true;
+    let renderer = Renderer::new(config).map_err(|e| fail(e.to_string()))?;
+    Ok((renderer, box_m))
 }
 
 /// A kinetic-model frame: the moments themselves, there being no particles.

@@ -37,13 +37,9 @@ record = 1.0
 record = 0.3
 "#;
 
-#[test]
-fn the_five_steps_run_on_particles_with_frame_difference_temperatures() {
-    let scene = Scene::from_toml(
-        include_str!("../../sim-backend/scenes/md-small.toml"),
-        "md-small",
-    )
-    .unwrap();
+/// Runs MD_SMOKE on `scene`; returns the results and the mean bias of the measured T against
+/// the exact one over the recorded clips.
+fn run_on(scene: Scene, file: &str) -> (kovacs_daemon::results::Results, f64) {
     let protocol = Protocol::from_toml(MD_SMOKE, "md-smoke").unwrap();
     let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
     let (outcome, mcap) = block_on(run_protocol::<Sim, _>(
@@ -51,7 +47,7 @@ fn the_five_steps_run_on_particles_with_frame_difference_temperatures() {
         &protocol,
         &scene,
         &scene.name,
-        "md-protocol.mcap",
+        file,
     ));
     let results = outcome.expect("the protocol runs to its end on the MD scene");
 
@@ -97,8 +93,39 @@ fn the_five_steps_run_on_particles_with_frame_difference_temperatures() {
     assert!(!biases.is_empty(), "no /camera/exact messages");
     let mean = biases.iter().sum::<f64>() / biases.len() as f64;
     eprintln!(
-        "frame-difference T bias over {} clips: mean {mean:.3e}",
+        "{}: T bias over {} clips: mean {mean:.3e}",
+        scene.name,
         biases.len()
     );
-    assert!(mean < 0.0 && mean > -0.1, "bias {mean}");
+    (results, mean)
+}
+
+#[test]
+fn the_five_steps_run_on_particles_with_frame_difference_temperatures() {
+    let scene = Scene::from_toml(
+        include_str!("../../sim-backend/scenes/md-small.toml"),
+        "md-small",
+    )
+    .unwrap();
+    let (_, bias) = run_on(scene, "md-protocol.mcap");
+    assert!(bias < 0.0 && bias > -0.1, "bias {bias}");
+}
+
+/// The lab's whole path on the twin: rendered frames, spheres located and linked by the
+/// tracker, T from the linked displacements, and the protocol on top.
+#[test]
+fn the_five_steps_run_on_rendered_images_through_the_tracker() {
+    let scene = Scene::from_toml(
+        include_str!("../../sim-backend/scenes/md-small-images.toml"),
+        "md-small-images",
+    )
+    .unwrap();
+    let (results, bias) = run_on(scene, "md-images.mcap");
+    // Tracked T runs high: on this layer a sphere moves only 0.1-0.3 px per frame at 9.5 px
+    // per diameter, so localisation noise (about 2 sigma_x^2 / dt^2 on <v^2>) and the blobs of
+    // spheres overlapping in the top view (the gap is 2 sigma) add to the displacements; about
+    // +30 % over the protocol here (docs/TRACKING.md). A wrong pixel size or frame interval, or
+    // mislinked spheres, would put it far outside this band.
+    assert!(bias > -0.2 && bias < 0.6, "bias {bias}");
+    assert_eq!(results.kovacs.len(), 1);
 }

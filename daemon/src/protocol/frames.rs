@@ -7,8 +7,14 @@
 //! position frames gives n - 1 moment frames, stamped at the middle of their interval.
 //! Where the source also knows the exact moments, they are kept beside, averaged over the
 //! interval's two ends, so that the bias of the frame-difference temperature can be measured.
+//! Frames that carry images go through the tracker (`crate::tracking`): spheres located in
+//! every frame, linked between consecutive frames, velocities from the linked displacements.
 
-use kovacs_drivers::{Clip, Frame, FrameData, Moments, Particles};
+use crate::tracking::{
+    Calibration, Image, LinkParams, LocateParams, Locator, displacements, frame_moments,
+    link_frames,
+};
+use kovacs_drivers::{CameraImage, Clip, Frame, FrameData, Moments, Particles};
 use serde::Serialize;
 
 /// The exact moments beside a frame-difference one, at the same instant.
@@ -62,17 +68,121 @@ pub fn displacement_moments(a: &Particles, b: &Particles, dt: f64) -> Option<Mom
     })
 }
 
+/// Why a clip's images could not be tracked.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("cannot track frame {index}: {message}")]
+pub struct TrackError {
+    pub index: u64,
+    pub message: String,
+}
+
+/// Positions of the spheres found in a camera image, px.
+fn locate(
+    locator: &mut Option<Locator>,
+    frame: &Frame,
+    img: &CameraImage,
+) -> Result<Vec<[f64; 2]>, TrackError> {
+    let fail = |message: String| TrackError {
+        index: frame.index,
+        message,
+    };
+    if locator.is_none() {
+        // An odd feature size a little above the apparent diameter, as for the lab's frames.
+        let d = img.sphere_diameter_px.ceil() as usize + 1;
+        let params = LocateParams {
+            diameter: d | 1,
+            // Spheres at different heights overlap in a top view: the merged, elongated blob
+            // is no sphere's position, and its jumps would pass for speed.
+            max_ecc: Some(0.15),
+            ..LocateParams::default()
+        };
+        *locator = Some(Locator::new(params).map_err(|e| fail(e.to_string()))?);
+    }
+    let image = Image::new(img.width, img.height, img.bit_depth, img.pixels.clone())
+        .map_err(|e| fail(e.to_string()))?;
+    let features = locator
+        .as_mut()
+        .expect("made above")
+        .locate(&image)
+        .map_err(|e| fail(e.to_string()))?;
+    Ok(features.iter().map(|f| [f.x, f.y]).collect())
+}
+
+/// Images become moments as in the lab: spheres located in every frame, linked frame to frame,
+/// velocities from the linked displacements.
+fn tracked(clip: Clip) -> Result<Measured, TrackError> {
+    let mut locator = None;
+    let mut previous: Option<(Vec<[f64; 2]>, &Frame, &CameraImage)> = None;
+    let mut frames = Vec::with_capacity(clip.frames.len().saturating_sub(1));
+    let mut exact = Vec::new();
+    for frame in &clip.frames {
+        let FrameData::Image(img) = &frame.data else {
+            continue;
+        };
+        let here = locate(&mut locator, frame, img)?;
+        if let Some((before, f0, img0)) = &previous {
+            let dt = frame.t - f0.t;
+            // Far more than a sphere moves in one frame, far less than the gap between spheres.
+            let link = LinkParams {
+                search_range: 0.5 * img.sphere_diameter_px,
+                ..LinkParams::default()
+            };
+            let links = link_frames(before, &here, &link);
+            let cal = Calibration {
+                pixel_size_m: img.pixel_size_m,
+                frame_interval_s: dt,
+                mass_kg: img.mass,
+            };
+            if let Some(m) = frame_moments(&displacements(before, &here, &links), &cal) {
+                let t = 0.5 * (f0.t + frame.t);
+                if let (Some(ea), Some(eb)) = (img0.exact, img.exact) {
+                    exact.push(ExactBeside {
+                        index: f0.index,
+                        t,
+                        measured: m.temperature,
+                        exact: 0.5 * (ea.temperature + eb.temperature),
+                    });
+                }
+                let tz = match (img0.exact.and_then(|e| e.tz), img.exact.and_then(|e| e.tz)) {
+                    (Some(a), Some(b)) => Some(0.5 * (a + b)),
+                    _ => None,
+                };
+                frames.push(Frame {
+                    index: f0.index,
+                    t,
+                    data: FrameData::Moments(Moments { tz, ..m }),
+                });
+            }
+        }
+        previous = Some((here, frame, img));
+    }
+    Ok(Measured {
+        clip: Clip {
+            fps: clip.fps,
+            frames,
+        },
+        exact,
+    })
+}
+
 /// The clip in moments.
-pub fn measured(clip: Clip) -> Measured {
+pub fn measured(clip: Clip) -> Result<Measured, TrackError> {
+    if clip
+        .frames
+        .iter()
+        .any(|f| matches!(f.data, FrameData::Image(_)))
+    {
+        return tracked(clip);
+    }
     let has_particles = clip
         .frames
         .iter()
         .any(|f| matches!(f.data, FrameData::Particles(_)));
     if !has_particles {
-        return Measured {
+        return Ok(Measured {
             clip,
             exact: Vec::new(),
-        };
+        });
     }
     let mut frames = Vec::with_capacity(clip.frames.len().saturating_sub(1));
     let mut exact = Vec::new();
@@ -100,13 +210,13 @@ pub fn measured(clip: Clip) -> Measured {
             data: FrameData::Moments(m),
         });
     }
-    Measured {
+    Ok(Measured {
         clip: Clip {
             fps: clip.fps,
             frames,
         },
         exact,
-    }
+    })
 }
 
 /// Mean relative bias of the frame-difference temperature, measured/exact - 1.
@@ -176,7 +286,8 @@ mod tests {
         let m = measured(Clip {
             fps: 1000.0,
             frames,
-        });
+        })
+        .unwrap();
         assert_eq!(m.clip.frames.len(), 3);
         assert!((m.clip.frames[1].t - 1.5e-3).abs() < 1e-15);
         let t = m.clip.frames[1].moments().unwrap().temperature;

@@ -183,7 +183,8 @@ async fn stop_camera<K: RigKind>(
     realization: u32,
     fired: RigTime,
 ) -> Result<Clip, RunError> {
-    let measured = super::frames::measured(rig.camera.stop().await?);
+    let measured = super::frames::measured(rig.camera.stop().await?)
+        .map_err(|e| RunError::Task(format!("realization {realization} of {step}: {e}")))?;
     if !measured.exact.is_empty() {
         let exact = &measured.exact;
         ctx.recorder

@@ -791,9 +791,10 @@ fn corrected_centroid(
     (patch, coords): &mut (Vec<f32>, Vec<(f32, f32)>),
 ) -> ([f64; 2], f32) {
     let [x0, y0] = pos[i];
-    // The patch holds every pixel the mask can reach within a 1 px move.
-    let reach = rm + 1.5;
-    let half = reach.ceil() as i64;
+    // The patch holds every pixel the mask can reach within a 1 px move: a pixel counts
+    // when it lies closer than `rm + 1/2` to a centre within 1 px (per axis) of `x0`, which
+    // itself lies within 1/2 px of the patch centre.
+    let half = (rm + 2.0).ceil() as i64 - 1;
     let (cx, cy) = (x0.round() as i64, y0.round() as i64);
     let xa = (cx - half).max(0) as usize;
     let xb = ((cx + half) as usize).min(f.w - 1);
@@ -805,29 +806,41 @@ fn corrected_centroid(
         let row = &f.px[py * f.w..(py + 1) * f.w];
         patch.extend(row[xa..=xb].iter().map(|&v| f32::from(v) - f.bg));
     }
-    // Neighbours' light, over the part of the patch their profile reaches.
-    let ext = f64::from(profile.extent2.sqrt());
+    let outer = (rm + 0.5) as f32;
+    // Neighbours' light, only where both their profile and the mask can reach: per row,
+    // the overlap of the profile's disc with a disc of radius `outer + sqrt 2` about `x0`
+    // (which holds every pixel the mask can weigh, wherever within 1 px it moves).
+    let ext2 = f64::from(profile.extent2);
+    let reach2 = (f64::from(outer) + std::f64::consts::SQRT_2).powi(2);
     for &j in nbrs.of(i) {
         let [qx, qy] = pos[j as usize];
         let sj = scale[j as usize];
-        let qxa = ((qx - ext).ceil().max(xa as f64)) as usize;
-        let qxb = ((qx + ext).floor().min(xb as f64)).max(-1.0);
-        let qya = ((qy - ext).ceil().max(ya as f64)) as usize;
-        let qyb = ((qy + ext).floor().min(yb as f64)).max(-1.0);
-        if qxb < qxa as f64 || qyb < qya as f64 {
-            continue;
-        }
-        let (qxb, qyb) = (qxb as usize, qyb as usize);
-        for py in qya..=qyb {
-            let dy = (py as f64 - qy) as f32;
+        for py in ya..=yb {
+            let dyq = py as f64 - qy;
+            let dy0 = py as f64 - y0;
+            let (hq, h0) = (ext2 - dyq * dyq, reach2 - dy0 * dy0);
+            if hq <= 0.0 || h0 <= 0.0 {
+                continue;
+            }
+            let (hq, h0) = (hq.sqrt(), h0.sqrt());
+            // Casts truncate, i.e. floor non-negative values (no libm call for ceil).
+            let lo = (qx - hq).max(x0 - h0).max(xa as f64);
+            let a = lo as usize + usize::from((lo as usize as f64) < lo);
+            let hi = (qx + hq).min(x0 + h0).min(xb as f64);
+            if hi < 0.0 || (hi as usize) < a {
+                continue;
+            }
+            let b = hi as usize;
+            let dy = dyq as f32;
+            let dy2 = dy * dy;
             let prow = &mut patch[(py - ya) * pw..(py - ya + 1) * pw];
-            for px in qxa..=qxb {
-                let dx = (px as f64 - qx) as f32;
-                prow[px - xa] -= sj * profile.at_r2(dx * dx + dy * dy);
+            let x_a = (a as f64 - qx) as f32;
+            for (k, p) in prow[a - xa..=b - xa].iter_mut().enumerate() {
+                let dx = x_a + k as f32;
+                *p -= sj * profile.at_r2(dx * dx + dy2);
             }
         }
     }
-    let outer = (rm + 0.5) as f32;
     let (lo_x, lo_y) = ((xa as f64).max(m as f64), (ya as f64).max(m as f64));
     let hi_x = (xb as f64).min((f.w as i64 - 1 - m) as f64);
     let hi_y = (yb as f64).min((f.h as i64 - 1 - m) as f64);
@@ -839,21 +852,32 @@ fn corrected_centroid(
         let b = ((y + f64::from(outer)).floor().min(yb as f64)) as usize;
         a..=b
     };
-    // Pixel coordinates of the patch, padded to whole lanes with empty pixels.
+    // Pixel coordinates of the patch, with a lane of empty pixels past its end, so that
+    // any run of whole rows rounded up to whole lanes stays inside. Rebuilt only when the
+    // patch's shape changes (at the frame's edges).
     let n = patch.len();
-    let padded = n.div_ceil(LANES) * LANES;
+    let padded = n + LANES;
     patch.resize(padded, 0.0);
-    coords.clear();
-    for k in 0..padded.div_ceil(pw) {
-        coords.extend((0..pw).map(|c| (c as f32, k as f32)));
+    let shape = (pw as f32, padded as f32);
+    if coords.len() != padded + 1 || coords[padded] != shape {
+        coords.clear();
+        for k in 0..padded.div_ceil(pw) {
+            coords.extend((0..pw).map(|c| (c as f32, k as f32)));
+        }
+        coords.truncate(padded);
+        coords.push(shape);
     }
-    coords.truncate(padded);
     let mut last = (0.0f64, 0.0f64);
     for _ in 0..6 {
         // Relative to the patch origin, in f32: exact to well below 1e-3 px.
         let (rx, ry) = ((x - xa as f64) as f32, (y - ya as f64) as f32);
         let mut acc = [[0.0f32; LANES]; 3];
-        for (vs, cs) in patch.chunks_exact(LANES).zip(coords.chunks_exact(LANES)) {
+        // Only the rows the mask covers (those past them in the last lane weigh 0).
+        let rr = rows(y);
+        let (r0, r1) = ((rr.start() - ya) * pw, (rr.end() - ya + 1) * pw);
+        let len = (r1.saturating_sub(r0)).div_ceil(LANES) * LANES;
+        let (vs, cs) = (&patch[r0..r0 + len], &coords[r0..r0 + len]);
+        for (vs, cs) in vs.chunks_exact(LANES).zip(cs.chunks_exact(LANES)) {
             for l in 0..LANES {
                 let dx = cs[l].0 - rx;
                 let dy = cs[l].1 - ry;
@@ -898,7 +922,10 @@ fn corrected_centroid(
     for py in rows(y) {
         let dy = (py as f64 - y) as f32;
         let prow = &patch[(py - ya) * pw..(py - ya + 1) * pw];
-        for (k, &v) in prow.iter().enumerate() {
+        // Only the columns the disc can cover (a superset; the test below is exact).
+        let k0 = (x - f64::from(outer) - xa as f64).max(0.0) as usize;
+        let k1 = ((x + f64::from(outer) - xa as f64).max(0.0) as usize).min(pw - 1);
+        for (k, &v) in prow.iter().enumerate().take(k1 + 1).skip(k0) {
             let dx = ((xa + k) as f64 - x) as f32;
             let r2 = dx * dx + dy * dy;
             if r2 < outer * outer {

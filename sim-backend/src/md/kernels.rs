@@ -142,19 +142,40 @@ pub(super) fn kick(
     let n = v.len();
     let (a, pred) = (&a[..n], &mut pred[..n]);
     let (hdt, dt) = (c.hdt, c.dt);
-    if c.fused {
-        for i in 0..n {
-            v[i] += hdt * a[i];
+    // One pass per component (each loop monomorphic, so it vectorises) instead of one per
+    // update: the arrays stream through the cache once.
+    match (x, c.fused) {
+        (Some(x), true) => {
+            let x = &mut x[..n];
+            for i in 0..n {
+                let vi = (v[i] + hdt * a[i]) + hdt * a[i];
+                v[i] = vi;
+                pred[i] = vi + hdt * a[i];
+                x[i] += dt * vi;
+            }
         }
-    }
-    for i in 0..n {
-        v[i] += hdt * a[i];
-        pred[i] = v[i] + hdt * a[i];
-    }
-    if let Some(x) = x {
-        let x = &mut x[..n];
-        for i in 0..n {
-            x[i] += dt * v[i];
+        (Some(x), false) => {
+            let x = &mut x[..n];
+            for i in 0..n {
+                let vi = v[i] + hdt * a[i];
+                v[i] = vi;
+                pred[i] = vi + hdt * a[i];
+                x[i] += dt * vi;
+            }
+        }
+        (None, true) => {
+            for i in 0..n {
+                let vi = (v[i] + hdt * a[i]) + hdt * a[i];
+                v[i] = vi;
+                pred[i] = vi + hdt * a[i];
+            }
+        }
+        (None, false) => {
+            for i in 0..n {
+                let vi = v[i] + hdt * a[i];
+                v[i] = vi;
+                pred[i] = vi + hdt * a[i];
+            }
         }
     }
 }
