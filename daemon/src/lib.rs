@@ -9,7 +9,7 @@ pub mod plot;
 pub mod protocol;
 pub mod recorder;
 pub mod results;
-pub mod tracking;
 pub mod runner;
 pub mod scaleout;
 pub mod serve;
+pub mod tracking;

@@ -50,7 +50,15 @@ fn scratch(name: &str) -> PathBuf {
 /// Starts `kovacsd serve` and returns it with the URL it printed.
 fn serve(data: &Path) -> (Reaped, String) {
     let mut child = Command::new(KOVACSD)
-        .args(["serve", "--bind", "127.0.0.1:0", "--pace", "1", "--token", TOKEN])
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--pace",
+            "1",
+            "--token",
+            TOKEN,
+        ])
         .arg("--data")
         .arg(data)
         .stdout(Stdio::piped())
@@ -116,7 +124,10 @@ async fn browser(webdriver: &str, chromium: &Path, profile: &Path) -> Client {
 async fn until(c: &Client, what: &str, script: &str, within: Duration) -> Value {
     let deadline = Instant::now() + within;
     loop {
-        let v = c.execute(&format!("return ({script});"), vec![]).await.unwrap();
+        let v = c
+            .execute(&format!("return ({script});"), vec![])
+            .await
+            .unwrap();
         let truthy = match &v {
             Value::Null => false,
             Value::Bool(b) => *b,
@@ -189,7 +200,12 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     // A wrong token is refused with the daemon's message, and nothing starts.
     let token = c.find(Locator::Id("token")).await.unwrap();
     token.send_keys("not-the-token").await.unwrap();
-    c.find(Locator::Id("start")).await.unwrap().click().await.unwrap();
+    c.find(Locator::Id("start"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
     let refused = until(
         &c,
         "the refusal",
@@ -210,7 +226,12 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
         .send_keys(&protocol.canonicalize().unwrap().display().to_string())
         .await
         .unwrap();
-    c.find(Locator::Id("start")).await.unwrap().click().await.unwrap();
+    c.find(Locator::Id("start"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
     until(
         &c,
         "the run to start",
@@ -239,7 +260,10 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     )
     .await;
     let state = c
-        .execute("return document.getElementById('state').textContent;", vec![])
+        .execute(
+            "return document.getElementById('state').textContent;",
+            vec![],
+        )
         .await
         .unwrap();
     assert_eq!(state, json!("running"), "the run should still be going");
@@ -247,7 +271,12 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     assert!(plotted > 10.0);
 
     // Abort, through the confirmation.
-    c.find(Locator::Id("abort")).await.unwrap().click().await.unwrap();
+    c.find(Locator::Id("abort"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
     until(
         &c,
         "the confirmation dialog",
@@ -289,10 +318,8 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
 
     // What the panel showed is what the daemon recorded: the run is aborted, its recording
     // finished and downloadable.
-    let runs: Value = serde_json::from_str(
-        &http_get(&url, "/api/runs").expect("the run list"),
-    )
-    .unwrap();
+    let runs: Value =
+        serde_json::from_str(&http_get(&url, "/api/runs").expect("the run list")).unwrap();
     assert_eq!(runs[0]["status"], json!("aborted"), "{runs}");
     assert_eq!(runs[0]["has_recording"], json!(true), "{runs}");
 }
@@ -302,7 +329,10 @@ fn http_get(base: &str, path: &str) -> std::io::Result<String> {
     use std::io::{Read, Write};
     let host = base.trim_start_matches("http://").trim_end_matches('/');
     let mut s = std::net::TcpStream::connect(host)?;
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n")?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+    )?;
     let mut text = String::new();
     s.read_to_string(&mut text)?;
     let body = text.split_once("\r\n\r\n").map_or("", |(_, b)| b);

@@ -4,7 +4,7 @@
 mod common;
 mod lab_emulated;
 mod mcap_file;
-mod merge;
 mod md_protocol;
+mod merge;
 mod protocol;
 mod switch_location;

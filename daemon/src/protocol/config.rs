@@ -193,7 +193,9 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
     {
         return Err(bad(
             "kind",
-            format!("= \"{kind}\" is not a Kovacs protocol; run it with `kovacsd run`, which reads every kind"),
+            format!(
+                "= \"{kind}\" is not a Kovacs protocol; run it with `kovacsd run`, which reads every kind"
+            ),
         ));
     }
     let frequency = Hertz::new(raw.frequency).map_err(|_| {

@@ -22,5 +22,5 @@ pub mod stepdown;
 
 pub use config::{Protocol, ProtocolError};
 pub use progress::{LiveState, Progress, ProgressEvent};
-pub use sequencer::{Ctx, RunError, run_kovacs};
 pub use sequencer::SteadyStates;
+pub use sequencer::{Ctx, RunError, run_kovacs};
