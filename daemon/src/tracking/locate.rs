@@ -875,7 +875,7 @@ fn corrected_centroid(
         // Only the rows the mask covers (those past them in the last lane weigh 0).
         let rr = rows(y);
         let (r0, r1) = ((rr.start() - ya) * pw, (rr.end() - ya + 1) * pw);
-        let len = (r1.saturating_sub(r0)).div_ceil(LANES) * LANES;
+        let len = r1.saturating_sub(r0).div_ceil(LANES) * LANES;
         let (vs, cs) = (&patch[r0..r0 + len], &coords[r0..r0 + len]);
         for (vs, cs) in vs.chunks_exact(LANES).zip(cs.chunks_exact(LANES)) {
             for l in 0..LANES {
