@@ -21,6 +21,8 @@ async fn run_emulated(
     scene: &Scene,
     name: &str,
 ) -> (Result<Results, RunError>, PathBuf) {
+    // The emulated rig runs on the wall clock: no CPU-heavy sibling test runs meanwhile.
+    let _alone = crate::common::WALL_CLOCK.lock().await;
     let config = RigConfig::from_toml(&emulation.rig_toml, "emulated").unwrap();
     let rig = connect(&config).await.unwrap();
     tokio::time::timeout(
@@ -49,7 +51,6 @@ fn template() -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_protocol_runs_through_the_real_drivers_against_the_emulated_rig() {
-    let _alone = crate::common::WALL_CLOCK.lock().await;
     let scene = Arc::new(Scene::default_kinetic());
     let emulation = emulate::start(scene.clone(), &template(), 3).await.unwrap();
     let protocol = Protocol::from_toml(SMOKE, "emulated-smoke").unwrap();

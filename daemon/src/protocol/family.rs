@@ -12,8 +12,8 @@ use super::config::{
 };
 use super::kinds::ProtocolKind;
 use super::measure::{self, Series, SteadyValue};
-use super::sequencer::{Ctx, RunError};
-use crate::analysis::{AveragedCurve, Ensemble};
+use super::sequencer::{self, Ctx, RunError, average};
+use crate::analysis::AveragedCurve;
 use crate::recorder::{Recorder, Topic};
 use kovacs_drivers::{Clock, Gamma, Hertz, Rig, RigKind, RigPool, RigTime, Shaker};
 use serde::{Deserialize, Serialize};
@@ -346,15 +346,10 @@ enum Output {
     Series(Series),
 }
 
-/// A deterministic, well-mixed seed per (curve, realization), as the Kovacs sequencer does.
+/// The seed of realization `realization` of curve `group`: the Kovacs sequencer's mixer, on a
+/// step number of its own so the streams never meet the Kovacs protocol's.
 fn seed_of(base: u64, group: u64, realization: u64) -> u64 {
-    let mut z = base
-        ^ 0xF00D_u64.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ group.rotate_left(21)
-        ^ realization.rotate_left(42);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    sequencer::seed_of(base, 0xF00D, group, realization)
 }
 
 /// One realization on a rig from the pool; the shaker is stopped whatever happened.
@@ -410,30 +405,6 @@ where
     let out = result?;
     stopped?;
     Ok(out)
-}
-
-/// Averages series on the camera grid from `t_start` to `t_end`.
-fn average(
-    series: &[Series],
-    fps: f64,
-    t_start: f64,
-    t_end: f64,
-) -> BTreeMap<String, AveragedCurve> {
-    let dt = 1.0 / fps;
-    let k0 = (t_start / dt).ceil();
-    let len = ((t_end / dt).floor() - k0 + 1.0).max(0.0) as usize;
-    let mut e = Ensemble::new(k0 * dt, dt, len, 3);
-    for s in series {
-        e.add(&s.t, &[&s.temperature, &s.tz, &s.kurtosis]);
-    }
-    let mut out = BTreeMap::new();
-    for (c, name) in ["T", "Tz", "K"].iter().enumerate() {
-        let curve = e.curve(c);
-        if !curve.t.is_empty() {
-            out.insert(name.to_string(), curve);
-        }
-    }
-    out
 }
 
 fn mean_before_zero(curve: Option<&AveragedCurve>) -> Option<f64> {

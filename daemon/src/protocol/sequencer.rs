@@ -357,7 +357,7 @@ fn series_of(o: Output) -> Series {
 }
 
 /// Averages series on the grid t_k = k / fps from `t_start` to `t_end`.
-fn average(
+pub(crate) fn average(
     series: &[Series],
     fps: f64,
     t_start: f64,

@@ -130,6 +130,9 @@ impl<W: Sink> WriterThread<W> {
                         // sink then hands the OS what it buffered, as a killed process does.
                         drop(mcap.into_inner());
                     }
+                    // The fsync handle shares the file's lock: closed too before the reply,
+                    // or recovery could still find the file in use, as after a real kill.
+                    self.sync = None;
                     self.shared.finished.store(true, Ordering::Release);
                     self.rx.close();
                     let _ = reply.send(());
