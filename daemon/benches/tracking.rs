@@ -14,7 +14,7 @@
 //! `scripts/bench_tracking_vs_trackpy.sh`.
 
 use kovacs_daemon::tracking::{
-    Feature, Image, LinkParams, Linker, LocateParams, Locator, write_image,
+    Feature, Image, LinkParams, Linker, LocateParams, Locator, StageTimes, write_image,
 };
 use kovacs_sim::render::{Region, RenderConfig, Renderer, jitter_discs, random_discs};
 use std::io::Write;
@@ -77,15 +77,22 @@ fn main() {
         let cpu0 = cpu_seconds();
         let mut best_locate = f64::MAX;
         let mut best_link = f64::MAX;
+        let mut stages = Stages::default();
         let mut found = Vec::new();
         let mut link_ok = (0, 0);
         for _ in 0..ROUNDS {
             found.clear();
             let t0 = Instant::now();
+            let mut round = Stages::default();
             for f in &frames {
                 found.push(loc.locate(f).unwrap());
+                round.add(loc.timings());
             }
-            best_locate = best_locate.min(t0.elapsed().as_secs_f64() / FRAMES as f64);
+            let took = t0.elapsed().as_secs_f64() / FRAMES as f64;
+            if took < best_locate {
+                best_locate = took;
+                stages = round;
+            }
             let positions: Vec<Vec<[f64; 2]>> = found
                 .iter()
                 .map(|f| f.iter().map(|p| [p.x, p.y]).collect())
@@ -117,12 +124,57 @@ fn main() {
             link_ok.0,
             link_ok.1
         );
+        println!("  stages, ms/frame: {}", stages.show());
         println!(
             "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} cpu_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4}",
             best_locate * 1e3,
             best_link * 1e3,
             cpu * 1e3
         );
+    }
+}
+
+/// Stage times summed over the frames of a round.
+#[derive(Default)]
+struct Stages {
+    frames: usize,
+    peaks: f64,
+    coarse: f64,
+    neighbours: f64,
+    sweeps: Vec<f64>,
+    moments: f64,
+}
+
+impl Stages {
+    fn add(&mut self, t: &StageTimes) {
+        self.frames += 1;
+        self.peaks += t.peaks.as_secs_f64();
+        self.coarse += t.coarse.as_secs_f64();
+        self.neighbours += t.neighbours.as_secs_f64();
+        self.sweeps
+            .resize(t.sweeps.len().max(self.sweeps.len()), 0.0);
+        for (a, b) in self.sweeps.iter_mut().zip(&t.sweeps) {
+            *a += b.as_secs_f64();
+        }
+        self.moments += t.moments.as_secs_f64();
+    }
+
+    fn show(&self) -> String {
+        let ms = |v: f64| v * 1e3 / self.frames.max(1) as f64;
+        let sweeps: Vec<String> = self
+            .sweeps
+            .iter()
+            .map(|&v| format!("{:.2}", ms(v)))
+            .collect();
+        format!(
+            "band-pass and peaks {:.2}, integer centroids {:.2}, neighbours and profile {:.2}, \
+             sweeps [{}], moments {:.2}",
+            ms(self.peaks),
+            ms(self.coarse),
+            ms(self.neighbours),
+            sweeps.join(", "),
+            ms(self.moments)
+        )
     }
 }
 

@@ -72,141 +72,300 @@ impl Bandpass {
         scratch: &mut BandScratch,
         out: &mut Vec<Peak>,
     ) {
+        self.band(src, width, height, y0, y1, margin, scratch, out, None);
+    }
+
+    /// [`Self::peaks_in_band`], also appending the filtered rows `y0..y1` to `keep`.
+    ///
+    /// Row by row, each pass reading rows the pass before has just written: the rows
+    /// in flight (the Gaussian's rows, three filtered rows) are rings of a few rows that
+    /// stay in L1/L2, where buffers for the whole band would not for wide images.
+    #[allow(clippy::too_many_arguments)]
+    fn band(
+        &self,
+        src: &[u16],
+        width: usize,
+        height: usize,
+        y0: usize,
+        y1: usize,
+        margin: usize,
+        s: &mut BandScratch,
+        out: &mut Vec<Peak>,
+        mut keep: Option<&mut Vec<f32>>,
+    ) {
         let w = width;
+        if w == 0 || height == 0 || y1 <= y0 {
+            return;
+        }
+        let kernel = &self.kernel[..];
+        let n = kernel.len();
         let gr = self.g_radius();
         let br = self.box_radius;
-        let clamp_row = |y: isize| y.clamp(0, height as isize - 1) as usize;
-        // Rows of the filtered output we need: y0-1 ..= y1 (exclusive y1+1), clamped.
+        let row_of = |y: isize| &src[y.clamp(0, height as isize - 1) as usize * w..][..w];
+        // Output rows y0-1 ..= y1, output row j being image row fa + j (edges extended); it
+        // needs the horizontal Gaussians of image rows fa+j-gr ..= fa+j+gr, the ring slot of
+        // image row fa-gr+i being i % n.
         let fa = y0 as isize - 1;
-        let fb = y1 as isize + 1;
-        let nf = (fb - fa) as usize;
-        let s = scratch;
-        // Horizontal Gaussian of rows fa-gr .. fb+gr.
-        let ng = nf + 2 * gr;
-        s.gh.resize(ng * w, 0.0);
-        s.pad.resize(w + 2 * gr.max(br) + 2, 0.0);
-        for i in 0..ng {
-            let row = &src[clamp_row(fa - gr as isize + i as isize) * w..][..w];
-            self.hgauss(row, &mut s.pad, &mut s.gh[i * w..(i + 1) * w]);
+        let nf = y1 - y0 + 2;
+        s.gh.resize(n * w, 0.0);
+        s.pad.resize(w + 2 * gr, 0.0);
+        let hgauss_row = |s: &mut BandScratch, i: usize| {
+            let row = row_of(fa - gr as isize + i as isize);
+            s.pad[..gr].fill(f32::from(row[0]));
+            s.pad[gr + w..].fill(f32::from(row[w - 1]));
+            for (p, &v) in s.pad[gr..gr + w].iter_mut().zip(row) {
+                *p = f32::from(v);
+            }
+            let slot = i % n;
+            hgauss(kernel, &s.pad, &mut s.gh[slot * w..(slot + 1) * w]);
+        };
+        for i in 0..n - 1 {
+            hgauss_row(s, i);
         }
-        // Horizontal box sums of rows fa-br .. fb+br, exact in integers.
-        let nb = nf + 2 * br;
-        s.bh.resize(nb * w, 0);
-        for i in 0..nb {
-            let row = &src[clamp_row(fa - br as isize + i as isize) * w..][..w];
-            hbox(row, br, &mut s.bh[i * w..(i + 1) * w]);
-        }
-        // Vertical passes, then the band-passed rows.
-        s.bp.resize(nf * w, 0.0);
-        s.acc.resize(w, 0);
-        s.acc.fill(0);
+        // The boxcar: column sums over 2 br + 1 rows, kept up to date row by row (padded by
+        // br on each side for the edges), then sums along the row. All exact in integers,
+        // so the order does not matter.
+        s.cols.resize(w + 2 * br, 0);
+        s.cols.fill(0);
         for i in 0..=2 * br {
-            let r = &s.bh[i * w..(i + 1) * w];
-            s.acc.iter_mut().zip(r).for_each(|(a, &b)| *a += b);
+            let row = row_of(fa - br as isize + i as isize);
+            for (c, &v) in s.cols[br..br + w].iter_mut().zip(row) {
+                *c += u32::from(v);
+            }
         }
+        s.bx.resize(w, 0);
+        // Filtered output row j in slot j % 3.
+        s.bp.resize(3 * w, 0.0);
+        s.vmax.resize(w, 0.0);
         let inv_area = 1.0 / ((2 * br + 1) * (2 * br + 1)) as f32;
         let thr = self.threshold;
-        s.col.resize(w, 0.0);
-        for j in 0..nf {
-            if j > 0 {
-                let (add, sub) = (j + 2 * br, j - 1);
-                let (lo, hi) = s.bh.split_at(add * w);
-                let sub = &lo[sub * w..(sub + 1) * w];
-                let add = &hi[..w];
-                for ((a, &p), &m) in s.acc.iter_mut().zip(add).zip(sub) {
-                    *a = *a + p - m;
-                }
-            }
-            s.col.fill(0.0);
-            for (k, &g) in self.kernel.iter().enumerate() {
-                let r = &s.gh[(j + k) * w..(j + k + 1) * w];
-                s.col.iter_mut().zip(r).for_each(|(c, &v)| *c += g * v);
-            }
-            let out_row = &mut s.bp[j * w..(j + 1) * w];
-            for ((o, &c), &a) in out_row.iter_mut().zip(&s.col).zip(&s.acc) {
-                let v = c - a as f32 * inv_area;
-                *o = if v >= thr { v } else { 0.0 };
-            }
-        }
-        // Rows of the band in output-row coordinates: y -> j = y - fa. A clamped halo row
-        // at the image edge repeats the edge row, which the margin keeps out of the test.
+        // Peaks at least `margin` inside; row y is tested once output row y - fa + 1 exists.
+        // A clamped halo row at the image edge repeats the edge row, which the margin keeps
+        // out of the test.
         let xa = margin.max(1);
         let xb = w.saturating_sub(margin.max(1));
         let ya = y0.max(margin);
         let yb = y1.min(height.saturating_sub(margin));
-        // Row maxima over three columns, then a sample is a peak when it equals the 3x3
-        // maximum (flat tops give several, which the separation test merges).
-        s.hmax.resize(nf * w, 0.0);
         for j in 0..nf {
-            let r = &s.bp[j * w..(j + 1) * w];
-            let o = &mut s.hmax[j * w..(j + 1) * w];
-            o[0] = r[0].max(r[1]);
-            o[w - 1] = r[w - 2].max(r[w - 1]);
-            for x in 1..w - 1 {
-                o[x] = r[x - 1].max(r[x]).max(r[x + 1]);
-            }
-        }
-        for y in ya..yb {
-            let j = (y as isize - fa) as usize;
-            let mid = &s.bp[j * w..(j + 1) * w];
-            let (up, m3, dn) = (
-                &s.hmax[(j - 1) * w..j * w],
-                &s.hmax[j * w..(j + 1) * w],
-                &s.hmax[(j + 1) * w..(j + 2) * w],
-            );
-            for x in xa..xb {
-                let v = mid[x];
-                if v > 0.0 && v >= up[x].max(m3[x]).max(dn[x]) {
-                    out.push(Peak {
-                        x: x as u32,
-                        y: y as u32,
-                        value: v,
-                    });
+            hgauss_row(s, j + n - 1);
+            if j > 0 {
+                let add = row_of(fa + (j + br) as isize);
+                let sub = row_of(fa + j as isize - br as isize - 1);
+                for ((c, &a), &b) in s.cols[br..br + w].iter_mut().zip(add).zip(sub) {
+                    *c = *c + u32::from(a) - u32::from(b);
                 }
             }
-        }
-    }
-
-    fn hgauss(&self, row: &[u16], pad: &mut [f32], out: &mut [f32]) {
-        let w = row.len();
-        let gr = self.g_radius();
-        let pad = &mut pad[..w + 2 * gr];
-        let (first, last) = (f32::from(row[0]), f32::from(row[w - 1]));
-        pad[..gr].fill(first);
-        for (p, &v) in pad[gr..gr + w].iter_mut().zip(row) {
-            *p = f32::from(v);
-        }
-        pad[gr + w..].fill(last);
-        out.fill(0.0);
-        for (k, &g) in self.kernel.iter().enumerate() {
-            let src = &pad[k..k + w];
-            out.iter_mut().zip(src).for_each(|(o, &v)| *o += g * v);
+            let (first, last) = (s.cols[br], s.cols[br + w - 1]);
+            s.cols[..br].fill(first);
+            s.cols[br + w..].fill(last);
+            hbox(&s.cols, 2 * br + 1, &mut s.bx, &mut s.sums);
+            let slot = j % 3;
+            vgauss_minus_box(
+                kernel,
+                &s.gh,
+                j,
+                &s.bx,
+                inv_area,
+                thr,
+                &mut s.bp[slot * w..(slot + 1) * w],
+            );
+            if let Some(keep) = keep.as_deref_mut()
+                && (1..nf - 1).contains(&j)
+            {
+                keep.extend_from_slice(&s.bp[slot * w..(slot + 1) * w]);
+            }
+            let y = fa + j as isize - 1;
+            if j >= 2 && xa < xb && y >= ya as isize && y < yb as isize {
+                let row = |j: usize| &s.bp[(j % 3) * w..(j % 3 + 1) * w];
+                let (up, mid, dn) = (row(j - 2), row(j - 1), row(j));
+                row_peaks(up, mid, dn, &mut s.vmax, xa, xb, y as u32, out);
+            }
         }
     }
 }
 
-/// Horizontal running sums of `2 br + 1` samples, edges extended.
-fn hbox(row: &[u16], br: usize, out: &mut [u32]) {
-    let w = row.len() as isize;
-    let at = |i: isize| u32::from(row[i.clamp(0, w - 1) as usize]);
-    let br = br as isize;
-    let mut s: u32 = (-br..=br).map(at).sum();
-    out[0] = s;
-    // Clamped indices only where the window leaves the row.
-    let lo = (br + 1).min(w);
-    let hi = (w - br).max(lo);
-    for x in 1..lo {
-        s = s + at(x + br) - at(x - br - 1);
-        out[x as usize] = s;
+/// Columns summed together: eight AVX2 registers of independent sums, enough to hide the
+/// latency of the additions, each of which waits for the one before in its lane.
+const BLOCK: usize = 64;
+/// Then one register at a time, then single columns for the rest of the row.
+const LANES: usize = 8;
+
+/// `out[x] = sum_k kernel[k] pad[x + k]`, summed in the order of `k` whatever the block, so
+/// the values do not depend on the width.
+fn hgauss(kernel: &[f32], pad: &[f32], out: &mut [f32]) {
+    let x = hgauss_blocks::<BLOCK>(kernel, pad, out, 0);
+    let x = hgauss_blocks::<LANES>(kernel, pad, out, x);
+    hgauss_blocks::<1>(kernel, pad, out, x);
+}
+
+fn hgauss_blocks<const N: usize>(
+    kernel: &[f32],
+    pad: &[f32],
+    out: &mut [f32],
+    mut x: usize,
+) -> usize {
+    while x + N <= out.len() {
+        let mut acc = [0.0f32; N];
+        for (k, &g) in kernel.iter().enumerate() {
+            let p: &[f32; N] = pad[x + k..x + k + N].try_into().unwrap();
+            for l in 0..N {
+                acc[l] += g * p[l];
+            }
+        }
+        out[x..x + N].copy_from_slice(&acc);
+        x += N;
     }
-    for x in lo..hi {
-        let (xa, xb) = ((x + br) as usize, (x - br - 1) as usize);
-        s = s + u32::from(row[xa]) - u32::from(row[xb]);
-        out[x as usize] = s;
+    x
+}
+
+/// Output row `j`: the vertical Gaussian over the ring `gh` (tap `k` in slot
+/// `(j + k) % kernel.len()`), minus the boxcar mean `bx` times `inv_area`, set to 0 below
+/// `thr`; the Gaussian summed in the order of the taps as in [`hgauss`].
+fn vgauss_minus_box(
+    kernel: &[f32],
+    gh: &[f32],
+    j: usize,
+    bx: &[u32],
+    inv_area: f32,
+    thr: f32,
+    out: &mut [f32],
+) {
+    let x = vgauss_blocks::<BLOCK>(kernel, gh, j, bx, inv_area, thr, out, 0);
+    let x = vgauss_blocks::<LANES>(kernel, gh, j, bx, inv_area, thr, out, x);
+    vgauss_blocks::<1>(kernel, gh, j, bx, inv_area, thr, out, x);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn vgauss_blocks<const N: usize>(
+    kernel: &[f32],
+    gh: &[f32],
+    j: usize,
+    bx: &[u32],
+    inv_area: f32,
+    thr: f32,
+    out: &mut [f32],
+    mut x: usize,
+) -> usize {
+    let w = out.len();
+    let n = kernel.len();
+    while x + N <= w {
+        let mut acc = [0.0f32; N];
+        for (k, &g) in kernel.iter().enumerate() {
+            let at = (j + k) % n * w + x;
+            let r: &[f32; N] = gh[at..at + N].try_into().unwrap();
+            for l in 0..N {
+                acc[l] += g * r[l];
+            }
+        }
+        let b: &[u32; N] = bx[x..x + N].try_into().unwrap();
+        let o: &mut [f32; N] = (&mut out[x..x + N]).try_into().unwrap();
+        for l in 0..N {
+            // Box sums stay far below 2^31, and the signed conversion is one instruction.
+            let v = acc[l] - b[l] as i32 as f32 * inv_area;
+            o[l] = if v >= thr { v } else { 0.0 };
+        }
+        x += N;
     }
-    for x in hi.max(1)..w {
-        s = s + at(x + br) - at(x - br - 1);
-        out[x as usize] = s;
+    x
+}
+
+/// Sums of `n` consecutive samples of `cols` (`out.len() + n - 1` long): sums of 2, 4, 8,
+/// ... samples by doubling, added as the binary digits of `n` ask. A running sum would
+/// wait on one addition per sample; these passes are independent across the row and run
+/// eight lanes wide.
+fn hbox(cols: &[u32], n: usize, out: &mut [u32], bufs: &mut [Vec<u32>; 2]) {
+    let w = out.len();
+    let [a, b] = bufs;
+    a.clear();
+    a.extend_from_slice(cols);
+    let (mut cur, mut next) = (a, b);
+    // `cur[x]` is the sum of `width` samples from `x`; `offset` samples are in `out`.
+    let (mut width, mut offset, mut rest) = (1, 0, n);
+    loop {
+        if rest & 1 == 1 {
+            let part = &cur[offset..offset + w];
+            if offset == 0 {
+                out.copy_from_slice(part);
+            } else {
+                for (o, &p) in out.iter_mut().zip(part) {
+                    *o += p;
+                }
+            }
+            offset += width;
+        }
+        rest >>= 1;
+        if rest == 0 {
+            break;
+        }
+        let len = cur.len() - width;
+        next.resize(len, 0);
+        for ((o, &p), &q) in next.iter_mut().zip(&cur[..len]).zip(&cur[width..]) {
+            *o = p + q;
+        }
+        std::mem::swap(&mut cur, &mut next);
+        width *= 2;
+    }
+}
+
+/// `a.max(b)` without the NaN handling, which the filtered values never need: one
+/// instruction per eight lanes.
+#[inline(always)]
+fn max(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+/// Appends the samples of `mid` at `xa..xb` that are > 0 and no smaller than their eight
+/// neighbours (flat tops give several, which the locator's separation test merges).
+#[allow(clippy::too_many_arguments)]
+fn row_peaks(
+    up: &[f32],
+    mid: &[f32],
+    dn: &[f32],
+    vmax: &mut [f32],
+    xa: usize,
+    xb: usize,
+    y: u32,
+    out: &mut Vec<Peak>,
+) {
+    let cols = xa - 1..xb + 1;
+    for (((m, &a), &b), &c) in vmax[cols.clone()]
+        .iter_mut()
+        .zip(&up[cols.clone()])
+        .zip(&mid[cols.clone()])
+        .zip(&dn[cols])
+    {
+        *m = max(max(a, b), c);
+    }
+    let is_peak = |v: f32, a: f32, b: f32, c: f32| (v > 0.0) & (v >= max(max(a, b), c));
+    let mut push = |x: usize| {
+        out.push(Peak {
+            x: x as u32,
+            y,
+            value: mid[x],
+        })
+    };
+    let mut x0 = xa;
+    while x0 + LANES <= xb {
+        let m: &[f32; LANES + 2] = vmax[x0 - 1..x0 + LANES + 1].try_into().unwrap();
+        let v: &[f32; LANES] = mid[x0..x0 + LANES].try_into().unwrap();
+        // Most chunks hold no peak: one vector test, then the lanes one by one if needed.
+        let mut any = 0u32;
+        for l in 0..LANES {
+            any |= u32::from(is_peak(v[l], m[l], m[l + 1], m[l + 2]));
+        }
+        if any != 0 {
+            for l in 0..LANES {
+                if is_peak(v[l], m[l], m[l + 1], m[l + 2]) {
+                    push(x0 + l);
+                }
+            }
+        }
+        x0 += LANES;
+    }
+    for x in x0..xb {
+        if is_peak(mid[x], vmax[x - 1], vmax[x], vmax[x + 1]) {
+            push(x);
+        }
     }
 }
 
@@ -214,12 +373,12 @@ fn hbox(row: &[u16], br: usize, out: &mut [u32]) {
 #[derive(Debug, Default, Clone)]
 pub struct BandScratch {
     gh: Vec<f32>,
-    bh: Vec<u32>,
-    bp: Vec<f32>,
-    acc: Vec<u32>,
-    col: Vec<f32>,
     pad: Vec<f32>,
-    hmax: Vec<f32>,
+    cols: Vec<u32>,
+    sums: [Vec<u32>; 2],
+    bx: Vec<u32>,
+    bp: Vec<f32>,
+    vmax: Vec<f32>,
 }
 
 /// The band-passed image itself, for inspection and tests (the locator never stores it).
@@ -229,8 +388,17 @@ pub fn filtered(bp: &Bandpass, src: &[u16], width: usize, height: usize) -> Vec<
     let mut peaks = Vec::new();
     for y0 in (0..height).step_by(BAND_ROWS) {
         let y1 = (y0 + BAND_ROWS).min(height);
-        bp.peaks_in_band(src, width, height, y0, y1, 0, &mut scratch, &mut peaks);
-        out.extend_from_slice(&scratch.bp[width..(y1 - y0 + 1) * width]);
+        bp.band(
+            src,
+            width,
+            height,
+            y0,
+            y1,
+            0,
+            &mut scratch,
+            &mut peaks,
+            Some(&mut out),
+        );
     }
     out
 }
@@ -310,5 +478,89 @@ mod tests {
         bp.peaks_in_band(&src, w, h, 0, h, 4, &mut BandScratch::default(), &mut peaks);
         let at: Vec<(u32, u32)> = peaks.iter().map(|p| (p.x, p.y)).collect();
         assert_eq!(at, vec![(10, 10), (30, 20)]);
+    }
+    /// Peaks the plain way from the whole filtered image.
+    fn reference_peaks(f: &[f32], w: usize, h: usize, margin: usize) -> Vec<(u32, u32)> {
+        let m = margin.max(1);
+        let mut out = Vec::new();
+        for y in m..h.saturating_sub(m) {
+            for x in m..w.saturating_sub(m) {
+                let v = f[y * w + x];
+                let top = (y - 1..=y + 1)
+                    .flat_map(|yy| (x - 1..=x + 1).map(move |xx| f[yy * w + xx]))
+                    .fold(f32::MIN, f32::max);
+                if v > 0.0 && v >= top {
+                    out.push((x as u32, y as u32));
+                }
+            }
+        }
+        out
+    }
+
+    fn test_image(w: usize, h: usize) -> Vec<u16> {
+        (0..w * h)
+            .map(|i| ((i * 7919 + (i / w) * 104_729) % 4001) as u16)
+            .collect()
+    }
+
+    fn peaks_in_bands(
+        bp: &Bandpass,
+        src: &[u16],
+        w: usize,
+        h: usize,
+        rows: usize,
+        margin: usize,
+    ) -> Vec<Peak> {
+        let mut scratch = BandScratch::default();
+        let mut peaks = Vec::new();
+        for y0 in (0..h).step_by(rows) {
+            let y1 = (y0 + rows).min(h);
+            bp.peaks_in_band(src, w, h, y0, y1, margin, &mut scratch, &mut peaks);
+        }
+        peaks
+    }
+
+    /// Widths around the eight-lane chunks, tiny images and images shorter than a band or
+    /// than the boxcar: the filter still matches the direct one, the peaks match the plain
+    /// search, and they do not depend on how the rows are split into bands.
+    #[test]
+    fn odd_sizes_and_any_banding_give_the_same_filter_and_peaks() {
+        let bp = Bandpass::new(1.0, 9, 1.0);
+        for &(w, h) in &[
+            (5, 5),
+            (6, 9),
+            (7, 3),
+            (8, 10),
+            (9, 70),
+            (10, 1),
+            (15, 40),
+            (16, 64),
+            (17, 65),
+            (33, 12),
+            (1, 6),
+            (2, 2),
+        ] {
+            let src = test_image(w, h);
+            let fast = filtered(&bp, &src, w, h);
+            let slow = reference(&bp, &src, w, h);
+            for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert!(
+                    (a - b).abs() < 2e-3 * b.abs().max(1.0),
+                    "{w}x{h} pixel {i}: {a} vs {b}"
+                );
+            }
+            for margin in [1, 2] {
+                let whole = peaks_in_bands(&bp, &src, w, h, h, margin);
+                let at: Vec<(u32, u32)> = whole.iter().map(|p| (p.x, p.y)).collect();
+                assert_eq!(at, reference_peaks(&fast, w, h, margin), "{w}x{h}");
+                for rows in [1, 3, 7, BAND_ROWS] {
+                    assert_eq!(
+                        peaks_in_bands(&bp, &src, w, h, rows, margin),
+                        whole,
+                        "{w}x{h}, bands of {rows}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -21,7 +21,9 @@
 
 use super::bandpass::{BAND_ROWS, BandScratch, Bandpass, Peak};
 use super::image::Image;
+use super::refine::{Corrected, Frame, Patch, Profile, SoftMask, integer_centroid, moments};
 use rayon::prelude::*;
+use std::time::{Duration, Instant};
 
 /// How spheres are found. Lengths in pixels.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -123,6 +125,22 @@ pub struct Locator {
     scratch: Vec<BandScratch>,
     hist: Vec<u32>,
     pool: Option<rayon::ThreadPool>,
+    timings: StageTimes,
+}
+
+/// Wall-clock time of each stage of one frame, for benchmarks.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StageTimes {
+    /// Noise and background estimates, band-pass and candidate peaks.
+    pub peaks: Duration,
+    /// Integer-mask centroids and the separation test.
+    pub coarse: Duration,
+    /// Neighbour lists and profile estimates, all sweeps.
+    pub neighbours: Duration,
+    /// Each sweep of neighbour-corrected centroids.
+    pub sweeps: Vec<Duration>,
+    /// Moments and filters.
+    pub moments: Duration,
 }
 
 impl std::fmt::Debug for Locator {
@@ -192,6 +210,7 @@ impl Locator {
             scratch: Vec::new(),
             hist: Vec::new(),
             pool,
+            timings: StageTimes::default(),
         })
     }
 
@@ -220,8 +239,13 @@ impl Locator {
             Some(b) => b as f32,
             None => self.background(img),
         };
+        let t0 = Instant::now();
         let noise = self.noise(img);
         let peaks = self.peaks(img, noise);
+        self.timings = StageTimes {
+            peaks: t0.elapsed(),
+            ..StageTimes::default()
+        };
         let frame = Frame {
             px: img.pixels(),
             w,
@@ -230,11 +254,17 @@ impl Locator {
         };
         let r = self.resolved.clone();
         let params = &self.params;
+        let times = &mut self.timings;
         let features = match &self.pool {
-            Some(pool) => pool.install(|| refine_all(&frame, &peaks, &r, params)),
-            None => refine_all(&frame, &peaks, &r, params),
+            Some(pool) => pool.install(|| refine_all(&frame, &peaks, &r, params, times)),
+            None => refine_all(&frame, &peaks, &r, params, times),
         };
         Ok(features)
+    }
+
+    /// Where the last [`Locator::locate`] spent its time (wall clock).
+    pub fn timings(&self) -> &StageTimes {
+        &self.timings
     }
 
     /// The candidates of stage 1 (before refinement), for inspection.
@@ -347,21 +377,6 @@ impl Locator {
 /// A candidate's band-passed value must exceed this many times the band-passed noise.
 const PEAK_SNR: f32 = 6.0;
 
-/// The raw frame as the refinement reads it.
-struct Frame<'a> {
-    px: &'a [u16],
-    w: usize,
-    h: usize,
-    bg: f32,
-}
-
-impl Frame<'_> {
-    #[inline]
-    fn val(&self, x: usize, y: usize) -> f32 {
-        f32::from(self.px[y * self.w + x]) - self.bg
-    }
-}
-
 /// Indices kept when, in decreasing `weight` order, an item is dropped if a kept one lies
 /// closer than `radius`; kept indices come back in increasing order.
 fn suppress(
@@ -466,20 +481,33 @@ impl Grid {
 }
 
 /// Stages 2 to 4 of the module docs.
-fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<Feature> {
+fn refine_all(
+    f: &Frame,
+    peaks: &[Peak],
+    r: &Resolved,
+    p: &LocateParams,
+    times: &mut StageTimes,
+) -> Vec<Feature> {
+    let t0 = Instant::now();
     // One pixel inside the mask radius, so the rim of a touching neighbour does not draw
     // the mask onto it.
-    let rmi = (r.mask_radius.floor() as i64 - 1).max(1);
-    let offsets: Vec<(i64, i64)> = (-rmi..=rmi)
-        .flat_map(|dy| (-rmi..=rmi).map(move |dx| (dx, dy)))
-        .filter(|&(dx, dy)| dx * dx + dy * dy <= rmi * rmi)
-        .collect();
+    let rmi = (r.mask_radius.floor() as usize).saturating_sub(1).max(1);
+    // The patch holds every pixel the soft mask can reach from a centre within 1 px (per
+    // axis) of a start within 1/2 px of the patch centre, and the integer mask's 2 px moves.
+    let half = ((r.mask_radius + 2.0).ceil() as usize - 1).max(rmi + 2);
     let m = r.margin as i64;
+    let mask = SoftMask::new((r.mask_radius + 0.5) as f32);
     // Stage 2, in parallel when called inside a pool.
     let coarse: Vec<(f64, f64, f64)> = peaks
         .par_iter()
         .with_min_len(64)
-        .map(|pk| integer_centroid(f, &offsets, i64::from(pk.x), i64::from(pk.y), m))
+        .map_init(
+            || Patch::new(half),
+            |patch, pk| {
+                patch.load(f, i64::from(pk.x), i64::from(pk.y));
+                integer_centroid(patch, rmi, f, m)
+            },
+        )
         .collect();
     let keep = suppress(
         coarse.len(),
@@ -489,6 +517,7 @@ fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<
     );
     let mut pos: Vec<[f64; 2]> = keep.iter().map(|&i| [coarse[i].0, coarse[i].1]).collect();
     let signal: Vec<f64> = keep.iter().map(|&i| f64::from(peaks[i].value)).collect();
+    times.coarse = t0.elapsed();
     if pos.is_empty() {
         return Vec::new();
     }
@@ -496,117 +525,107 @@ fn refine_all(f: &Frame, peaks: &[Peak], r: &Resolved, p: &LocateParams) -> Vec<
     // the previous sweep's positions.
     let extent = (r.mask_radius + 2.0) as f32;
     let reach = r.mask_radius + 1.5 + f64::from(extent);
+    let bounds = (
+        [m as f64, m as f64],
+        [(f.w as i64 - 1 - m) as f64, (f.h as i64 - 1 - m) as f64],
+    );
     let mut scale = vec![1.0f32; pos.len()];
     let mut profile = None;
     // How far each feature moved in the last sweep: one whose neighbours all stayed put
     // comes out the same, and is skipped.
     let mut moved = vec![f32::INFINITY; pos.len()];
+    // Neighbour lists once, with room for the moves of every sweep (a centre moves by
+    // little more than its integer-mask error, a fraction of a pixel); the kernel
+    // skips those out of reach.
+    let nbrs = Neighbours::new(&pos, reach + LIST_MARGIN);
+    times.neighbours = t0.elapsed() - times.coarse;
     for sweep in 0..p.sweeps {
-        let nbrs = Neighbours::new(&pos, reach);
+        let t0 = Instant::now();
         // The profile from the first two sweeps' positions (the first are pixel-locked
         // by the integer mask); later sweeps change it little.
         if sweep < 2 {
-            profile = Some(Profile::estimate(f, &pos, &nbrs, extent));
+            profile = Some(Profile::estimate(f, &pos, |i| nbrs.of(i), extent, mask));
         }
-        let profile = profile.as_ref().expect("estimated in the first sweep");
+        times.neighbours += t0.elapsed();
+        let t0 = Instant::now();
+        let kernel = Corrected {
+            profile: profile.as_ref().expect("estimated in the first sweep"),
+            mask,
+            bounds,
+        };
         let (prev, prev_scale, prev_moved) = (&pos, &scale, &moved);
         let next: Vec<([f64; 2], f32)> = (0..prev.len())
             .into_par_iter()
             .with_min_len(64)
             .map_init(
-                || (Vec::new(), Vec::new()),
-                |bufs, i| {
-                    let stale = sweep < 2
-                        || nbrs
-                            .of(i)
-                            .iter()
-                            .any(|&j| prev_moved[j as usize] > SKIP_BELOW);
+                || (Patch::new(half), Vec::new()),
+                |(patch, buf), i| {
+                    let near = nbrs.of(i);
+                    let stale =
+                        sweep < 2 || near.iter().any(|&j| prev_moved[j as usize] > SKIP_BELOW);
                     if !stale {
                         return (prev[i], prev_scale[i]);
                     }
-                    corrected_centroid(
-                        f,
-                        i,
-                        prev,
-                        prev_scale,
-                        &nbrs,
-                        profile,
-                        r.mask_radius,
-                        m,
-                        sweep + 1 < p.sweeps,
-                        bufs,
-                    )
+                    let [x, y] = prev[i];
+                    patch.load(f, x.round() as i64, y.round() as i64);
+                    let others = near
+                        .iter()
+                        .map(|&j| (prev[j as usize], prev_scale[j as usize]));
+                    kernel.centroid(patch, prev[i], others, buf)
                 },
             )
             .collect();
         moved = next
             .iter()
             .zip(&pos)
-            .map(|(q, o)| ((q.0[0] - o[0]).hypot(q.0[1] - o[1])) as f32)
+            .map(|(q, o)| ((q.0[0] - o[0]).powi(2) + (q.0[1] - o[1]).powi(2)).sqrt() as f32)
             .collect();
         pos = next.iter().map(|q| q.0).collect();
         scale = next.iter().map(|q| q.1).collect();
+        times.sweeps.push(t0.elapsed());
     }
     // Stage 4: moments and filters.
-    pos.par_iter()
+    let t0 = Instant::now();
+    let features = pos
+        .par_iter()
         .zip(signal.par_iter())
         .with_min_len(64)
-        .filter_map(|(q, &signal)| {
-            let (mass, size, ecc) = moments(f, q[0], q[1], r.mask_radius);
-            let inside = |v: f64, n: usize| v >= m as f64 && v <= (n as i64 - 1 - m) as f64;
-            let ok = inside(q[0], f.w)
-                && inside(q[1], f.h)
-                && mass >= p.minmass
-                && mass > 0.0
-                && p.maxsize.is_none_or(|s| size <= s)
-                && p.max_ecc.is_none_or(|e| ecc <= e);
-            ok.then_some(Feature {
-                x: q[0],
-                y: q[1],
-                mass,
-                size,
-                ecc,
-                signal,
-            })
-        })
-        .collect()
+        .map_init(
+            || Patch::new(half),
+            |patch, (q, &signal)| {
+                patch.load(f, q[0].round() as i64, q[1].round() as i64);
+                let (mass, size, ecc) = moments(patch, q[0], q[1], mask);
+                let inside = |v: f64, n: usize| v >= m as f64 && v <= (n as i64 - 1 - m) as f64;
+                let ok = inside(q[0], f.w)
+                    && inside(q[1], f.h)
+                    && mass >= p.minmass
+                    && mass > 0.0
+                    && p.maxsize.is_none_or(|s| size <= s)
+                    && p.max_ecc.is_none_or(|e| ecc <= e);
+                ok.then_some(Feature {
+                    x: q[0],
+                    y: q[1],
+                    mass,
+                    size,
+                    ecc,
+                    signal,
+                })
+            },
+        )
+        .flatten()
+        .collect();
+    times.moments = t0.elapsed();
+    features
 }
 
-/// trackpy's `refine_com` on `raw - background`: (x, y, mass).
-fn integer_centroid(f: &Frame, offs: &[(i64, i64)], cx: i64, cy: i64, m: i64) -> (f64, f64, f64) {
-    let (x0, y0) = (cx, cy);
-    let (mut cx, mut cy) = (cx, cy);
-    let (wmax, hmax) = (f.w as i64 - 1 - m, f.h as i64 - 1 - m);
-    let mut result = (cx as f64, cy as f64, 0.0);
-    for _ in 0..10 {
-        let (mut s, mut sx, mut sy) = (0.0f32, 0.0f32, 0.0f32);
-        for &(dx, dy) in offs {
-            let v = f.val((cx + dx) as usize, (cy + dy) as usize).max(0.0);
-            s += v;
-            sx += v * dx as f32;
-            sy += v * dy as f32;
-        }
-        if s <= 0.0 {
-            return (cx as f64, cy as f64, 0.0);
-        }
-        let (ox, oy) = (f64::from(sx / s), f64::from(sy / s));
-        result = (cx as f64 + ox, cy as f64 + oy, f64::from(s));
-        if ox.abs() <= 0.5 && oy.abs() <= 0.5 {
-            break;
-        }
-        let nx = (cx + ox.round() as i64)
-            .clamp(m, wmax)
-            .clamp(x0 - 2, x0 + 2);
-        let ny = (cy + oy.round() as i64)
-            .clamp(m, hmax)
-            .clamp(y0 - 2, y0 + 2);
-        if (nx, ny) == (cx, cy) {
-            break;
-        }
-        (cx, cy) = (nx, ny);
-    }
-    result
-}
+/// A feature is refined again only when a neighbour moved more than this in the last
+/// sweep, px: 0, so that only features with no neighbour at all (whose result cannot
+/// change) are skipped. Skipping features whose neighbours moved by less than 2e-3 px
+/// left them short of convergence and biased T by -0.3 %.
+const SKIP_BELOW: f32 = 0.0;
+
+/// Slack of the neighbour lists over the reach of a neighbour's light, px.
+const LIST_MARGIN: f64 = 2.0;
 
 /// For each feature, the others within `reach` (CSR lists).
 struct Neighbours {
@@ -650,322 +669,6 @@ impl Neighbours {
     fn of(&self, i: usize) -> &[u32] {
         &self.items[self.start[i] as usize..self.start[i + 1] as usize]
     }
-}
-
-/// The mean radial profile of `raw - background` about a sphere, measured on the frame
-/// itself, so that it fits discs, Gaussian spots or whatever the lighting makes. Kept as a
-/// table over r², so that evaluating it needs no square root.
-struct Profile {
-    inv_bin2: f32,
-    by_r2: Vec<f32>,
-    /// Past this (px²) the profile is 0.
-    extent2: f32,
-}
-
-/// Radial bins of the estimate, px; bins of the r² table, px².
-const PROFILE_BIN: f32 = 0.25;
-const PROFILE_BIN2: f32 = 0.125;
-
-impl Profile {
-    /// Averages over every sixth feature the pixels within `extent` that lie in its own
-    /// Voronoi cell by a 1 px margin, so neighbours' light hardly enters.
-    fn estimate(f: &Frame, pos: &[[f64; 2]], nbrs: &Neighbours, extent: f32) -> Profile {
-        let nbins = (extent / PROFILE_BIN).ceil() as usize + 2;
-        let mut sum = vec![0.0f64; nbins];
-        let mut cnt = vec![0u32; nbins];
-        let e = f64::from(extent);
-        let mut near: Vec<(f32, f32)> = Vec::new();
-        for i in (0..pos.len()).step_by(6) {
-            let [x, y] = pos[i];
-            let xa = (x - e).ceil().max(0.0) as usize;
-            let xb = ((x + e).floor().max(0.0) as usize).min(f.w - 1);
-            let ya = (y - e).ceil().max(0.0) as usize;
-            let yb = ((y + e).floor().max(0.0) as usize).min(f.h - 1);
-            near.clear();
-            near.extend(nbrs.of(i).iter().map(|&j| {
-                let q = pos[j as usize];
-                ((q[0] - x) as f32, (q[1] - y) as f32)
-            }));
-            for py in ya..=yb {
-                let dy = (py as f64 - y) as f32;
-                for px in xa..=xb {
-                    let dx = (px as f64 - x) as f32;
-                    let r2 = dx * dx + dy * dy;
-                    if r2 >= extent * extent {
-                        continue;
-                    }
-                    let r = r2.sqrt();
-                    let lim = (r + 1.0) * (r + 1.0);
-                    let own = near
-                        .iter()
-                        .all(|&(qx, qy)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
-                    if own {
-                        let k = (r / PROFILE_BIN).round() as usize;
-                        sum[k] += f64::from(f.val(px, py));
-                        cnt[k] += 1;
-                    }
-                }
-            }
-        }
-        let mut radial: Vec<f32> = sum
-            .iter()
-            .zip(&cnt)
-            .map(|(&s, &c)| {
-                if c > 0 {
-                    (s / f64::from(c)) as f32
-                } else {
-                    f32::NAN
-                }
-            })
-            .collect();
-        // Bins no pixel fell in take the previous bin's value; the profile ends at 0.
-        let mut last = 0.0;
-        for v in radial.iter_mut() {
-            if v.is_nan() {
-                *v = last;
-            }
-            last = *v;
-        }
-        let nr = radial.len();
-        radial[nr - 1] = 0.0;
-        let at_r = |r: f32| {
-            let t = r / PROFILE_BIN;
-            let k = (t as usize).min(nr - 2);
-            let fr = (t - k as f32).min(1.0);
-            radial[k] + fr * (radial[k + 1] - radial[k])
-        };
-        let extent2 = extent * extent;
-        let n2 = (extent2 / PROFILE_BIN2).ceil() as usize + 2;
-        let by_r2 = (0..n2)
-            .map(|k| {
-                let r2 = k as f32 * PROFILE_BIN2;
-                if r2 >= extent2 { 0.0 } else { at_r(r2.sqrt()) }
-            })
-            .collect();
-        Profile {
-            inv_bin2: 1.0 / PROFILE_BIN2,
-            by_r2,
-            extent2,
-        }
-    }
-
-    #[inline]
-    fn at_r2(&self, r2: f32) -> f32 {
-        if r2 >= self.extent2 {
-            return 0.0;
-        }
-        let t = r2 * self.inv_bin2;
-        let k = t as usize;
-        let fr = t - k as f32;
-        let (a, b) = (self.by_r2[k], self.by_r2[k + 1]);
-        a + fr * (b - a)
-    }
-}
-
-/// Lanes of the centroid loop: a width the compiler turns into vector instructions.
-const LANES: usize = 8;
-
-/// A feature is refined again only when a neighbour moved more than this in the last
-/// sweep, px: 0, so that only features with no neighbour at all (whose result cannot
-/// change) are skipped. Skipping features whose neighbours moved by less than 2e-3 px
-/// left them short of convergence and biased T by -0.3 %.
-const SKIP_BELOW: f32 = 0.0;
-
-/// Centroid iterations stop when a step is below this, px.
-const TOLERANCE: f64 = 1e-3;
-
-/// Stage 3 for feature `i`: the soft-mask centroid of `raw - background` less its
-/// neighbours' modelled light (their scale times the profile), iterated to 1e-3 px, and
-/// the feature's own scale for the next sweep.
-#[allow(clippy::too_many_arguments)]
-fn corrected_centroid(
-    f: &Frame,
-    i: usize,
-    pos: &[[f64; 2]],
-    scale: &[f32],
-    nbrs: &Neighbours,
-    profile: &Profile,
-    rm: f64,
-    m: i64,
-    want_scale: bool,
-    (patch, coords): &mut (Vec<f32>, Vec<(f32, f32)>),
-) -> ([f64; 2], f32) {
-    let [x0, y0] = pos[i];
-    // The patch holds every pixel the mask can reach within a 1 px move: a pixel counts
-    // when it lies closer than `rm + 1/2` to a centre within 1 px (per axis) of `x0`, which
-    // itself lies within 1/2 px of the patch centre.
-    let half = (rm + 2.0).ceil() as i64 - 1;
-    let (cx, cy) = (x0.round() as i64, y0.round() as i64);
-    let xa = (cx - half).max(0) as usize;
-    let xb = ((cx + half) as usize).min(f.w - 1);
-    let ya = (cy - half).max(0) as usize;
-    let yb = ((cy + half) as usize).min(f.h - 1);
-    let pw = xb - xa + 1;
-    patch.clear();
-    for py in ya..=yb {
-        let row = &f.px[py * f.w..(py + 1) * f.w];
-        patch.extend(row[xa..=xb].iter().map(|&v| f32::from(v) - f.bg));
-    }
-    let outer = (rm + 0.5) as f32;
-    // Neighbours' light, only where both their profile and the mask can reach: per row,
-    // the overlap of the profile's disc with a disc of radius `outer + sqrt 2` about `x0`
-    // (which holds every pixel the mask can weigh, wherever within 1 px it moves).
-    let ext2 = f64::from(profile.extent2);
-    let reach2 = (f64::from(outer) + std::f64::consts::SQRT_2).powi(2);
-    for &j in nbrs.of(i) {
-        let [qx, qy] = pos[j as usize];
-        let sj = scale[j as usize];
-        for py in ya..=yb {
-            let dyq = py as f64 - qy;
-            let dy0 = py as f64 - y0;
-            let (hq, h0) = (ext2 - dyq * dyq, reach2 - dy0 * dy0);
-            if hq <= 0.0 || h0 <= 0.0 {
-                continue;
-            }
-            let (hq, h0) = (hq.sqrt(), h0.sqrt());
-            // Casts truncate, i.e. floor non-negative values (no libm call for ceil).
-            let lo = (qx - hq).max(x0 - h0).max(xa as f64);
-            let a = lo as usize + usize::from((lo as usize as f64) < lo);
-            let hi = (qx + hq).min(x0 + h0).min(xb as f64);
-            if hi < 0.0 || (hi as usize) < a {
-                continue;
-            }
-            let b = hi as usize;
-            let dy = dyq as f32;
-            let dy2 = dy * dy;
-            let prow = &mut patch[(py - ya) * pw..(py - ya + 1) * pw];
-            let x_a = (a as f64 - qx) as f32;
-            for (k, p) in prow[a - xa..=b - xa].iter_mut().enumerate() {
-                let dx = x_a + k as f32;
-                *p -= sj * profile.at_r2(dx * dx + dy2);
-            }
-        }
-    }
-    let (lo_x, lo_y) = ((xa as f64).max(m as f64), (ya as f64).max(m as f64));
-    let hi_x = (xb as f64).min((f.w as i64 - 1 - m) as f64);
-    let hi_y = (yb as f64).min((f.h as i64 - 1 - m) as f64);
-    let (lo_x, hi_x) = (lo_x.max(x0 - 1.0), hi_x.min(x0 + 1.0));
-    let (lo_y, hi_y) = (lo_y.max(y0 - 1.0), hi_y.min(y0 + 1.0));
-    let (mut x, mut y) = (x0, y0);
-    let rows = |y: f64| {
-        let a = ((y - f64::from(outer)).ceil().max(ya as f64)) as usize;
-        let b = ((y + f64::from(outer)).floor().min(yb as f64)) as usize;
-        a..=b
-    };
-    // Pixel coordinates of the patch, with a lane of empty pixels past its end, so that
-    // any run of whole rows rounded up to whole lanes stays inside. Rebuilt only when the
-    // patch's shape changes (at the frame's edges).
-    let n = patch.len();
-    let padded = n + LANES;
-    patch.resize(padded, 0.0);
-    let shape = (pw as f32, padded as f32);
-    if coords.len() != padded + 1 || coords[padded] != shape {
-        coords.clear();
-        for k in 0..padded.div_ceil(pw) {
-            coords.extend((0..pw).map(|c| (c as f32, k as f32)));
-        }
-        coords.truncate(padded);
-        coords.push(shape);
-    }
-    let mut last = (0.0f64, 0.0f64);
-    for _ in 0..6 {
-        // Relative to the patch origin, in f32: exact to well below 1e-3 px.
-        let (rx, ry) = ((x - xa as f64) as f32, (y - ya as f64) as f32);
-        let mut acc = [[0.0f32; LANES]; 3];
-        // Only the rows the mask covers (those past them in the last lane weigh 0).
-        let rr = rows(y);
-        let (r0, r1) = ((rr.start() - ya) * pw, (rr.end() - ya + 1) * pw);
-        let len = r1.saturating_sub(r0).div_ceil(LANES) * LANES;
-        let (vs, cs) = (&patch[r0..r0 + len], &coords[r0..r0 + len]);
-        for (vs, cs) in vs.chunks_exact(LANES).zip(cs.chunks_exact(LANES)) {
-            for l in 0..LANES {
-                let dx = cs[l].0 - rx;
-                let dy = cs[l].1 - ry;
-                let wgt = (outer - (dx * dx + dy * dy).sqrt()).clamp(0.0, 1.0);
-                let wv = wgt * vs[l];
-                acc[0][l] += wv;
-                acc[1][l] += wv * dx;
-                acc[2][l] += wv * dy;
-            }
-        }
-        let [s, sx, sy] = acc.map(|a| a.iter().sum::<f32>());
-        if s <= 0.0 {
-            break;
-        }
-        let (ox, oy) = (f64::from(sx / s), f64::from(sy / s));
-        // The iteration contracts the error by a steady factor q per axis (the share of the
-        // sphere's light the mask edge leaves out): from two steps, jump to the limit.
-        let jump = |o: f64, prev: f64| {
-            let q = o / prev;
-            if prev.abs() > TOLERANCE && (0.05..0.9).contains(&q) {
-                o / (1.0 - q)
-            } else {
-                o
-            }
-        };
-        let (sx_, sy_) = (jump(ox, last.0), jump(oy, last.1));
-        last = (ox, oy);
-        x = (x + sx_).clamp(lo_x, hi_x);
-        y = (y + sy_).clamp(lo_y, hi_y);
-        if ox.abs() < TOLERANCE && oy.abs() < TOLERANCE {
-            break;
-        }
-    }
-    patch.truncate(n);
-    // The feature's own scale against the profile, for its neighbours' next sweep (not
-    // after the last; computed once only, from the first sweep's positions, it biased T by
-    // -0.3 %).
-    if !want_scale {
-        return ([x, y], scale[i]);
-    }
-    let (mut sp, mut spp) = (0.0f32, 0.0f32);
-    for py in rows(y) {
-        let dy = (py as f64 - y) as f32;
-        let prow = &patch[(py - ya) * pw..(py - ya + 1) * pw];
-        // Only the columns the disc can cover (a superset; the test below is exact).
-        let k0 = (x - f64::from(outer) - xa as f64).max(0.0) as usize;
-        let k1 = ((x + f64::from(outer) - xa as f64).max(0.0) as usize).min(pw - 1);
-        for (k, &v) in prow.iter().enumerate().take(k1 + 1).skip(k0) {
-            let dx = ((xa + k) as f64 - x) as f32;
-            let r2 = dx * dx + dy * dy;
-            if r2 < outer * outer {
-                let pr = profile.at_r2(r2);
-                sp += pr * v;
-                spp += pr * pr;
-            }
-        }
-    }
-    let own = if spp > 0.0 { sp / spp } else { scale[i] };
-    ([x, y], own)
-}
-
-/// Mass, radius of gyration and eccentricity of `raw - background` in the soft mask.
-fn moments(f: &Frame, x: f64, y: f64, rm: f64) -> (f64, f64, f64) {
-    let outer = rm + 0.5;
-    let xa = (x - outer).ceil().max(0.0) as usize;
-    let xb = ((x + outer).floor() as usize).min(f.w - 1);
-    let ya = (y - outer).ceil().max(0.0) as usize;
-    let yb = ((y + outer).floor() as usize).min(f.h - 1);
-    let (mut s, mut r2s, mut ec, mut es) = (0.0, 0.0, 0.0, 0.0);
-    for py in ya..=yb {
-        for px in xa..=xb {
-            let (dx, dy) = (px as f64 - x, py as f64 - y);
-            let r2 = dx * dx + dy * dy;
-            let wgt = (outer - r2.sqrt()).clamp(0.0, 1.0);
-            if wgt == 0.0 {
-                continue;
-            }
-            let v = wgt * f64::from(f.val(px, py));
-            s += v;
-            r2s += v * r2;
-            ec += v * (dx * dx - dy * dy);
-            es += v * 2.0 * dx * dy;
-        }
-    }
-    if s <= 0.0 || r2s <= 0.0 {
-        return (s, 0.0, 0.0);
-    }
-    (s, (r2s / s).max(0.0).sqrt(), ec.hypot(es) / r2s)
 }
 
 #[cfg(test)]

@@ -10,13 +10,15 @@ pub mod cli;
 pub mod csv;
 pub mod frames;
 pub mod image;
+mod lanes;
 pub mod link;
 pub mod locate;
+mod refine;
 pub mod velocity;
 
 pub use bandpass::Peak;
 pub use frames::{FrameError, FrameSource, read_image, write_image};
 pub use image::{Image, ImageError};
 pub use link::{LinkError, LinkParams, LinkStats, Linker, Links, Step, link_frames};
-pub use locate::{Feature, LocateError, LocateParams, Locator};
+pub use locate::{Feature, LocateError, LocateParams, Locator, StageTimes};
 pub use velocity::{Calibration, displacements, frame_moments};
