@@ -388,8 +388,10 @@ fn suppress(
     if radius <= 0.0 || n == 0 {
         return (0..n).collect();
     }
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| weight(b).total_cmp(&weight(a)).then(a.cmp(&b)));
+    // Weights once, then sorted (the comparator would otherwise recompute them).
+    let w: Vec<f64> = (0..n).map(&weight).collect();
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.sort_unstable_by(|&a, &b| w[b as usize].total_cmp(&w[a as usize]).then(a.cmp(&b)));
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     for i in 0..n {
         let (x, y) = pos(i);
@@ -399,26 +401,35 @@ fn suppress(
         y1 = y1.max(y);
     }
     let grid = Grid::new(x0, y0, x1, y1, radius);
-    let mut cells: Vec<Vec<u32>> = vec![Vec::new(); grid.nx * grid.ny];
+    // Kept items per cell as linked lists: a head per cell and a next per item, so the
+    // grid (fine: cells of the suppression radius) costs one word per cell.
+    const NONE: u32 = u32::MAX;
+    let mut head = vec![NONE; grid.nx * grid.ny];
+    let mut next = vec![NONE; n];
     let r2 = radius * radius;
     let mut kept = Vec::new();
     for i in order {
+        let i = i as usize;
         let (x, y) = pos(i);
         let (gx, gy) = grid.cell(x, y);
         let mut free = true;
         'scan: for cy in gy.saturating_sub(1)..=(gy + 1).min(grid.ny - 1) {
             for cx in gx.saturating_sub(1)..=(gx + 1).min(grid.nx - 1) {
-                for &k in &cells[cy * grid.nx + cx] {
+                let mut k = head[cy * grid.nx + cx];
+                while k != NONE {
                     let (kx, ky) = pos(k as usize);
                     if (kx - x).powi(2) + (ky - y).powi(2) < r2 {
                         free = false;
                         break 'scan;
                     }
+                    k = next[k as usize];
                 }
             }
         }
         if free {
-            cells[gy * grid.nx + gx].push(i as u32);
+            let c = gy * grid.nx + gx;
+            next[i] = head[c];
+            head[c] = i as u32;
             kept.push(i);
         }
     }
@@ -534,17 +545,30 @@ fn refine_all(
     // How far each feature moved in the last sweep: one whose neighbours all stayed put
     // comes out the same, and is skipped.
     let mut moved = vec![f32::INFINITY; pos.len()];
+    let mut fused: Vec<Option<(f64, f64, f64)>> = Vec::new();
     // Neighbour lists once, with room for the moves of every sweep (a centre moves by
     // little more than its integer-mask error, a fraction of a pixel); the kernel
     // skips those out of reach.
     let nbrs = Neighbours::new(&pos, reach + LIST_MARGIN);
+    let closest = (0..pos.len())
+        .flat_map(|i| nbrs.of(i).iter().map(move |&j| (i, j as usize)))
+        .map(|(i, j)| (pos[i][0] - pos[j][0]).powi(2) + (pos[i][1] - pos[j][1]).powi(2))
+        .fold(f64::INFINITY, f64::min)
+        .sqrt() as f32;
     times.neighbours = t0.elapsed() - times.coarse;
     for sweep in 0..p.sweeps {
         let t0 = Instant::now();
         // The profile from the first two sweeps' positions (the first are pixel-locked
         // by the integer mask); later sweeps change it little.
         if sweep < 2 {
-            profile = Some(Profile::estimate(f, &pos, |i| nbrs.of(i), extent, mask));
+            profile = Some(Profile::estimate(
+                f,
+                &pos,
+                |i| nbrs.of(i),
+                extent,
+                mask,
+                closest,
+            ));
         }
         times.neighbours += t0.elapsed();
         let t0 = Instant::now();
@@ -554,7 +578,8 @@ fn refine_all(
             bounds,
         };
         let (prev, prev_scale, prev_moved) = (&pos, &scale, &moved);
-        let next: Vec<([f64; 2], f32)> = (0..prev.len())
+        let last = sweep + 1 == p.sweeps;
+        let next: Vec<Refined> = (0..prev.len())
             .into_par_iter()
             .with_min_len(64)
             .map_init(
@@ -564,37 +589,53 @@ fn refine_all(
                     let stale =
                         sweep < 2 || near.iter().any(|&j| prev_moved[j as usize] > SKIP_BELOW);
                     if !stale {
-                        return (prev[i], prev_scale[i]);
+                        return Refined {
+                            pos: prev[i],
+                            scale: prev_scale[i],
+                            moments: None,
+                        };
                     }
                     let [x, y] = prev[i];
                     patch.load(f, x.round() as i64, y.round() as i64);
                     let others = near
                         .iter()
                         .map(|&j| (prev[j as usize], prev_scale[j as usize]));
-                    kernel.centroid(patch, prev[i], others, buf)
+                    let (pos, scale) =
+                        kernel.centroid(patch, prev[i], others, buf, tolerance(sweep, p.sweeps));
+                    // The last sweep's patch holds the final position's mask too.
+                    let moments = last.then(|| moments(patch, pos[0], pos[1], mask));
+                    Refined {
+                        pos,
+                        scale,
+                        moments,
+                    }
                 },
             )
             .collect();
         moved = next
             .iter()
             .zip(&pos)
-            .map(|(q, o)| ((q.0[0] - o[0]).powi(2) + (q.0[1] - o[1]).powi(2)).sqrt() as f32)
+            .map(|(q, o)| ((q.pos[0] - o[0]).powi(2) + (q.pos[1] - o[1]).powi(2)).sqrt() as f32)
             .collect();
-        pos = next.iter().map(|q| q.0).collect();
-        scale = next.iter().map(|q| q.1).collect();
+        pos = next.iter().map(|q| q.pos).collect();
+        scale = next.iter().map(|q| q.scale).collect();
+        fused = next.iter().map(|q| q.moments).collect();
         times.sweeps.push(t0.elapsed());
     }
-    // Stage 4: moments and filters.
+    // Stage 4: moments (where the last sweep did not give them) and filters.
     let t0 = Instant::now();
     let features = pos
         .par_iter()
         .zip(signal.par_iter())
+        .enumerate()
         .with_min_len(64)
         .map_init(
             || Patch::new(half),
-            |patch, (q, &signal)| {
-                patch.load(f, q[0].round() as i64, q[1].round() as i64);
-                let (mass, size, ecc) = moments(patch, q[0], q[1], mask);
+            |patch, (i, (q, &signal))| {
+                let (mass, size, ecc) = fused.get(i).copied().flatten().unwrap_or_else(|| {
+                    patch.load(f, q[0].round() as i64, q[1].round() as i64);
+                    moments(patch, q[0], q[1], mask)
+                });
                 let inside = |v: f64, n: usize| v >= m as f64 && v <= (n as i64 - 1 - m) as f64;
                 let ok = inside(q[0], f.w)
                     && inside(q[1], f.h)
@@ -616,6 +657,24 @@ fn refine_all(
         .collect();
     times.moments = t0.elapsed();
     features
+}
+
+/// One feature after a sweep.
+struct Refined {
+    pos: [f64; 2],
+    scale: f32,
+    /// Mass, size and eccentricity, from the last sweep.
+    moments: Option<(f64, f64, f64)>,
+}
+
+/// How far a sweep iterates its centroids, px: loosely while neighbours are still to move
+/// (their positions only feed the next sweep), to 1e-3 px in the last.
+fn tolerance(sweep: usize, sweeps: usize) -> f32 {
+    match sweeps - sweep {
+        1 => 1e-3,
+        2 => 1e-2,
+        _ => 5e-2,
+    }
 }
 
 /// A feature is refined again only when a neighbour moved more than this in the last

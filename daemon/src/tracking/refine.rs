@@ -217,6 +217,8 @@ pub(super) struct Profile {
     /// serves every sub-pixel position.
     mass: Vec<f32>,
     lever: Vec<f32>,
+    /// `mass` at distance 0: the profile's own light in the mask.
+    own: f32,
 }
 
 /// Distance step of the neighbour tables, px.
@@ -242,6 +244,7 @@ impl Profile {
         nbrs: impl Fn(usize) -> &'n [u32],
         extent: f32,
         mask: SoftMask,
+        closest: f32,
     ) -> Profile {
         let nbins = (extent / PROFILE_BIN).ceil() as usize + 2;
         let mut sum = vec![0.0f64; nbins];
@@ -322,14 +325,17 @@ impl Profile {
             extent2,
             mass: Vec::new(),
             lever: Vec::new(),
+            own: 0.0,
         };
-        profile.tabulate_pairs(mask);
+        profile.tabulate_pairs(mask, closest);
         profile
     }
 
     /// Fills the neighbour tables for a soft mask of radius `outer`, by the midpoint rule
-    /// on a [`PAIR_SAMPLE`] grid over the mask.
-    fn tabulate_pairs(&mut self, mask: SoftMask) {
+    /// on a [`PAIR_SAMPLE`] grid over the mask, from 3 px inside the `closest` neighbour
+    /// distance of the frame on (the short distances cost the most: every sample sees the
+    /// neighbour; below that the table holds its first value).
+    fn tabulate_pairs(&mut self, mask: SoftMask, closest: f32) {
         let outer = mask.outer;
         let n = (2.0 * outer / PAIR_SAMPLE).ceil() as usize;
         let h2 = PAIR_SAMPLE * PAIR_SAMPLE;
@@ -350,19 +356,30 @@ impl Profile {
         let mut samples = samples;
         samples.sort_by(|a, b| b.0.total_cmp(&a.0));
         let ext = self.extent();
-        self.mass.clear();
-        self.lever.clear();
-        for k in 0..nd {
-            let d = k as f32 * PAIR_STEP;
+        let integrals = |d: f32| {
             let (mut m, mut l) = (0.0f64, 0.0f64);
             for &(x, r2, wa) in samples.iter().take_while(|s| s.0 > d - ext) {
                 let v = wa * self.at_r2(r2 - 2.0 * x * d + d * d);
                 m += f64::from(v);
                 l += f64::from(v * x);
             }
-            self.mass.push(m as f32);
-            self.lever.push(l as f32);
+            (m as f32, l as f32)
+        };
+        let own = integrals(0.0).0;
+        let k_lo = (((closest - 3.0).max(0.0) / PAIR_STEP) as usize).min(nd - 2);
+        let (mut mass, mut lever) = (Vec::with_capacity(nd), Vec::with_capacity(nd));
+        for k in k_lo..nd {
+            let (m, l) = integrals(k as f32 * PAIR_STEP);
+            if k == k_lo {
+                mass.resize(k_lo, m);
+                lever.resize(k_lo, l);
+            }
+            mass.push(m);
+            lever.push(l);
         }
+        self.own = own;
+        self.mass = mass;
+        self.lever = lever;
         *self.mass.last_mut().expect("at least two distances") = 0.0;
         *self.lever.last_mut().expect("at least two distances") = 0.0;
     }
@@ -382,7 +399,7 @@ impl Profile {
     /// The soft mask's sum of the profile about a sphere's own centre: a feature's light in
     /// the mask over this is its scale.
     fn masked_sum(&self) -> f32 {
-        self.mass[0]
+        self.own
     }
 
     /// Distance beyond which a neighbour's light does not reach the mask, px.
@@ -407,8 +424,8 @@ impl Profile {
     }
 }
 
-/// Centroid iterations stop when a step is below this, px.
-const TOLERANCE: f32 = 1e-3;
+/// Steps below this many tolerances end the centroid iteration (see its loop).
+const STEP_MARGIN: f32 = 3.0;
 
 /// What the corrected centroid needs besides the patch.
 pub(super) struct Corrected<'a> {
@@ -421,7 +438,8 @@ pub(super) struct Corrected<'a> {
 impl Corrected<'_> {
     /// The soft-mask centroid of `raw - background` less the neighbours' modelled light
     /// (their scale times the profile, at their positions `nbrs`), starting at `start`
-    /// (within 1/2 px of the patch centre), iterated to 1e-3 px but at most 1 px from
+    /// (within 1/2 px of the patch centre), iterated until a step is below `tolerance` px but
+    /// at most 1 px from
     /// `start`. Returns the position and the feature's own scale (its light in the mask
     /// over the profile's), for its neighbours' next sweep.
     pub fn centroid(
@@ -430,6 +448,7 @@ impl Corrected<'_> {
         start: [f64; 2],
         nbrs: impl Iterator<Item = ([f64; 2], f32)>,
         near: &mut Vec<(f32, f32, f32)>,
+        tolerance: f32,
     ) -> ([f64; 2], f32) {
         let (x0, y0) = p.local(start[0], start[1]);
         // Neighbours whose light can reach the mask wherever it moves (1 px per axis).
@@ -474,7 +493,7 @@ impl Corrected<'_> {
             // limit.
             let jump = |o: f32, prev: f32| {
                 let q = o / prev;
-                if prev.abs() > TOLERANCE && (0.05..0.9).contains(&q) {
+                if prev.abs() > tolerance && (0.05..0.9).contains(&q) {
                     o / (1.0 - q)
                 } else {
                     o
@@ -484,7 +503,10 @@ impl Corrected<'_> {
             last = (ox, oy);
             x = (x + jx).clamp(lo_x, hi_x);
             y = (y + jy).clamp(lo_y, hi_y);
-            if ox.abs() < TOLERANCE && oy.abs() < TOLERANCE {
+            // The step just taken leaves an error of about q times itself, with q a few
+            // tenths at most: a step below STEP_MARGIN tolerances leaves one below the
+            // tolerance, without another pass to confirm it.
+            if ox.abs() < STEP_MARGIN * tolerance && oy.abs() < STEP_MARGIN * tolerance {
                 break;
             }
         }
@@ -582,7 +604,7 @@ mod tests {
         let f = frame_of(&img.pixels, 96, 96, 200.0);
         let pos: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
         let mask = SoftMask::new(6.0);
-        let prof = Profile::estimate(&f, &pos, |_| &[], 7.5, mask);
+        let prof = Profile::estimate(&f, &pos, |_| &[], 7.5, mask, 9.0);
         let own = prof.masked_sum();
         let mut rng = 12345u64;
         let mut uniform = || {
