@@ -9,6 +9,7 @@
 //! instructions. Results depend only on the feature and the frame, never on threads.
 
 use super::lanes::{self, LANES, Ramp};
+use rayon::prelude::*;
 
 /// The soft mask of the centroids: a pixel at distance r from the centre weighs 1 inside
 /// `outer - 1`, 0 outside `outer`, and in between falls linearly in r² (not in r: no square
@@ -241,48 +242,62 @@ impl Profile {
     pub fn estimate<'n>(
         f: &Frame,
         pos: &[[f64; 2]],
-        nbrs: impl Fn(usize) -> &'n [u32],
+        nbrs: impl Fn(usize) -> &'n [u32] + Sync,
         extent: f32,
         mask: SoftMask,
         closest: f32,
     ) -> Profile {
         let nbins = (extent / PROFILE_BIN).ceil() as usize + 2;
-        let mut sum = vec![0.0f64; nbins];
-        let mut cnt = vec![0u32; nbins];
         let e = f64::from(extent);
-        let mut near: Vec<(f32, f32)> = Vec::new();
         let step = pos.len().div_ceil(PROFILE_FEATURES).max(1);
-        for i in (0..pos.len()).step_by(step) {
-            let [x, y] = pos[i];
-            let xa = (x - e).ceil().max(0.0) as usize;
-            let xb = ((x + e).floor().max(0.0) as usize).min(f.w - 1);
-            let ya = (y - e).ceil().max(0.0) as usize;
-            let yb = ((y + e).floor().max(0.0) as usize).min(f.h - 1);
-            near.clear();
-            near.extend(nbrs(i).iter().map(|&j| {
-                let q = pos[j as usize];
-                ((q[0] - x) as f32, (q[1] - y) as f32)
-            }));
-            for py in ya..=yb {
-                let dy = (py as f64 - y) as f32;
-                for px in xa..=xb {
-                    let dx = (px as f64 - x) as f32;
-                    let r2 = dx * dx + dy * dy;
-                    if r2 >= extent * extent {
-                        continue;
-                    }
-                    let r = r2.sqrt();
-                    let lim = (r + 1.0) * (r + 1.0);
-                    let own = near
-                        .iter()
-                        .all(|&(qx, qy)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
-                    if own {
-                        let k = (r / PROFILE_BIN).round() as usize;
-                        sum[k] += f64::from(f.val(px, py));
-                        cnt[k] += 1;
+        let picked: Vec<usize> = (0..pos.len()).step_by(step).collect();
+        // Fixed groups of features, summed in order: the same sums on any number of threads.
+        let groups: Vec<(Vec<f64>, Vec<u32>)> = picked
+            .par_chunks(16)
+            .map(|group| {
+                let mut sum = vec![0.0f64; nbins];
+                let mut cnt = vec![0u32; nbins];
+                let mut near: Vec<(f32, f32)> = Vec::new();
+                for &i in group {
+                    let [x, y] = pos[i];
+                    let xa = (x - e).ceil().max(0.0) as usize;
+                    let xb = ((x + e).floor().max(0.0) as usize).min(f.w - 1);
+                    let ya = (y - e).ceil().max(0.0) as usize;
+                    let yb = ((y + e).floor().max(0.0) as usize).min(f.h - 1);
+                    near.clear();
+                    near.extend(nbrs(i).iter().map(|&j| {
+                        let q = pos[j as usize];
+                        ((q[0] - x) as f32, (q[1] - y) as f32)
+                    }));
+                    for py in ya..=yb {
+                        let dy = (py as f64 - y) as f32;
+                        for px in xa..=xb {
+                            let dx = (px as f64 - x) as f32;
+                            let r2 = dx * dx + dy * dy;
+                            if r2 >= extent * extent {
+                                continue;
+                            }
+                            let r = r2.sqrt();
+                            let lim = (r + 1.0) * (r + 1.0);
+                            let own = near
+                                .iter()
+                                .all(|&(qx, qy)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
+                            if own {
+                                let k = (r / PROFILE_BIN).round() as usize;
+                                sum[k] += f64::from(f.val(px, py));
+                                cnt[k] += 1;
+                            }
+                        }
                     }
                 }
-            }
+                (sum, cnt)
+            })
+            .collect();
+        let mut sum = vec![0.0f64; nbins];
+        let mut cnt = vec![0u32; nbins];
+        for (gs, gc) in &groups {
+            sum.iter_mut().zip(gs).for_each(|(a, b)| *a += b);
+            cnt.iter_mut().zip(gc).for_each(|(a, b)| *a += b);
         }
         let mut radial: Vec<f32> = sum
             .iter()
@@ -367,16 +382,15 @@ impl Profile {
         };
         let own = integrals(0.0).0;
         let k_lo = (((closest - 3.0).max(0.0) / PAIR_STEP) as usize).min(nd - 2);
-        let (mut mass, mut lever) = (Vec::with_capacity(nd), Vec::with_capacity(nd));
-        for k in k_lo..nd {
-            let (m, l) = integrals(k as f32 * PAIR_STEP);
-            if k == k_lo {
-                mass.resize(k_lo, m);
-                lever.resize(k_lo, l);
-            }
-            mass.push(m);
-            lever.push(l);
-        }
+        // Each distance on its own (in parallel inside the locator's pool): the same values
+        // on any number of threads.
+        let table: Vec<(f32, f32)> = (k_lo..nd)
+            .into_par_iter()
+            .map(|k| integrals(k as f32 * PAIR_STEP))
+            .collect();
+        let (mut mass, mut lever) = (vec![table[0].0; k_lo], vec![table[0].1; k_lo]);
+        mass.extend(table.iter().map(|t| t.0));
+        lever.extend(table.iter().map(|t| t.1));
         self.own = own;
         self.mass = mass;
         self.lever = lever;
