@@ -11,10 +11,10 @@
 
 use kovacs_daemon::tracking::Image;
 use kovacs_daemon::tracking::bandpass::{BAND_ROWS, BandScratch, Bandpass, Peak};
-use kovacs_sim::render::{Region, RenderConfig, Renderer, random_discs};
+mod common;
+
 use std::time::Instant;
 
-const D: f64 = 9.5;
 const REPS: usize = 30;
 /// The locator's defaults for 9.5 px spheres.
 const NOISE_SIGMA: f64 = 1.0;
@@ -23,13 +23,7 @@ const THRESHOLD: f64 = 1.0;
 const MARGIN: usize = 6;
 
 fn main() {
-    let renderer = Renderer::new(RenderConfig::default()).unwrap();
-    let region = Region::Plate {
-        cx: 511.5,
-        cy: 511.5,
-        radius: 512.0,
-    };
-    let (xs, ys) = random_discs(region, 4711, D, 11);
+    let (renderer, xs, ys) = common::lab_scene();
     let img = Image::from(renderer.render(&xs, &ys, 0));
     let (w, h) = (img.width(), img.height());
     let src = img.pixels();

@@ -16,22 +16,18 @@
 use kovacs_daemon::tracking::{
     Feature, Image, LinkParams, Linker, LocateParams, Locator, StageTimes, write_image,
 };
-use kovacs_sim::render::{Region, RenderConfig, Renderer, jitter_discs, random_discs};
+mod common;
+
+use common::D;
+use kovacs_sim::render::jitter_discs;
 use std::io::Write;
 use std::time::Instant;
 
-const D: f64 = 9.5;
 const FRAMES: usize = 10;
 const ROUNDS: usize = 3;
 
 fn main() {
-    let renderer = Renderer::new(RenderConfig::default()).unwrap();
-    let region = Region::Plate {
-        cx: 511.5,
-        cy: 511.5,
-        radius: 512.0,
-    };
-    let (mut xs, mut ys) = random_discs(region, 4711, D, 11);
+    let (renderer, mut xs, mut ys) = common::lab_scene();
     let mut truth = Vec::new();
     let mut frames = Vec::new();
     for t in 0..FRAMES {
