@@ -8,14 +8,12 @@
 //!    moved by whole pixels while the offset exceeds 0.5 px (at most 10 moves, and at most
 //!    2 px from the peak, so that a touching neighbour cannot draw it onto itself).
 //!    Features that converged within `separation` of a heavier one are dropped.
-//! 3. Sub-pixel centroid: the mask is re-centred on the estimate itself, with anti-aliased
-//!    edges (a pixel's weight falls linearly over the last pixel of radius), so a position
-//!    does not lock to the pixel grid. Near a neighbour the mask is also cut by a slab
-//!    symmetric about the estimate, `|d . u| < |x_j - x|/2 - neighbour_margin`, along the
-//!    direction `u` to that neighbour: the part of the mask nearest the neighbour, where its
-//!    blurred rim adds light, and the mirror part are left out together, so the mask stays
-//!    point-symmetric and the sphere's own light still centres on its true position.
-//!    Iterated to 1e-3 px, in two sweeps (neighbours at the previous sweep's positions).
+//! 3. Sub-pixel centroid (three sweeps, [`super::refine`]): a soft mask with an
+//!    anti-aliased edge is centred on the estimate itself, so a position does not lock to
+//!    the pixel grid, and the light each neighbour adds to the mask (its scale times the
+//!    frame's mean sphere profile, from tabulated integrals) is taken off the mask's sums.
+//!    Neighbours sit at the previous sweep's positions; the last sweep iterates to
+//!    1e-3 px. See `docs/TRACKING.md`.
 //! 4. Filters on mass (integrated `raw - background` in the mask), size (radius of
 //!    gyration) and eccentricity.
 
@@ -235,11 +233,11 @@ impl Locator {
                 need,
             });
         }
+        let t0 = Instant::now();
         let bg = match self.params.background {
             Some(b) => b as f32,
             None => self.background(img),
         };
-        let t0 = Instant::now();
         let noise = self.noise(img);
         let peaks = self.peaks(img, noise);
         self.timings = StageTimes {
@@ -546,6 +544,7 @@ fn refine_all(
     // comes out the same, and is skipped.
     let mut moved = vec![f32::INFINITY; pos.len()];
     let mut fused: Vec<Option<(f64, f64, f64)>> = Vec::new();
+    let t0 = Instant::now();
     // Neighbour lists once, with room for the moves of every sweep (a centre moves by
     // little more than its integer-mask error, a fraction of a pixel); the kernel
     // skips those out of reach.
@@ -555,7 +554,7 @@ fn refine_all(
         .map(|(i, j)| (pos[i][0] - pos[j][0]).powi(2) + (pos[i][1] - pos[j][1]).powi(2))
         .fold(f64::INFINITY, f64::min)
         .sqrt() as f32;
-    times.neighbours = t0.elapsed() - times.coarse;
+    times.neighbours = t0.elapsed();
     for sweep in 0..p.sweeps {
         let t0 = Instant::now();
         // The profile from the first two sweeps' positions (the first are pixel-locked

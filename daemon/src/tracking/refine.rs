@@ -3,10 +3,10 @@
 //!
 //! Every kernel reads a [`Patch`], a square window of `raw - background` copied once per
 //! feature into rows padded to whole vector lanes. Pixel coordinates inside it are small
-//! numbers, so the kernels work in `f32` (exact to well below 1e-3 px), with the column
-//! coordinates taken from a constant row and the row coordinate a scalar per row: the
-//! loops over a row are plain lane-wise arithmetic that the compiler turns into vector
-//! instructions. Results depend only on the feature and the frame, never on threads.
+//! numbers, so the kernels work in `f32` (exact to well below 1e-3 px), over a block of
+//! whole rows as one flat array with the pixels' coordinates beside it, eight lanes at a
+//! time ([`super::lanes`]). Results depend only on the feature and the frame, never on
+//! threads.
 
 use super::lanes::{self, LANES, Ramp};
 use rayon::prelude::*;
@@ -212,13 +212,15 @@ pub(super) struct Profile {
     extent2: f32,
     /// A neighbour's light in the soft mask, by the distance `d` of its centre from the
     /// mask's: `mass[k]` is the integral of `w(|p|) P(|p - D|)` and `lever[k]` that of
-    /// `w(|p|) P(|p - D|) (p . D / d)`, at `d = k * PAIR_STEP`. Integrals, not pixel sums:
-    /// both factors have edges about a pixel wide (the mask's a linear ramp, the profile
-    /// blurred), so a pixel sum equals the integral to far below the noise, and one table
-    /// serves every sub-pixel position.
+    /// `w(|p|) P(|p - D|) (p . D / d)`, at `d = k * PAIR_STEP`. Integrals, not pixel sums,
+    /// so that one table serves every sub-pixel placement: the pixel sums of the same model
+    /// differ from them by the aliasing of two edges a pixel wide on a small overlap, at
+    /// most about 1 % of a sphere's own light at contact (see the test below), and that
+    /// averages out over placements.
     mass: Vec<f32>,
     lever: Vec<f32>,
-    /// `mass` at distance 0: the profile's own light in the mask.
+    /// `mass` at distance 0: the profile's own light in the mask. A feature's light in the
+    /// mask over this is its scale.
     own: f32,
 }
 
@@ -238,7 +240,8 @@ const PROFILE_FEATURES: usize = 150;
 impl Profile {
     /// Averages, over up to [`PROFILE_FEATURES`] features spread over the frame, the pixels
     /// within `extent` that lie in their own feature's Voronoi cell by a 1 px margin, so
-    /// neighbours' light hardly enters. `outer` is the soft mask's radius.
+    /// neighbours' light hardly enters; then tabulates the neighbours' light in `mask`,
+    /// from 3 px inside the frame's `closest` pair distance on.
     pub fn estimate<'n>(
         f: &Frame,
         pos: &[[f64; 2]],
@@ -365,12 +368,12 @@ impl Profile {
                 (wgt > 0.0).then_some((x, r2, wgt * h2))
             })
             .collect();
-        let nd = ((outer + self.extent()) / PAIR_STEP).ceil() as usize + 2;
+        let ext = self.extent();
+        let nd = ((outer + ext) / PAIR_STEP).ceil() as usize + 2;
         // With the neighbour at (d, 0) only samples with x > d - extent see its light:
         // sorted by decreasing x, each distance stops at the first that cannot.
         let mut samples = samples;
         samples.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let ext = self.extent();
         let integrals = |d: f32| {
             let (mut m, mut l) = (0.0f64, 0.0f64);
             for &(x, r2, wa) in samples.iter().take_while(|s| s.0 > d - ext) {
@@ -410,12 +413,6 @@ impl Profile {
         (m0 + fr * (m1 - m0), l0 + fr * (l1 - l0))
     }
 
-    /// The soft mask's sum of the profile about a sphere's own centre: a feature's light in
-    /// the mask over this is its scale.
-    fn masked_sum(&self) -> f32 {
-        self.own
-    }
-
     /// Distance beyond which a neighbour's light does not reach the mask, px.
     fn pair_reach(&self) -> f32 {
         (self.mass.len() - 1) as f32 * PAIR_STEP
@@ -452,10 +449,9 @@ pub(super) struct Corrected<'a> {
 impl Corrected<'_> {
     /// The soft-mask centroid of `raw - background` less the neighbours' modelled light
     /// (their scale times the profile, at their positions `nbrs`), starting at `start`
-    /// (within 1/2 px of the patch centre), iterated until a step is below `tolerance` px but
-    /// at most 1 px from
-    /// `start`. Returns the position and the feature's own scale (its light in the mask
-    /// over the profile's), for its neighbours' next sweep.
+    /// (within 1/2 px of the patch centre), iterated until a step is below `tolerance` px,
+    /// at most 1 px from `start`. Returns the position and the feature's own scale (its
+    /// light in the mask over the profile's), for its neighbours' next sweep.
     pub fn centroid(
         &self,
         p: &Patch,
@@ -524,7 +520,7 @@ impl Corrected<'_> {
                 break;
             }
         }
-        let own = self.profile.masked_sum();
+        let own = self.profile.own;
         let scale = if own > 0.0 { mass / own } else { 1.0 };
         (
             [p.ox as f64 + f64::from(x), p.oy as f64 + f64::from(y)],
@@ -619,7 +615,7 @@ mod tests {
         let pos: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
         let mask = SoftMask::new(6.0);
         let prof = Profile::estimate(&f, &pos, |_| &[], 7.5, mask, 9.0);
-        let own = prof.masked_sum();
+        let own = prof.own;
         let mut rng = 12345u64;
         let mut uniform = || {
             rng = rng
@@ -647,8 +643,10 @@ mod tests {
             worst_m = worst_m.max((tm - m as f32).abs() / own);
             worst_l = worst_l.max((tl - l as f32).abs() / own);
         }
-        // Relative to the feature's own light: 1e-3 of it moves a centroid by less than
-        // 6e-3 px even with the lever at the mask's edge.
+        // Relative to the feature's own light: a lever error of 1e-2 of it moves a centroid
+        // by 1e-2 px, the worst single placement at contact; it averages out over
+        // placements (docs/TRACKING.md quotes these figures).
+        eprintln!("worst over placements: light {worst_m:.2e}, lever {worst_l:.2e}");
         assert!(
             worst_m < 2.5e-3 && worst_l < 1.5e-2,
             "mass {worst_m}, lever {worst_l}"
