@@ -4,23 +4,26 @@
 //!    inside the frame, a fainter one dropped when a brighter one lies within half the
 //!    separation.
 //! 2. Integer-mask centroid, as trackpy's `refine_com`: the centroid of `raw - background`
-//!    over a disc of radius `floor(mask_radius) - 1` around an integer centre, the mask
+//!    over a disc of radius `floor(mask_radius)` around an integer centre, the mask
 //!    moved by whole pixels while the offset exceeds 0.5 px (at most 10 moves, and at most
 //!    2 px from the peak, so that a touching neighbour cannot draw it onto itself).
 //!    Features that converged within `separation` of a heavier one are dropped.
-//! 3. Sub-pixel centroid (three sweeps, [`super::refine`]): a soft mask with an
+//! 3. Sub-pixel centroid (two sweeps, [`super::refine`]): a soft mask with an
 //!    anti-aliased edge is centred on the estimate itself, so a position does not lock to
 //!    the pixel grid, and the light each neighbour adds to the mask (its scale times the
 //!    frame's mean sphere profile, from tabulated integrals) is taken off the mask's sums.
-//!    Neighbours sit at the previous sweep's positions; the last sweep iterates to
-//!    1e-3 px. See `docs/TRACKING.md`.
+//!    The sweeps are Gauss-Seidel: neighbours sit at their newest positions, of this sweep
+//!    where they have one (cells in four colours keep that parallel and deterministic);
+//!    the last sweep iterates to 1e-3 px. See `docs/TRACKING.md`.
 //! 4. Filters on mass (integrated `raw - background` in the mask), size (radius of
 //!    gyration) and eccentricity.
 
 use super::bandpass::{BAND_ROWS, BandScratch, Bandpass, Peak};
+use super::cells::{Neighbours, suppress};
 use super::image::Image;
 use super::refine::{Corrected, Frame, Patch, Profile, SoftMask, integer_centroid, moments};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 use std::time::{Duration, Instant};
 
 /// How spheres are found. Lengths in pixels.
@@ -67,7 +70,7 @@ impl Default for LocateParams {
             max_ecc: None,
             background: None,
             mask_radius: None,
-            sweeps: 3,
+            sweeps: 2,
             threads: 1,
         }
     }
@@ -272,13 +275,14 @@ impl Locator {
     }
 
     /// The camera noise, counts rms: 1.4826 times the median absolute difference of
-    /// horizontal neighbours over sqrt(2), on every 4th row (robust to sphere edges).
+    /// horizontal neighbours over sqrt(2), on every 8th row (robust to sphere edges; 65 k
+    /// differences in a 1024 px frame put the median within 0.5 %).
     fn noise(&mut self, img: &Image) -> f32 {
         let n = 1usize << img.bit_depth();
         self.hist.clear();
         self.hist.resize(n, 0);
         let mut count = 0u32;
-        for y in (0..img.height()).step_by(4) {
+        for y in (0..img.height()).step_by(8) {
             for p in img.row(y).chunks_exact(2) {
                 self.hist[usize::from(p[0].abs_diff(p[1])).min(n - 1)] += 1;
                 count += 1;
@@ -295,20 +299,37 @@ impl Locator {
     }
 
     /// The 20th percentile of every 4th sample of every 4th row: between the spheres.
+    ///
+    /// Counted in four histograms, the `k`-th of every four samples in the `k`-th:
+    /// neighbouring samples of the background often fall in one bin, and a single
+    /// histogram would make each increment wait for the store of the one before.
     fn background(&mut self, img: &Image) -> f32 {
         let n = 1usize << img.bit_depth();
         self.hist.clear();
-        self.hist.resize(n, 0);
+        self.hist.resize(4 * n, 0);
         let mut count = 0u32;
         for y in (0..img.height()).step_by(4) {
-            for &p in img.row(y).iter().step_by(4) {
+            let row = img.row(y);
+            let quads = row.chunks_exact(16);
+            let rest = quads.remainder();
+            for q in quads {
+                for k in 0..4 {
+                    self.hist[k * n + usize::from(q[4 * k]).min(n - 1)] += 1;
+                }
+                count += 4;
+            }
+            for &p in rest.iter().step_by(4) {
                 self.hist[usize::from(p).min(n - 1)] += 1;
                 count += 1;
             }
         }
+        let (head, parts) = self.hist.split_at_mut(n);
+        for part in parts.chunks_exact(n) {
+            head.iter_mut().zip(part).for_each(|(a, b)| *a += b);
+        }
         let target = count / 5;
         let mut acc = 0;
-        for (v, &c) in self.hist.iter().enumerate() {
+        for (v, &c) in head.iter().enumerate() {
             acc += c;
             if acc > target {
                 return v as f32;
@@ -362,9 +383,12 @@ impl Locator {
                 .max(PEAK_SNR * noise * self.bandpass.noise_gain());
             peaks.retain(|p| p.value >= floor);
         }
+        let at: Vec<[f64; 2]> = peaks
+            .iter()
+            .map(|p| [f64::from(p.x), f64::from(p.y)])
+            .collect();
         let keep = suppress(
-            peaks.len(),
-            |i| (f64::from(peaks[i].x), f64::from(peaks[i].y)),
+            &at,
             |i| f64::from(peaks[i].value),
             self.resolved.separation / 2.0,
         );
@@ -375,120 +399,6 @@ impl Locator {
 /// A candidate's band-passed value must exceed this many times the band-passed noise.
 const PEAK_SNR: f32 = 6.0;
 
-/// Indices kept when, in decreasing `weight` order, an item is dropped if a kept one lies
-/// closer than `radius`; kept indices come back in increasing order.
-fn suppress(
-    n: usize,
-    pos: impl Fn(usize) -> (f64, f64),
-    weight: impl Fn(usize) -> f64,
-    radius: f64,
-) -> Vec<usize> {
-    if radius <= 0.0 || n == 0 {
-        return (0..n).collect();
-    }
-    // Weights once, then sorted (the comparator would otherwise recompute them).
-    let w: Vec<f64> = (0..n).map(&weight).collect();
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    order.sort_unstable_by(|&a, &b| w[b as usize].total_cmp(&w[a as usize]).then(a.cmp(&b)));
-    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-    for i in 0..n {
-        let (x, y) = pos(i);
-        x0 = x0.min(x);
-        y0 = y0.min(y);
-        x1 = x1.max(x);
-        y1 = y1.max(y);
-    }
-    let grid = Grid::new(x0, y0, x1, y1, radius);
-    // Kept items per cell as linked lists: a head per cell and a next per item, so the
-    // grid (fine: cells of the suppression radius) costs one word per cell.
-    const NONE: u32 = u32::MAX;
-    let mut head = vec![NONE; grid.nx * grid.ny];
-    let mut next = vec![NONE; n];
-    let r2 = radius * radius;
-    let mut kept = Vec::new();
-    for i in order {
-        let i = i as usize;
-        let (x, y) = pos(i);
-        let (gx, gy) = grid.cell(x, y);
-        let mut free = true;
-        'scan: for cy in gy.saturating_sub(1)..=(gy + 1).min(grid.ny - 1) {
-            for cx in gx.saturating_sub(1)..=(gx + 1).min(grid.nx - 1) {
-                let mut k = head[cy * grid.nx + cx];
-                while k != NONE {
-                    let (kx, ky) = pos(k as usize);
-                    if (kx - x).powi(2) + (ky - y).powi(2) < r2 {
-                        free = false;
-                        break 'scan;
-                    }
-                    k = next[k as usize];
-                }
-            }
-        }
-        if free {
-            let c = gy * grid.nx + gx;
-            next[i] = head[c];
-            head[c] = i as u32;
-            kept.push(i);
-        }
-    }
-    kept.sort_unstable();
-    kept
-}
-
-/// Square cells over a bounding box.
-struct Grid {
-    x0: f64,
-    y0: f64,
-    size: f64,
-    nx: usize,
-    ny: usize,
-}
-
-impl Grid {
-    fn new(x0: f64, y0: f64, x1: f64, y1: f64, size: f64) -> Self {
-        Grid {
-            x0,
-            y0,
-            size,
-            nx: (((x1 - x0) / size).floor() as usize + 1).max(1),
-            ny: (((y1 - y0) / size).floor() as usize + 1).max(1),
-        }
-    }
-
-    fn cell(&self, x: f64, y: f64) -> (usize, usize) {
-        (
-            (((x - self.x0) / self.size).max(0.0) as usize).min(self.nx - 1),
-            (((y - self.y0) / self.size).max(0.0) as usize).min(self.ny - 1),
-        )
-    }
-
-    /// Every item's cell, as a CSR list: `start[c]..start[c + 1]` indexes `items`.
-    fn bin(&self, pts: &[[f64; 2]]) -> (Vec<u32>, Vec<u32>) {
-        let nc = self.nx * self.ny;
-        let mut start = vec![0u32; nc + 1];
-        let cells: Vec<usize> = pts
-            .iter()
-            .map(|p| {
-                let (cx, cy) = self.cell(p[0], p[1]);
-                cy * self.nx + cx
-            })
-            .collect();
-        for &c in &cells {
-            start[c + 1] += 1;
-        }
-        for c in 0..nc {
-            start[c + 1] += start[c];
-        }
-        let mut fill = start.clone();
-        let mut items = vec![0u32; pts.len()];
-        for (i, &c) in cells.iter().enumerate() {
-            items[fill[c] as usize] = i as u32;
-            fill[c] += 1;
-        }
-        (start, items)
-    }
-}
-
 /// Stages 2 to 4 of the module docs.
 fn refine_all(
     f: &Frame,
@@ -498,9 +408,10 @@ fn refine_all(
     times: &mut StageTimes,
 ) -> Vec<Feature> {
     let t0 = Instant::now();
-    // One pixel inside the mask radius, so the rim of a touching neighbour does not draw
-    // the mask onto it.
-    let rmi = (r.mask_radius.floor() as usize).saturating_sub(1).max(1);
+    // The whole sphere, as trackpy's mask: a flat-topped disc centres only where the
+    // mask reaches its edge (a disc a pixel smaller left starts 1 px rms off, which the
+    // sweeps then took longer to undo than a touching neighbour's rim costs here).
+    let rmi = (r.mask_radius.floor() as usize).max(1);
     // The patch holds every pixel the soft mask can reach from a centre within 1 px (per
     // axis) of a start within 1/2 px of the patch centre, and the integer mask's 2 px moves.
     let half = ((r.mask_radius + 2.0).ceil() as usize - 1).max(rmi + 2);
@@ -518,48 +429,58 @@ fn refine_all(
             },
         )
         .collect();
-    let keep = suppress(
-        coarse.len(),
-        |i| (coarse[i].0, coarse[i].1),
-        |i| coarse[i].2,
-        r.separation,
-    );
-    let mut pos: Vec<[f64; 2]> = keep.iter().map(|&i| [coarse[i].0, coarse[i].1]).collect();
+    let all: Vec<[f64; 2]> = coarse.iter().map(|c| [c.0, c.1]).collect();
+    let t1 = Instant::now();
+    // Stage 3 needs neighbour lists (built once, with room for the moves of every sweep:
+    // a centre moves by little more than its integer-mask error, a fraction of a pixel;
+    // the kernel skips those out of reach). The separation test reads them too, when they
+    // reach that far, and they are built again only if it dropped a feature.
+    let extent = (r.mask_radius + 2.0) as f32;
+    let list_reach = r.mask_radius + 1.5 + f64::from(extent) + LIST_MARGIN;
+    let mut nbrs = Neighbours::new(&all, list_reach);
+    let mut list_time = t1.elapsed();
+    let keep = if r.separation < list_reach {
+        nbrs.suppress(&all, |i| coarse[i].2, r.separation)
+    } else {
+        suppress(&all, |i| coarse[i].2, r.separation)
+    };
     let signal: Vec<f64> = keep.iter().map(|&i| f64::from(peaks[i].value)).collect();
-    times.coarse = t0.elapsed();
+    let mut pos = all;
+    if keep.len() < pos.len() {
+        pos = keep.iter().map(|&i| pos[i]).collect();
+        let t2 = Instant::now();
+        nbrs = Neighbours::new(&pos, list_reach);
+        list_time += t2.elapsed();
+    }
+    times.coarse = t0.elapsed() - list_time;
     if pos.is_empty() {
         return Vec::new();
     }
     // Stage 3: sweeps of neighbour-corrected centroids, neighbours and the profile from
     // the previous sweep's positions.
-    let extent = (r.mask_radius + 2.0) as f32;
-    let reach = r.mask_radius + 1.5 + f64::from(extent);
     let bounds = (
         [m as f64, m as f64],
         [(f.w as i64 - 1 - m) as f64, (f.h as i64 - 1 - m) as f64],
     );
-    let mut scale = vec![1.0f32; pos.len()];
     let mut profile = None;
-    // How far each feature moved in the last sweep: one whose neighbours all stayed put
-    // comes out the same, and is skipped.
-    let mut moved = vec![f32::INFINITY; pos.len()];
-    let mut fused: Vec<Option<(f64, f64, f64)>> = Vec::new();
     let t0 = Instant::now();
-    // Neighbour lists once, with room for the moves of every sweep (a centre moves by
-    // little more than its integer-mask error, a fraction of a pixel); the kernel
-    // skips those out of reach.
-    let nbrs = Neighbours::new(&pos, reach + LIST_MARGIN);
-    let closest = (0..pos.len())
-        .flat_map(|i| nbrs.of(i).iter().map(move |&j| (i, j as usize)))
-        .map(|(i, j)| (pos[i][0] - pos[j][0]).powi(2) + (pos[i][1] - pos[j][1]).powi(2))
-        .fold(f64::INFINITY, f64::min)
-        .sqrt() as f32;
-    times.neighbours = t0.elapsed();
+    let closest = nbrs.closest(&pos);
+    times.neighbours = t0.elapsed() + list_time;
+    let state: Vec<Slot> = pos.iter().map(|&q| Slot::new(q)).collect();
     for sweep in 0..p.sweeps {
         let t0 = Instant::now();
         // The profile from the first two sweeps' positions (the first are pixel-locked
         // by the integer mask); later sweeps change it little.
         if sweep < 2 {
+            if sweep > 0 {
+                pos = state.iter().map(Slot::pos).collect();
+            }
+            let scales: Vec<f32> = state.iter().map(Slot::scale).collect();
+            // The second estimate takes the neighbours' light, as the first models it, off
+            // the pixels it averages: the tails of a dense layer's neighbours otherwise
+            // widen the profile, the neighbours' light is then over-subtracted, and the
+            // temperature comes out 0.1 % lower (tests/tracking.rs).
+            let prior = profile.as_ref().map(|p| (p, &scales[..]));
             profile = Some(Profile::estimate(
                 f,
                 &pos,
@@ -567,6 +488,7 @@ fn refine_all(
                 extent,
                 mask,
                 closest,
+                prior,
             ));
         }
         times.neighbours += t0.elapsed();
@@ -576,51 +498,45 @@ fn refine_all(
             mask,
             bounds,
         };
-        let (prev, prev_scale, prev_moved) = (&pos, &scale, &moved);
         let last = sweep + 1 == p.sweeps;
-        let next: Vec<Refined> = (0..prev.len())
-            .into_par_iter()
-            .with_min_len(64)
-            .map_init(
+        // Gauss-Seidel: colour after colour, each feature is refined against its
+        // neighbours' newest positions, those of this sweep where they have one. No two
+        // features of one colour in different cells are neighbours, so the cells of a
+        // colour run in parallel and the result does not depend on the threads.
+        for cells in &nbrs.colours {
+            cells.par_iter().with_min_len(8).for_each_init(
                 || (Patch::new(half), Vec::new()),
-                |(patch, buf), i| {
-                    let near = nbrs.of(i);
-                    let stale =
-                        sweep < 2 || near.iter().any(|&j| prev_moved[j as usize] > SKIP_BELOW);
-                    if !stale {
-                        return Refined {
-                            pos: prev[i],
-                            scale: prev_scale[i],
-                            moments: None,
-                        };
-                    }
-                    let [x, y] = prev[i];
-                    patch.load(f, x.round() as i64, y.round() as i64);
-                    let others = near
-                        .iter()
-                        .map(|&j| (prev[j as usize], prev_scale[j as usize]));
-                    let (pos, scale) =
-                        kernel.centroid(patch, prev[i], others, buf, tolerance(sweep, p.sweeps));
-                    // The last sweep's patch holds the final position's mask too.
-                    let moments = last.then(|| moments(patch, pos[0], pos[1], mask));
-                    Refined {
-                        pos,
-                        scale,
-                        moments,
+                |(patch, buf), &c| {
+                    for &i in nbrs.members(c as usize) {
+                        let i = i as usize;
+                        let near = nbrs.of(i);
+                        // Alone, a feature depends on no one: refined once, to the end.
+                        let alone = near.is_empty();
+                        if alone && sweep > 0 {
+                            continue;
+                        }
+                        let start = state[i].pos();
+                        patch.load(f, start[0].round() as i64, start[1].round() as i64);
+                        let others = near
+                            .iter()
+                            .map(|&j| (state[j as usize].pos(), state[j as usize].scale()));
+                        let tol = tolerance(if alone { 1 } else { p.sweeps - sweep });
+                        let (q, scale) = kernel.centroid(patch, start, others, buf, tol);
+                        state[i].set(q, scale);
+                        // The last refinement's patch holds the final position's mask too.
+                        if last || alone {
+                            state[i].set_moments(moments(patch, q[0], q[1], mask));
+                        }
                     }
                 },
-            )
-            .collect();
-        moved = next
-            .iter()
-            .zip(&pos)
-            .map(|(q, o)| ((q.pos[0] - o[0]).powi(2) + (q.pos[1] - o[1]).powi(2)).sqrt() as f32)
-            .collect();
-        pos = next.iter().map(|q| q.pos).collect();
-        scale = next.iter().map(|q| q.scale).collect();
-        fused = next.iter().map(|q| q.moments).collect();
+            );
+        }
         times.sweeps.push(t0.elapsed());
     }
+    if p.sweeps > 0 {
+        pos = state.iter().map(Slot::pos).collect();
+    }
+    let fused: Vec<Option<(f64, f64, f64)>> = state.iter().map(Slot::moments).collect();
     // Stage 4: moments (where the last sweep did not give them) and filters.
     let t0 = Instant::now();
     let features = pos
@@ -652,82 +568,77 @@ fn refine_all(
                 })
             },
         )
-        .flatten()
+        // Not `flatten`: that drives every `Option` as a parallel iterator of its own.
+        .filter_map(|f| f)
         .collect();
     times.moments = t0.elapsed();
     features
 }
 
-/// One feature after a sweep.
-struct Refined {
-    pos: [f64; 2],
-    scale: f32,
-    /// Mass, size and eccentricity, from the last sweep.
-    moments: Option<(f64, f64, f64)>,
+/// A feature during the sweeps, read by its neighbours' threads while its own cell's
+/// thread writes it (never at once: see the colours of [`Neighbours`]). Atomics with
+/// relaxed order, plain loads and stores on x86; rayon orders the colours.
+struct Slot {
+    x: AtomicU64,
+    y: AtomicU64,
+    scale: AtomicU32,
+    /// Mass, size and eccentricity from the last refinement; NaN until then.
+    moments: [AtomicU64; 3],
 }
 
-/// How far a sweep iterates its centroids, px: loosely while neighbours are still to move
-/// (their positions only feed the next sweep), to 1e-3 px in the last.
-fn tolerance(sweep: usize, sweeps: usize) -> f32 {
-    match sweeps - sweep {
+impl Slot {
+    fn new(q: [f64; 2]) -> Self {
+        let bits = |v: f64| AtomicU64::new(v.to_bits());
+        Slot {
+            x: bits(q[0]),
+            y: bits(q[1]),
+            scale: AtomicU32::new(1.0f32.to_bits()),
+            moments: [bits(f64::NAN), bits(f64::NAN), bits(f64::NAN)],
+        }
+    }
+
+    fn pos(&self) -> [f64; 2] {
+        let get = |a: &AtomicU64| f64::from_bits(a.load(Relaxed));
+        [get(&self.x), get(&self.y)]
+    }
+
+    fn scale(&self) -> f32 {
+        f32::from_bits(self.scale.load(Relaxed))
+    }
+
+    fn set(&self, q: [f64; 2], scale: f32) {
+        self.x.store(q[0].to_bits(), Relaxed);
+        self.y.store(q[1].to_bits(), Relaxed);
+        self.scale.store(scale.to_bits(), Relaxed);
+    }
+
+    fn set_moments(&self, m: (f64, f64, f64)) {
+        for (a, v) in self.moments.iter().zip([m.0, m.1, m.2]) {
+            a.store(v.to_bits(), Relaxed);
+        }
+    }
+
+    fn moments(&self) -> Option<(f64, f64, f64)> {
+        let [m, s, e] = self
+            .moments
+            .each_ref()
+            .map(|a| f64::from_bits(a.load(Relaxed)));
+        (!m.is_nan()).then_some((m, s, e))
+    }
+}
+
+/// How far a refinement iterates its centroid, px, by the sweeps left including this one:
+/// loosely while neighbours are still to move (its position feeds their next refinement),
+/// to 1e-3 px in the last.
+fn tolerance(sweeps_left: usize) -> f32 {
+    match sweeps_left {
         1 => 1e-3,
-        2 => 1e-2,
         _ => 5e-2,
     }
 }
 
-/// A feature is refined again only when a neighbour moved more than this in the last
-/// sweep, px: 0, so that only features with no neighbour at all (whose result cannot
-/// change) are skipped. Skipping features whose neighbours moved by less than 2e-3 px
-/// left them short of convergence and biased T by -0.3 %.
-const SKIP_BELOW: f32 = 0.0;
-
 /// Slack of the neighbour lists over the reach of a neighbour's light, px.
 const LIST_MARGIN: f64 = 2.0;
-
-/// For each feature, the others within `reach` (CSR lists).
-struct Neighbours {
-    start: Vec<u32>,
-    items: Vec<u32>,
-}
-
-impl Neighbours {
-    fn new(pos: &[[f64; 2]], reach: f64) -> Self {
-        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for q in pos {
-            x0 = x0.min(q[0]);
-            y0 = y0.min(q[1]);
-            x1 = x1.max(q[0]);
-            y1 = y1.max(q[1]);
-        }
-        let grid = Grid::new(x0, y0, x1, y1, reach);
-        let (cs, ci) = grid.bin(pos);
-        let mut start = Vec::with_capacity(pos.len() + 1);
-        let mut items = Vec::with_capacity(pos.len() * 8);
-        start.push(0);
-        for (i, &[x, y]) in pos.iter().enumerate() {
-            let (gx, gy) = grid.cell(x, y);
-            for cy in gy.saturating_sub(1)..=(gy + 1).min(grid.ny - 1) {
-                for cx in gx.saturating_sub(1)..=(gx + 1).min(grid.nx - 1) {
-                    let c = cy * grid.nx + cx;
-                    for &j in &ci[cs[c] as usize..cs[c + 1] as usize] {
-                        let q = pos[j as usize];
-                        let d2 = (q[0] - x).powi(2) + (q[1] - y).powi(2);
-                        if j as usize != i && d2 < reach * reach {
-                            items.push(j);
-                        }
-                    }
-                }
-            }
-            start.push(items.len() as u32);
-        }
-        Neighbours { start, items }
-    }
-
-    fn of(&self, i: usize) -> &[u32] {
-        &self.items[self.start[i] as usize..self.start[i + 1] as usize]
-    }
-}
 
 #[cfg(test)]
 mod tests {

@@ -6,6 +6,7 @@
 //! y down the rows. See `docs/TRACKING.md` for the method, parameters and accuracy.
 
 pub mod bandpass;
+mod cells;
 pub mod cli;
 pub mod csv;
 pub mod frames;

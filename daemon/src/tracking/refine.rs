@@ -240,8 +240,10 @@ const PROFILE_FEATURES: usize = 150;
 impl Profile {
     /// Averages, over up to [`PROFILE_FEATURES`] features spread over the frame, the pixels
     /// within `extent` that lie in their own feature's Voronoi cell by a 1 px margin, so
-    /// neighbours' light hardly enters; then tabulates the neighbours' light in `mask`,
-    /// from 3 px inside the frame's `closest` pair distance on.
+    /// neighbours' light hardly enters, less what enters as a `prior` estimate models it
+    /// (with the features' scales); then tabulates the neighbours' light in `mask`, from
+    /// 3 px inside the frame's `closest` pair distance on.
+    #[allow(clippy::too_many_arguments)]
     pub fn estimate<'n>(
         f: &Frame,
         pos: &[[f64; 2]],
@@ -249,6 +251,7 @@ impl Profile {
         extent: f32,
         mask: SoftMask,
         closest: f32,
+        prior: Option<(&Profile, &[f32])>,
     ) -> Profile {
         let nbins = (extent / PROFILE_BIN).ceil() as usize + 2;
         let e = f64::from(extent);
@@ -260,7 +263,7 @@ impl Profile {
             .map(|group| {
                 let mut sum = vec![0.0f64; nbins];
                 let mut cnt = vec![0u32; nbins];
-                let mut near: Vec<(f32, f32)> = Vec::new();
+                let mut near: Vec<(f32, f32, f32)> = Vec::new();
                 for &i in group {
                     let [x, y] = pos[i];
                     let xa = (x - e).ceil().max(0.0) as usize;
@@ -270,7 +273,8 @@ impl Profile {
                     near.clear();
                     near.extend(nbrs(i).iter().map(|&j| {
                         let q = pos[j as usize];
-                        ((q[0] - x) as f32, (q[1] - y) as f32)
+                        let sj = prior.map_or(0.0, |p| p.1[j as usize]);
+                        ((q[0] - x) as f32, (q[1] - y) as f32, sj)
                     }));
                     for py in ya..=yb {
                         let dy = (py as f64 - y) as f32;
@@ -284,10 +288,16 @@ impl Profile {
                             let lim = (r + 1.0) * (r + 1.0);
                             let own = near
                                 .iter()
-                                .all(|&(qx, qy)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
+                                .all(|&(qx, qy, _)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
                             if own {
+                                let mut v = f.val(px, py);
+                                if let Some((p, _)) = prior {
+                                    for &(qx, qy, sj) in &near {
+                                        v -= sj * p.at_r2((dx - qx).powi(2) + (dy - qy).powi(2));
+                                    }
+                                }
                                 let k = (r / PROFILE_BIN).round() as usize;
-                                sum[k] += f64::from(f.val(px, py));
+                                sum[k] += f64::from(v);
                                 cnt[k] += 1;
                             }
                         }
@@ -614,7 +624,7 @@ mod tests {
         let f = frame_of(&img.pixels, 96, 96, 200.0);
         let pos: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
         let mask = SoftMask::new(6.0);
-        let prof = Profile::estimate(&f, &pos, |_| &[], 7.5, mask, 9.0);
+        let prof = Profile::estimate(&f, &pos, |_| &[], 7.5, mask, 9.0, None);
         let own = prof.own;
         let mut rng = 12345u64;
         let mut uniform = || {

@@ -1,0 +1,396 @@
+//! Which features lie near which: a grid of cells for distance queries, the greedy
+//! suppression of features too close to a heavier one, and the neighbour lists (with the
+//! colouring of their cells) the refinement sweeps over.
+//!
+//! A query tests the 3 x 3 cells around a point, eight candidates at a time and without
+//! a branch per candidate: each cell holds its features' coordinates in whole lanes,
+//! padded with points at infinity (an empty cell is one lane of them). With a few features
+//! per cell, candidate loops of a few random iterations each would cost a mispredicted
+//! branch per loop, more than the distances themselves.
+
+use wide::f32x8;
+
+const LANES: usize = 8;
+
+/// The bounding box of points: `(x0, y0, x1, y1)`.
+pub(super) fn bounds(pts: &[[f64; 2]]) -> (f64, f64, f64, f64) {
+    pts.iter().fold(
+        (f64::MAX, f64::MAX, f64::MIN, f64::MIN),
+        |(x0, y0, x1, y1), q| (x0.min(q[0]), y0.min(q[1]), x1.max(q[0]), y1.max(q[1])),
+    )
+}
+
+/// Points binned into square cells over their bounding box.
+pub(super) struct Cells {
+    x0: f64,
+    y0: f64,
+    size: f64,
+    nx: usize,
+    ny: usize,
+    /// Cell `c`'s lanes are `lanes[c]..lanes[c + 1]` (in units of [`LANES`] slots).
+    lanes: Vec<u32>,
+    /// Coordinates relative to `(x0, y0)` (f32 keeps 1e-4 px over 1000 px) and indices;
+    /// padding slots lie at infinity.
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    ids: Vec<u32>,
+    /// The points of cell `c`, in increasing order: `members[start[c]..start[c + 1]]`.
+    start: Vec<u32>,
+    members: Vec<u32>,
+}
+
+impl Cells {
+    /// Cells `size` wide (a query's radius must not exceed it).
+    pub fn new(pts: &[[f64; 2]], size: f64) -> Self {
+        let (x0, y0, x1, y1) = bounds(pts);
+        let nx = (((x1 - x0) / size).floor() as usize + 1).max(1);
+        let ny = (((y1 - y0) / size).floor() as usize + 1).max(1);
+        let mut cells = Cells {
+            x0,
+            y0,
+            size,
+            nx,
+            ny,
+            lanes: Vec::new(),
+            xs: Vec::new(),
+            ys: Vec::new(),
+            ids: Vec::new(),
+            start: vec![0; nx * ny + 1],
+            members: vec![0; pts.len()],
+        };
+        let cell_of: Vec<u32> = pts
+            .iter()
+            .map(|q| {
+                let (cx, cy) = cells.cell(q[0], q[1]);
+                (cy * nx + cx) as u32
+            })
+            .collect();
+        for &c in &cell_of {
+            cells.start[c as usize + 1] += 1;
+        }
+        for c in 0..nx * ny {
+            cells.start[c + 1] += cells.start[c];
+        }
+        let mut fill = cells.start.clone();
+        for (i, &c) in cell_of.iter().enumerate() {
+            cells.members[fill[c as usize] as usize] = i as u32;
+            fill[c as usize] += 1;
+        }
+        // Every cell at least one lane, so a query's loop over a cell nearly always runs
+        // once.
+        cells.lanes = Vec::with_capacity(nx * ny + 1);
+        cells.lanes.push(0);
+        for c in 0..nx * ny {
+            let count = (cells.start[c + 1] - cells.start[c]) as usize;
+            let used = count.div_ceil(LANES).max(1) as u32;
+            cells.lanes.push(cells.lanes[c] + used);
+        }
+        let slots = cells.lanes[nx * ny] as usize * LANES;
+        cells.xs = vec![f32::INFINITY; slots];
+        cells.ys = vec![f32::INFINITY; slots];
+        cells.ids = vec![u32::MAX; slots];
+        for c in 0..nx * ny {
+            let base = cells.lanes[c] as usize * LANES;
+            let run = cells.start[c] as usize..cells.start[c + 1] as usize;
+            for (k, &i) in cells.members[run].iter().enumerate() {
+                let q = pts[i as usize];
+                cells.xs[base + k] = (q[0] - x0) as f32;
+                cells.ys[base + k] = (q[1] - y0) as f32;
+                cells.ids[base + k] = i;
+            }
+        }
+        cells
+    }
+
+    fn cell(&self, x: f64, y: f64) -> (usize, usize) {
+        (
+            (((x - self.x0) / self.size).max(0.0) as usize).min(self.nx - 1),
+            (((y - self.y0) / self.size).max(0.0) as usize).min(self.ny - 1),
+        )
+    }
+
+    /// Calls `f` with every point closer than `sqrt(r2)` to `(x, y)` (itself included),
+    /// in the order of the cells, then of the points in a cell. `sqrt(r2)` at most the
+    /// cell size.
+    #[inline]
+    pub fn within(&self, x: f64, y: f64, r2: f32, mut f: impl FnMut(u32)) {
+        let (gx, gy) = self.cell(x, y);
+        let (px, py) = (
+            f32x8::splat((x - self.x0) as f32),
+            f32x8::splat((y - self.y0) as f32),
+        );
+        let lim = f32x8::splat(r2);
+        let (xa, xb) = (gx.saturating_sub(1), (gx + 1).min(self.nx - 1));
+        for cy in gy.saturating_sub(1)..=(gy + 1).min(self.ny - 1) {
+            let row = cy * self.nx;
+            let lanes = self.lanes[row + xa] as usize..self.lanes[row + xb + 1] as usize;
+            for l in lanes {
+                let k = l * LANES;
+                let dx = load(&self.xs, k) - px;
+                let dy = load(&self.ys, k) - py;
+                let mut hits = dx.mul_add(dx, dy * dy).simd_lt(lim).to_bitmask();
+                while hits != 0 {
+                    f(self.ids[k + hits.trailing_zeros() as usize]);
+                    hits &= hits - 1;
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn load(v: &[f32], k: usize) -> f32x8 {
+    let a: [f32; LANES] = v[k..k + LANES].try_into().expect("eight lanes");
+    f32x8::from(a)
+}
+
+/// Indices kept when, in decreasing `weight` order, an item is dropped if a kept one lies
+/// closer than `radius`; kept indices come back in increasing order.
+///
+/// An item with no other within `radius` is kept whatever the order and drops no one, so
+/// only the others (a few in a frame of separated spheres) are sorted and tested in turn.
+pub(super) fn suppress(pts: &[[f64; 2]], weight: impl Fn(usize) -> f64, radius: f64) -> Vec<usize> {
+    let n = pts.len();
+    if radius <= 0.0 || n == 0 {
+        return (0..n).collect();
+    }
+    let (x0, y0, x1, y1) = bounds(pts);
+    // About one item per cell, so the grid costs no more than the items.
+    let cells = Cells::new(pts, radius.max(((x1 - x0) * (y1 - y0) / n as f64).sqrt()));
+    let r2 = (radius * radius) as f32;
+    let crowded: Vec<bool> = (0..n)
+        .map(|i| {
+            let mut near = false;
+            cells.within(pts[i][0], pts[i][1], r2, |j| near |= j as usize != i);
+            near
+        })
+        .collect();
+    greedy(n, &crowded, weight, |i, f| {
+        cells.within(pts[i][0], pts[i][1], r2, |j| {
+            if j as usize != i {
+                f(j as usize)
+            }
+        })
+    })
+}
+
+/// The greedy pass of [`suppress`], given which items have another within the radius
+/// and a way to visit those others (`near(i, f)` calls `f` on each).
+fn greedy(
+    n: usize,
+    crowded: &[bool],
+    weight: impl Fn(usize) -> f64,
+    near: impl Fn(usize, &mut dyn FnMut(usize)),
+) -> Vec<usize> {
+    let mut order: Vec<(f64, u32)> = (0..n)
+        .filter(|&i| crowded[i])
+        .map(|i| (weight(i), i as u32))
+        .collect();
+    order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    // 0: isolated (kept), 1: crowded and kept, 2: crowded, not (yet) kept.
+    let mut state: Vec<u8> = crowded.iter().map(|&c| 2 * u8::from(c)).collect();
+    for &(_, i) in &order {
+        let mut blocked = false;
+        near(i as usize, &mut |j| blocked |= state[j] == 1);
+        if !blocked {
+            state[i as usize] = 1;
+        }
+    }
+    (0..n).filter(|&i| state[i] < 2).collect()
+}
+
+/// For each feature, the others within `reach` (CSR lists, in the order of
+/// [`Cells::within`]); and the features by cells `reach` wide, the cells in four colours
+/// by the parity of their column and row. Two features in different cells of one colour
+/// lie at least a cell apart along one axis, so are never neighbours.
+pub(super) struct Neighbours {
+    start: Vec<u32>,
+    items: Vec<u32>,
+    cells: Cells,
+    /// The non-empty cells of each colour.
+    pub colours: [Vec<u32>; 4],
+}
+
+impl Neighbours {
+    pub fn new(pos: &[[f64; 2]], reach: f64) -> Self {
+        let cells = Cells::new(pos, reach);
+        let r2 = (reach * reach) as f32;
+        let mut start = Vec::with_capacity(pos.len() + 1);
+        let mut items: Vec<u32> = Vec::with_capacity(pos.len() * 8);
+        start.push(0);
+        for (i, &[x, y]) in pos.iter().enumerate() {
+            cells.within(x, y, r2, |j| {
+                if j as usize != i {
+                    items.push(j)
+                }
+            });
+            start.push(items.len() as u32);
+        }
+        let mut colours: [Vec<u32>; 4] = Default::default();
+        for cy in 0..cells.ny {
+            for cx in 0..cells.nx {
+                let c = cy * cells.nx + cx;
+                if cells.start[c + 1] > cells.start[c] {
+                    colours[(cx & 1) | ((cy & 1) << 1)].push(c as u32);
+                }
+            }
+        }
+        Neighbours {
+            start,
+            items,
+            cells,
+            colours,
+        }
+    }
+
+    pub fn of(&self, i: usize) -> &[u32] {
+        &self.items[self.start[i] as usize..self.start[i + 1] as usize]
+    }
+
+    /// The features of cell `c`, in increasing order.
+    pub fn members(&self, c: usize) -> &[u32] {
+        let s = &self.cells.start;
+        &self.cells.members[s[c] as usize..s[c + 1] as usize]
+    }
+
+    /// The least distance between two neighbours, px (infinite with none).
+    pub fn closest(&self, pos: &[[f64; 2]]) -> f32 {
+        (0..pos.len())
+            .flat_map(|i| self.of(i).iter().map(move |&j| (i, j as usize)))
+            .map(|(i, j)| (pos[i][0] - pos[j][0]).powi(2) + (pos[i][1] - pos[j][1]).powi(2))
+            .fold(f64::INFINITY, f64::min)
+            .sqrt() as f32
+    }
+
+    /// [`suppress`] from the lists, for a `radius` within their reach: the features kept.
+    pub fn suppress(
+        &self,
+        pos: &[[f64; 2]],
+        weight: impl Fn(usize) -> f64,
+        radius: f64,
+    ) -> Vec<usize> {
+        let n = pos.len();
+        let r2 = radius * radius;
+        let close = |i: usize, j: u32| {
+            let q = pos[j as usize];
+            (q[0] - pos[i][0]).powi(2) + (q[1] - pos[i][1]).powi(2) < r2
+        };
+        let crowded: Vec<bool> = (0..n)
+            .map(|i| self.of(i).iter().any(|&j| close(i, j)))
+            .collect();
+        greedy(n, &crowded, weight, |i, f| {
+            for &j in self.of(i) {
+                if close(i, j) {
+                    f(j as usize)
+                }
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Clusters of one to four points around random centres.
+    fn clustered(n: usize, side: f64, seed: u64) -> Vec<[f64; 2]> {
+        let mut u = uniform(seed);
+        let mut pts = Vec::new();
+        while pts.len() < n {
+            let (cx, cy) = (u() * side, u() * side);
+            for _ in 0..1 + (u() * 4.0) as usize {
+                pts.push([cx + 4.0 * (u() - 0.5), cy + 4.0 * (u() - 0.5)]);
+            }
+        }
+        pts
+    }
+
+    /// The greedy suppression, directly: every pair tested, in decreasing weight order.
+    fn suppress_directly(pts: &[[f64; 2]], w: &[f64], radius: f64) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..pts.len()).collect();
+        order.sort_by(|&a, &b| w[b].total_cmp(&w[a]).then(a.cmp(&b)));
+        let mut kept: Vec<usize> = Vec::new();
+        for i in order {
+            let [x, y] = pts[i];
+            if kept
+                .iter()
+                .all(|&k| (pts[k][0] - x).hypot(pts[k][1] - y) >= radius)
+            {
+                kept.push(i);
+            }
+        }
+        kept.sort_unstable();
+        kept
+    }
+
+    #[test]
+    fn suppression_keeps_what_the_direct_greedy_keeps() {
+        let mut u = uniform(7);
+        for (n, side, radius, seed) in [
+            (400, 200.0, 3.0, 1),
+            (300, 60.0, 5.5, 2),
+            (50, 500.0, 2.0, 3),
+        ] {
+            let pts = clustered(n, side, seed);
+            // Ties in weight too.
+            let w: Vec<f64> = (0..pts.len()).map(|_| (u() * 20.0).floor()).collect();
+            let want = suppress_directly(&pts, &w, radius);
+            assert!(want.len() < pts.len() && !want.is_empty());
+            assert_eq!(suppress(&pts, |i| w[i], radius), want, "n {n} side {side}");
+            let nb = Neighbours::new(&pts, radius + 1.0);
+            assert_eq!(nb.suppress(&pts, |i| w[i], radius), want, "lists, n {n}");
+        }
+    }
+
+    #[test]
+    fn neighbour_lists_hold_every_pair_within_reach_and_no_other() {
+        // Dense enough that some cells hold more than one lane of points.
+        let pts = clustered(2000, 150.0, 5);
+        let reach = 6.0;
+        let nb = Neighbours::new(&pts, reach);
+        for (i, p) in pts.iter().enumerate() {
+            let mut got: Vec<u32> = nb.of(i).to_vec();
+            got.sort_unstable();
+            let want: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&j| {
+                    let q = pts[j as usize];
+                    j as usize != i && (q[0] - p[0]).hypot(q[1] - p[1]) < reach
+                })
+                .collect();
+            assert_eq!(got, want, "feature {i}");
+        }
+        let c = &nb.cells;
+        assert!((0..c.nx * c.ny).any(|k| c.start[k + 1] - c.start[k] > LANES as u32));
+        // Each feature in exactly one cell; no two of one colour's cells share neighbours.
+        let mut seen = vec![0; pts.len()];
+        for cells in &nb.colours {
+            let mut colour_of = vec![usize::MAX; pts.len()];
+            for (k, &c) in cells.iter().enumerate() {
+                for &i in nb.members(c as usize) {
+                    seen[i as usize] += 1;
+                    colour_of[i as usize] = k;
+                }
+            }
+            for i in 0..pts.len() {
+                if colour_of[i] == usize::MAX {
+                    continue;
+                }
+                for &j in nb.of(i) {
+                    let cj = colour_of[j as usize];
+                    assert!(cj == usize::MAX || cj == colour_of[i], "{i} and {j}");
+                }
+            }
+        }
+        assert!(seen.iter().all(|&s| s == 1));
+    }
+}
