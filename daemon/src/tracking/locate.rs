@@ -693,6 +693,29 @@ mod tests {
     }
 
     #[test]
+    fn spheres_cut_by_the_frame_edge_are_refined_inside_the_margin_or_dropped() {
+        let r = quiet(64, 64);
+        let mut loc = Locator::new(LocateParams::default()).unwrap();
+        let m = loc.margin() as f64;
+        for k in 0..40 {
+            // Along the left edge and into the top-left corner, a touching neighbour
+            // inside.
+            let x = -2.0 + 0.25 * k as f64;
+            let y = if k % 2 == 0 { 30.3 } else { x + 0.4 };
+            let f = loc
+                .locate(&r.render(&[x, x + 9.6], &[y, y + 1.0], 0).into())
+                .unwrap();
+            for p in &f {
+                assert!(p.x >= m && p.y >= m && p.x <= 63.0 - m, "{x} {y}: {p:?}");
+            }
+            // Found, though a neighbour past the margin is no feature and its light is not
+            // taken off: up to a third of a pixel.
+            let inner = f.iter().any(|p| (p.x - x - 9.6).hypot(p.y - y - 1.0) < 0.5);
+            assert!(inner || x + 9.6 < m + 1.0 || y < m + 1.0, "{x} {y}: {f:?}");
+        }
+    }
+
+    #[test]
     fn touching_spheres_are_both_found_without_bias() {
         let r = quiet(64, 64);
         let mut loc = Locator::new(LocateParams::default()).unwrap();

@@ -482,8 +482,14 @@ impl Corrected<'_> {
         }));
         let (lx, ly) = p.local(self.bounds.0[0], self.bounds.0[1]);
         let (hx, hy) = p.local(self.bounds.1[0], self.bounds.1[1]);
-        let (lo_x, hi_x) = (lx.max(x0 - 1.0), hx.min(x0 + 1.0));
-        let (lo_y, hi_y) = (ly.max(y0 - 1.0), hy.min(y0 + 1.0));
+        // Within 1 px of the start and inside the bounds, or at the bound nearest a start
+        // more than 1 px outside them (a sphere cut by the frame's edge can draw the
+        // integer mask there).
+        let span = |l: f32, h: f32, v: f32| {
+            let lo = l.max(v - 1.0).min(h);
+            (lo, h.min(v + 1.0).max(lo))
+        };
+        let ((lo_x, hi_x), (lo_y, hi_y)) = (span(lx, hx, x0), span(ly, hy, y0));
         let (mut x, mut y) = (x0, y0);
         let mut last = (0.0f32, 0.0f32);
         let mut mass = 0.0f32;
@@ -574,6 +580,26 @@ mod tests {
         // Near the right edge, past column 11 is 0 again.
         p.load(&f, 10, 5);
         assert_eq!(p.row(3)[..8], [67.0, 68.0, 69.0, 70.0, 71.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_start_more_than_a_pixel_outside_the_bounds_ends_on_the_bound() {
+        let (w, h) = (40, 40);
+        let px: Vec<u16> = (0..w * h).map(|i| 100 + (i % 7) as u16).collect();
+        let f = frame_of(&px, w, h, 100.0);
+        let mask = SoftMask::new(6.0);
+        let prof = Profile::estimate(&f, &[[20.0, 20.0]], |_| &[], 7.5, mask, 9.0, None);
+        let kernel = Corrected {
+            profile: &prof,
+            mask,
+            bounds: ([6.0, 6.0], [33.0, 33.0]),
+        };
+        let mut p = Patch::new(7);
+        for (start, axis, bound) in [([4.6f64, 20.0], 0, 6.0), ([20.0, 35.2], 1, 33.0)] {
+            p.load(&f, start[0].round() as i64, start[1].round() as i64);
+            let (q, _) = kernel.centroid(&p, start, std::iter::empty(), &mut Vec::new(), 1e-3);
+            assert_eq!(q[axis], bound, "{start:?} -> {q:?}");
+        }
     }
 
     #[test]
