@@ -24,7 +24,7 @@ use std::io::Write;
 use std::time::Instant;
 
 const FRAMES: usize = 10;
-const ROUNDS: usize = 3;
+const ROUNDS: usize = 7;
 
 fn main() {
     let (renderer, mut xs, mut ys) = common::lab_scene();
@@ -73,7 +73,7 @@ fn main() {
         let cpu0 = cpu_seconds();
         let mut best_locate = f64::MAX;
         let mut best_link = f64::MAX;
-        let mut stages = Stages::default();
+        let mut stages: Option<Stages> = None;
         let mut found = Vec::new();
         let mut link_ok = (0, 0);
         for _ in 0..ROUNDS {
@@ -85,10 +85,8 @@ fn main() {
                 round.add(loc.timings());
             }
             let took = t0.elapsed().as_secs_f64() / FRAMES as f64;
-            if took < best_locate {
-                best_locate = took;
-                stages = round;
-            }
+            best_locate = best_locate.min(took);
+            stages.keep_least(round);
             let positions: Vec<Vec<[f64; 2]>> = found
                 .iter()
                 .map(|f| f.iter().map(|p| [p.x, p.y]).collect())
@@ -120,7 +118,10 @@ fn main() {
             link_ok.0,
             link_ok.1
         );
-        println!("  stages, ms/frame: {}", stages.show());
+        println!(
+            "  stages, ms/frame (each the least over the rounds): {}",
+            stages.expect("rounds ran").show()
+        );
         println!(
             "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} cpu_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4}",
             best_locate * 1e3,
@@ -139,6 +140,27 @@ struct Stages {
     neighbours: f64,
     sweeps: Vec<f64>,
     moments: f64,
+}
+
+trait KeepLeast {
+    fn keep_least(&mut self, round: Stages);
+}
+
+/// Each stage's least time over the rounds: the machine's noise only ever adds.
+impl KeepLeast for Option<Stages> {
+    fn keep_least(&mut self, r: Stages) {
+        let Some(s) = self else {
+            *self = Some(r);
+            return;
+        };
+        s.peaks = s.peaks.min(r.peaks);
+        s.coarse = s.coarse.min(r.coarse);
+        s.neighbours = s.neighbours.min(r.neighbours);
+        for (a, b) in s.sweeps.iter_mut().zip(&r.sweeps) {
+            *a = a.min(*b);
+        }
+        s.moments = s.moments.min(r.moments);
+    }
 }
 
 impl Stages {
