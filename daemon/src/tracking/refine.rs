@@ -233,9 +233,10 @@ const PAIR_SAMPLE: f32 = 1.0 / 3.0;
 const PROFILE_BIN: f32 = 0.25;
 const PROFILE_BIN2: f32 = 0.125;
 
-/// Features the profile is averaged over: enough that each 0.25 px bin holds hundreds of
-/// pixels, few enough to cost little next to the refinement itself.
-const PROFILE_FEATURES: usize = 150;
+/// Features the profile is averaged over: each 0.25 px bin from r = 1 px on holds more
+/// than a hundred pixels; 150 features cost 0.8 ms more per lab frame (of two estimates)
+/// for the same rms error.
+const PROFILE_FEATURES: usize = 75;
 
 impl Profile {
     /// Averages, over up to [`PROFILE_FEATURES`] features spread over the frame, the pixels
