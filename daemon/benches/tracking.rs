@@ -4,7 +4,11 @@
 //! ```text
 //! cargo bench -p kovacs-daemon --bench tracking
 //! KOVACS_TRACKING_FRAMES_DIR=/tmp/frames cargo bench -p kovacs-daemon --bench tracking
+//! KOVACS_TRACKING_SWEEPS=3 cargo bench -p kovacs-daemon --bench tracking
 //! ```
+//!
+//! `KOVACS_TRACKING_SWEEPS` sets `LocateParams::sweeps` (default 2), for speed against
+//! error.
 //!
 //! The frames: 4711 spheres of 9.5 px on the lab's 1024 px plate (area fraction 0.41,
 //! random sequential addition), 12-bit with shot and read noise, each frame the previous
@@ -61,10 +65,18 @@ fn main() {
             .unwrap_or_default()
             .trim()
     );
+    let sweeps = match std::env::var("KOVACS_TRACKING_SWEEPS") {
+        Ok(v) => v
+            .parse()
+            .expect("KOVACS_TRACKING_SWEEPS: a number of sweeps"),
+        Err(_) => LocateParams::default().sweeps,
+    };
+    println!("sweeps {sweeps}");
     let mut reference: Option<Vec<Vec<Feature>>> = None;
     for threads in [1, 2] {
         let mut loc = Locator::new(LocateParams {
             threads,
+            sweeps,
             ..LocateParams::default()
         })
         .unwrap();
