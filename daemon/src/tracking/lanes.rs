@@ -106,6 +106,15 @@ pub(super) fn convert(src: &[u16], dst: &mut [f32], bg: f32) {
     }
 }
 
+/// Asks for the cache line holding `v`, without waiting for it (a no-op off x86-64).
+#[inline(always)]
+pub(super) fn prefetch<T>(v: &T) {
+    #[cfg(target_arch = "x86_64")]
+    safe_arch::prefetch_t0(v);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = v;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -420,10 +420,15 @@ fn refine_all(
     // Stage 2, in parallel when called inside a pool.
     let coarse: Vec<(f64, f64, f64)> = peaks
         .par_iter()
+        .enumerate()
         .with_min_len(64)
         .map_init(
             || Patch::new(half),
-            |patch, pk| {
+            |patch, (k, pk)| {
+                // Two peaks ahead: each takes about as long as its rows take to arrive.
+                if let Some(n) = peaks.get(k + 2) {
+                    patch.prefetch(f, i64::from(n.x), i64::from(n.y));
+                }
                 patch.load(f, i64::from(pk.x), i64::from(pk.y));
                 integer_centroid(patch, rmi, f, m)
             },
@@ -504,9 +509,17 @@ fn refine_all(
         // features of one colour in different cells are neighbours, so the cells of a
         // colour run in parallel and the result does not depend on the threads.
         for cells in &nbrs.colours {
-            cells.par_iter().with_min_len(8).for_each_init(
+            cells.par_iter().enumerate().with_min_len(8).for_each_init(
                 || (Patch::new(half), Vec::new()),
-                |(patch, buf), &c| {
+                |(patch, buf), (k, &c)| {
+                    // The next cell's pixels, while this one's are refined (with rayon's
+                    // contiguous splits the next cell is mostly this thread's next).
+                    if let Some(&next) = cells.get(k + 1) {
+                        for &j in nbrs.members(next as usize) {
+                            let q = state[j as usize].pos();
+                            patch.prefetch(f, q[0].round() as i64, q[1].round() as i64);
+                        }
+                    }
                     for &i in nbrs.members(c as usize) {
                         let i = i as usize;
                         let near = nbrs.of(i);

@@ -129,6 +129,22 @@ impl Patch {
         }
     }
 
+    /// Asks the cache for the frame's lines that [`Self::load`] at `(cx, cy)` will read,
+    /// and returns at once: the lines arrive while the feature before is refined. The
+    /// frame (2 MB at 1024 px) does not stay in a core's own cache, and without this each
+    /// load waits for its rows.
+    pub fn prefetch(&self, f: &Frame, cx: i64, cy: i64) {
+        let half = self.half as i64;
+        let last = f.px.len() - 1;
+        let xa = (cx - half).clamp(0, f.w as i64 - 1) as usize;
+        let xb = (cx - half + self.stride as i64 - 1).clamp(0, f.w as i64 - 1) as usize;
+        for r in 0..self.rows() as i64 {
+            let fy = (cy - half + r).clamp(0, f.h as i64 - 1) as usize;
+            lanes::prefetch(&f.px[(fy * f.w + xa).min(last)]);
+            lanes::prefetch(&f.px[(fy * f.w + xb).min(last)]);
+        }
+    }
+
     /// `(x, y)` in frame pixels, relative to the patch origin.
     fn local(&self, x: f64, y: f64) -> (f32, f32) {
         ((x - self.ox as f64) as f32, (y - self.oy as f64) as f32)
