@@ -7,6 +7,8 @@
 //! summed exactly in integers and the Gaussian in a fixed order, so a band gives the same
 //! values whichever other bands exist.
 
+use wide::f32x8;
+
 /// A filtered sample at least this far above the threshold and no smaller than its eight
 /// neighbours: a candidate sphere centre, in pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -23,6 +25,9 @@ pub struct Bandpass {
     box_radius: usize,
     threshold: f32,
 }
+
+/// Padding of the rings' rows, samples: one cache line.
+const ROW_PAD: usize = 16;
 
 /// Rows per band: the halo (Gaussian and boxcar radii) costs little next to this.
 pub const BAND_ROWS: usize = 64;
@@ -107,7 +112,11 @@ impl Bandpass {
         // image row fa-gr+i being i % n.
         let fa = y0 as isize - 1;
         let nf = y1 - y0 + 2;
-        s.gh.resize(n * w, 0.0);
+        // Rows of the rings a cache line more than the image's apart: at 1024 px a row is
+        // 4 KiB, and the nine rows the vertical taps read would all fall in the same sets
+        // of the L1 cache (2 % of the filter's time).
+        let ws = w + ROW_PAD;
+        s.gh.resize(n * ws, 0.0);
         s.pad.resize(w + 2 * gr, 0.0);
         let hgauss_row = |s: &mut BandScratch, i: usize| {
             let row = row_of(fa - gr as isize + i as isize);
@@ -117,7 +126,7 @@ impl Bandpass {
                 *p = f32::from(v);
             }
             let slot = i % n;
-            hgauss(kernel, &s.pad, &mut s.gh[slot * w..(slot + 1) * w]);
+            hgauss(kernel, &s.pad, &mut s.gh[slot * ws..slot * ws + w]);
         };
         for i in 0..n - 1 {
             hgauss_row(s, i);
@@ -135,7 +144,7 @@ impl Bandpass {
         }
         s.bx.resize(w, 0);
         // Filtered output row j in slot j % 3.
-        s.bp.resize(3 * w, 0.0);
+        s.bp.resize(3 * ws, 0.0);
         s.vmax.resize(w, 0.0);
         let inv_area = 1.0 / ((2 * br + 1) * (2 * br + 1)) as f32;
         let thr = self.threshold;
@@ -164,19 +173,21 @@ impl Bandpass {
                 kernel,
                 &s.gh,
                 j,
+                ws,
+                &mut s.taps,
                 &s.bx,
                 inv_area,
                 thr,
-                &mut s.bp[slot * w..(slot + 1) * w],
+                &mut s.bp[slot * ws..slot * ws + w],
             );
             if let Some(keep) = keep.as_deref_mut()
                 && (1..nf - 1).contains(&j)
             {
-                keep.extend_from_slice(&s.bp[slot * w..(slot + 1) * w]);
+                keep.extend_from_slice(&s.bp[slot * ws..slot * ws + w]);
             }
             let y = fa + j as isize - 1;
             if j >= 2 && xa < xb && y >= ya as isize && y < yb as isize {
-                let row = |j: usize| &s.bp[(j % 3) * w..(j % 3 + 1) * w];
+                let row = |j: usize| &s.bp[(j % 3) * ws..(j % 3) * ws + w];
                 let (up, mid, dn) = (row(j - 2), row(j - 1), row(j));
                 row_peaks(up, mid, dn, &mut s.vmax, xa, xb, y as u32, out);
             }
@@ -221,25 +232,33 @@ fn hgauss_blocks<const N: usize>(
 /// Output row `j`: the vertical Gaussian over the ring `gh` (tap `k` in slot
 /// `(j + k) % kernel.len()`), minus the boxcar mean `bx` times `inv_area`, set to 0 below
 /// `thr`; the Gaussian summed in the order of the taps as in [`hgauss`].
+#[allow(clippy::too_many_arguments)]
 fn vgauss_minus_box(
     kernel: &[f32],
     gh: &[f32],
     j: usize,
+    ws: usize,
+    taps: &mut Vec<usize>,
     bx: &[u32],
     inv_area: f32,
     thr: f32,
     out: &mut [f32],
 ) {
-    let x = vgauss_blocks::<BLOCK>(kernel, gh, j, bx, inv_area, thr, out, 0);
-    let x = vgauss_blocks::<LANES>(kernel, gh, j, bx, inv_area, thr, out, x);
-    vgauss_blocks::<1>(kernel, gh, j, bx, inv_area, thr, out, x);
+    // Where each tap's row starts in the ring (rows `ws` apart), once per row: a division
+    // per tap and block costs 4 % of the filter.
+    let n = kernel.len();
+    taps.clear();
+    taps.extend((0..n).map(|k| (j + k) % n * ws));
+    let x = vgauss_blocks::<BLOCK>(kernel, gh, taps, bx, inv_area, thr, out, 0);
+    let x = vgauss_blocks::<LANES>(kernel, gh, taps, bx, inv_area, thr, out, x);
+    vgauss_blocks::<1>(kernel, gh, taps, bx, inv_area, thr, out, x);
 }
 
 #[allow(clippy::too_many_arguments)]
 fn vgauss_blocks<const N: usize>(
     kernel: &[f32],
     gh: &[f32],
-    j: usize,
+    taps: &[usize],
     bx: &[u32],
     inv_area: f32,
     thr: f32,
@@ -247,11 +266,10 @@ fn vgauss_blocks<const N: usize>(
     mut x: usize,
 ) -> usize {
     let w = out.len();
-    let n = kernel.len();
     while x + N <= w {
         let mut acc = [0.0f32; N];
-        for (k, &g) in kernel.iter().enumerate() {
-            let at = (j + k) % n * w + x;
+        for (&g, &row) in kernel.iter().zip(taps) {
+            let at = row + x;
             let r: &[f32; N] = gh[at..at + N].try_into().unwrap();
             for l in 0..N {
                 acc[l] += g * r[l];
@@ -269,23 +287,39 @@ fn vgauss_blocks<const N: usize>(
     x
 }
 
-/// Sums of `n` consecutive samples of `cols` (`out.len() + n - 1` long): sums of 2, 4, 8,
-/// ... samples by doubling, added as the binary digits of `n` ask. A running sum would
-/// wait on one addition per sample; these passes are independent across the row and run
-/// eight lanes wide.
+/// Sums of `n` consecutive samples of `cols` (`out.len() + n - 1` long, `n` odd): sums of
+/// 2, 4, 8, ... samples by doubling, added to `cols` itself (the 1s digit, as `n` is odd)
+/// as the other binary digits of `n` ask. A running sum would wait on one addition per
+/// sample; these passes are independent across the row and run eight lanes wide.
 fn hbox(cols: &[u32], n: usize, out: &mut [u32], bufs: &mut [Vec<u32>; 2]) {
+    debug_assert!(n % 2 == 1);
     let w = out.len();
+    if n == 1 {
+        out.copy_from_slice(&cols[..w]);
+        return;
+    }
     let [a, b] = bufs;
-    a.clear();
-    a.extend_from_slice(cols);
-    let (mut cur, mut next) = (a, b);
     // `cur[x]` is the sum of `width` samples from `x`; `offset` samples are in `out`.
-    let (mut width, mut offset, mut rest) = (1, 0, n);
-    loop {
+    let (mut cur, mut next): (&mut Vec<u32>, &mut Vec<u32>) = (a, b);
+    let (mut width, mut offset, mut rest) = (1, 1, n >> 1);
+    let mut first = true;
+    while rest > 0 {
+        // The next level, from `cols` for the first.
+        let src: &[u32] = if width == 1 { cols } else { cur };
+        let len = src.len() - width;
+        next.resize(len, 0);
+        for ((o, &p), &q) in next.iter_mut().zip(&src[..len]).zip(&src[width..]) {
+            *o = p + q;
+        }
+        std::mem::swap(&mut cur, &mut next);
+        width *= 2;
         if rest & 1 == 1 {
             let part = &cur[offset..offset + w];
-            if offset == 0 {
-                out.copy_from_slice(part);
+            if first {
+                for ((o, &c), &p) in out.iter_mut().zip(cols).zip(part) {
+                    *o = c + p;
+                }
+                first = false;
             } else {
                 for (o, &p) in out.iter_mut().zip(part) {
                     *o += p;
@@ -294,16 +328,6 @@ fn hbox(cols: &[u32], n: usize, out: &mut [u32], bufs: &mut [Vec<u32>; 2]) {
             offset += width;
         }
         rest >>= 1;
-        if rest == 0 {
-            break;
-        }
-        let len = cur.len() - width;
-        next.resize(len, 0);
-        for ((o, &p), &q) in next.iter_mut().zip(&cur[..len]).zip(&cur[width..]) {
-            *o = p + q;
-        }
-        std::mem::swap(&mut cur, &mut next);
-        width *= 2;
     }
 }
 
@@ -314,8 +338,9 @@ fn max(a: f32, b: f32) -> f32 {
     if a > b { a } else { b }
 }
 
-/// Appends the samples of `mid` at `xa..xb` that are > 0 and no smaller than their eight
-/// neighbours (flat tops give several, which the locator's separation test merges).
+/// Appends the samples of `mid` at `xa..xb` that are > 0 and no smaller than
+/// their eight neighbours (flat tops give several, which the locator's separation test
+/// merges).
 #[allow(clippy::too_many_arguments)]
 fn row_peaks(
     up: &[f32],
@@ -327,16 +352,16 @@ fn row_peaks(
     y: u32,
     out: &mut Vec<Peak>,
 ) {
-    let cols = xa - 1..xb + 1;
-    for (((m, &a), &b), &c) in vmax[cols.clone()]
-        .iter_mut()
-        .zip(&up[cols.clone()])
-        .zip(&mid[cols.clone()])
-        .zip(&dn[cols])
-    {
-        *m = max(max(a, b), c);
+    // The column maxima of the three rows, then each sample against its three columns.
+    let mut k = xa - 1;
+    while k + LANES <= xb + 1 {
+        let m = ld(up, k).fast_max(ld(mid, k)).fast_max(ld(dn, k));
+        vmax[k..k + LANES].copy_from_slice(&m.to_array());
+        k += LANES;
     }
-    let is_peak = |v: f32, a: f32, b: f32, c: f32| (v > 0.0) & (v >= max(max(a, b), c));
+    for k in k..xb + 1 {
+        vmax[k] = max(max(up[k], mid[k]), dn[k]);
+    }
     let mut push = |x: usize| {
         out.push(Peak {
             x: x as u32,
@@ -345,28 +370,32 @@ fn row_peaks(
         })
     };
     let mut x0 = xa;
+    // Most chunks hold no peak: one vector test, then only the lanes that passed.
     while x0 + LANES <= xb {
-        let m: &[f32; LANES + 2] = vmax[x0 - 1..x0 + LANES + 1].try_into().unwrap();
-        let v: &[f32; LANES] = mid[x0..x0 + LANES].try_into().unwrap();
-        // Most chunks hold no peak: one vector test, then the lanes one by one if needed.
-        let mut any = 0u32;
-        for l in 0..LANES {
-            any |= u32::from(is_peak(v[l], m[l], m[l + 1], m[l + 2]));
-        }
-        if any != 0 {
-            for l in 0..LANES {
-                if is_peak(v[l], m[l], m[l + 1], m[l + 2]) {
-                    push(x0 + l);
-                }
-            }
+        let v = ld(mid, x0);
+        let m = ld(vmax, x0 - 1)
+            .fast_max(ld(vmax, x0))
+            .fast_max(ld(vmax, x0 + 1));
+        let mut bits = (v.simd_gt(f32x8::ZERO) & v.simd_ge(m)).to_bitmask();
+        while bits != 0 {
+            push(x0 + bits.trailing_zeros() as usize);
+            bits &= bits - 1;
         }
         x0 += LANES;
     }
     for x in x0..xb {
-        if is_peak(mid[x], vmax[x - 1], vmax[x], vmax[x + 1]) {
+        let v = mid[x];
+        if v > 0.0 && v >= max(max(vmax[x - 1], vmax[x]), vmax[x + 1]) {
             push(x);
         }
     }
+}
+
+/// Eight samples from `k` on.
+#[inline(always)]
+fn ld(v: &[f32], k: usize) -> f32x8 {
+    let a: [f32; LANES] = v[k..k + LANES].try_into().expect("eight lanes");
+    f32x8::from(a)
 }
 
 /// Buffers one band needs, reused across bands and frames.
@@ -379,6 +408,7 @@ pub struct BandScratch {
     bx: Vec<u32>,
     bp: Vec<f32>,
     vmax: Vec<f32>,
+    taps: Vec<usize>,
 }
 
 /// The band-passed image itself, for inspection and tests (the locator never stores it).
@@ -458,6 +488,20 @@ mod tests {
                 (a - b).abs() < 2e-3 * b.abs().max(1.0),
                 "pixel {i}: {a} vs {b}"
             );
+        }
+    }
+
+    #[test]
+    fn box_sums_equal_direct_sums_for_every_odd_width() {
+        let mut bufs = Default::default();
+        for n in (1..=45).step_by(2) {
+            for w in [1, 7, 8, 9, 70] {
+                let cols: Vec<u32> = (0..w + n - 1).map(|i| (i * 7919 % 1013) as u32).collect();
+                let mut out = vec![0; w];
+                hbox(&cols, n, &mut out, &mut bufs);
+                let direct: Vec<u32> = (0..w).map(|x| cols[x..x + n].iter().sum()).collect();
+                assert_eq!(out, direct, "n {n}, w {w}");
+            }
         }
     }
 
