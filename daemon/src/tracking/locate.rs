@@ -14,7 +14,7 @@
 //!    frame's mean sphere profile, from tabulated integrals) is taken off the mask's sums.
 //!    The sweeps are Gauss-Seidel: neighbours sit at their newest positions, of this sweep
 //!    where they have one (cells in four colours keep that parallel and deterministic);
-//!    the last sweep iterates to 1e-3 px. See `docs/TRACKING.md`.
+//!    the last sweep iterates to 3e-3 px. See `docs/TRACKING.md`.
 //! 4. Filters on mass (integrated `raw - background` in the mask), size (radius of
 //!    gyration) and eccentricity.
 
@@ -642,10 +642,11 @@ impl Slot {
 
 /// How far a refinement iterates its centroid, px, by the sweeps left including this one:
 /// loosely while neighbours are still to move (its position feeds their next refinement),
-/// to 1e-3 px in the last.
+/// to 3e-3 px in the last: 1e-3 px costs 7 % more sweep time for the same rms error on the
+/// lab frames (0.0145 px), whose error is the noise's, not the iteration's.
 fn tolerance(sweeps_left: usize) -> f32 {
     match sweeps_left {
-        1 => 1e-3,
+        1 => 3e-3,
         _ => 5e-2,
     }
 }
