@@ -102,6 +102,36 @@ impl Cells {
         cells
     }
 
+    /// Keeps the points whose `renumber` is not `u32::MAX`, under that number (increasing
+    /// with the old one, so each cell's members stay in order); the others' slots become
+    /// padding.
+    fn retain(&mut self, renumber: &[u32]) {
+        let mut start = Vec::with_capacity(self.start.len());
+        let mut members = Vec::with_capacity(self.members.len());
+        start.push(0);
+        for c in 0..self.nx * self.ny {
+            let run = self.start[c] as usize..self.start[c + 1] as usize;
+            members.extend(
+                self.members[run]
+                    .iter()
+                    .map(|&i| renumber[i as usize])
+                    .filter(|&m| m != u32::MAX),
+            );
+            start.push(members.len() as u32);
+        }
+        self.start = start;
+        self.members = members;
+        for (k, id) in self.ids.iter_mut().enumerate() {
+            if *id != u32::MAX {
+                *id = renumber[*id as usize];
+                if *id == u32::MAX {
+                    self.xs[k] = f32::INFINITY;
+                    self.ys[k] = f32::INFINITY;
+                }
+            }
+        }
+    }
+
     fn cell(&self, x: f64, y: f64) -> (usize, usize) {
         (
             (((x - self.x0) / self.size).max(0.0) as usize).min(self.nx - 1),
@@ -243,6 +273,37 @@ impl Neighbours {
         }
     }
 
+    /// The lists of the features `keep` only (increasing indices into the positions the
+    /// lists were built on), numbered `0..keep.len()` in that order: what building them
+    /// again on those features' positions gives, up to the order within a list and the
+    /// cells' placement, at a tenth of the cost (the separation test drops a feature or
+    /// two in most lab frames).
+    pub fn retain(&mut self, keep: &[usize]) {
+        let mut renumber = vec![u32::MAX; self.start.len() - 1];
+        for (k, &i) in keep.iter().enumerate() {
+            renumber[i] = k as u32;
+        }
+        let mut start = Vec::with_capacity(keep.len() + 1);
+        let mut items = Vec::with_capacity(self.items.len());
+        start.push(0);
+        for &i in keep {
+            items.extend(
+                self.of(i)
+                    .iter()
+                    .map(|&j| renumber[j as usize])
+                    .filter(|&m| m != u32::MAX),
+            );
+            start.push(items.len() as u32);
+        }
+        self.start = start;
+        self.items = items;
+        self.cells.retain(&renumber);
+        let cells = &self.cells;
+        for colour in &mut self.colours {
+            colour.retain(|&c| cells.start[c as usize + 1] > cells.start[c as usize]);
+        }
+    }
+
     pub fn of(&self, i: usize) -> &[u32] {
         &self.items[self.start[i] as usize..self.start[i + 1] as usize]
     }
@@ -352,12 +413,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn neighbour_lists_hold_every_pair_within_reach_and_no_other() {
-        // Dense enough that some cells hold more than one lane of points.
-        let pts = clustered(2000, 150.0, 5);
-        let reach = 6.0;
-        let nb = Neighbours::new(&pts, reach);
+    /// The lists of `nb` against every pair of `pts`, and its cells and colours: each
+    /// feature in exactly one cell, cells' members in order, no two of one colour's cells
+    /// sharing neighbours.
+    fn check_lists(pts: &[[f64; 2]], nb: &Neighbours, reach: f64) {
         for (i, p) in pts.iter().enumerate() {
             let mut got: Vec<u32> = nb.of(i).to_vec();
             got.sort_unstable();
@@ -369,14 +428,13 @@ mod tests {
                 .collect();
             assert_eq!(got, want, "feature {i}");
         }
-        let c = &nb.cells;
-        assert!((0..c.nx * c.ny).any(|k| c.start[k + 1] - c.start[k] > LANES as u32));
-        // Each feature in exactly one cell; no two of one colour's cells share neighbours.
         let mut seen = vec![0; pts.len()];
         for cells in &nb.colours {
             let mut colour_of = vec![usize::MAX; pts.len()];
             for (k, &c) in cells.iter().enumerate() {
-                for &i in nb.members(c as usize) {
+                let m = nb.members(c as usize);
+                assert!(!m.is_empty() && m.is_sorted(), "cell {c}: {m:?}");
+                for &i in m {
                     seen[i as usize] += 1;
                     colour_of[i as usize] = k;
                 }
@@ -392,5 +450,38 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&s| s == 1));
+    }
+
+    #[test]
+    fn neighbour_lists_hold_every_pair_within_reach_and_no_other() {
+        // Dense enough that some cells hold more than one lane of points.
+        let pts = clustered(2000, 150.0, 5);
+        let reach = 6.0;
+        let nb = Neighbours::new(&pts, reach);
+        let c = &nb.cells;
+        assert!((0..c.nx * c.ny).any(|k| c.start[k + 1] - c.start[k] > LANES as u32));
+        check_lists(&pts, &nb, reach);
+    }
+
+    /// Dropping features, the extreme ones (which set the grid's origin) and whole cells
+    /// among them, leaves the lists of the others, as if built on them alone.
+    #[test]
+    fn retained_lists_are_those_of_the_features_kept() {
+        let pts = clustered(2000, 150.0, 6);
+        let reach = 6.0;
+        let mut nb = Neighbours::new(&pts, reach);
+        let (x0, _, x1, _) = bounds(&pts);
+        let mut u = uniform(7);
+        let keep: Vec<usize> = (0..pts.len())
+            .filter(|&i| pts[i][0] != x0 && pts[i][0] != x1 && u() > 0.3)
+            .collect();
+        nb.retain(&keep);
+        let kept: Vec<[f64; 2]> = keep.iter().map(|&i| pts[i]).collect();
+        check_lists(&kept, &nb, reach);
+        // And the lists still answer queries of the kept features only.
+        let mut found = Vec::new();
+        nb.cells
+            .within(kept[0][0], kept[0][1], 1e6, |j| found.push(j));
+        assert!(found.iter().all(|&j| (j as usize) < kept.len()));
     }
 }

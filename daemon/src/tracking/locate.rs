@@ -439,7 +439,7 @@ fn refine_all(
     // Stage 3 needs neighbour lists (built once, with room for the moves of every sweep:
     // a centre moves by little more than its integer-mask error, a fraction of a pixel;
     // the kernel skips those out of reach). The separation test reads them too, when they
-    // reach that far, and they are built again only if it dropped a feature.
+    // reach that far, and the features it drops are then taken out of them.
     let extent = (r.mask_radius + 2.0) as f32;
     let list_reach = r.mask_radius + 1.5 + f64::from(extent) + LIST_MARGIN;
     let mut nbrs = Neighbours::new(&all, list_reach);
@@ -454,7 +454,7 @@ fn refine_all(
     if keep.len() < pos.len() {
         pos = keep.iter().map(|&i| pos[i]).collect();
         let t2 = Instant::now();
-        nbrs = Neighbours::new(&pos, list_reach);
+        nbrs.retain(&keep);
         list_time += t2.elapsed();
     }
     times.coarse = t0.elapsed() - list_time;
