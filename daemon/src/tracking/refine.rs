@@ -382,17 +382,19 @@ impl Profile {
     /// neighbour; below that the table holds its first value).
     fn tabulate_pairs(&mut self, mask: SoftMask, closest: f32) {
         let outer = mask.outer;
-        let n = (2.0 * outer / PAIR_SAMPLE).ceil() as usize;
+        // A grid of `2 half` samples a side, centred on the mask, over it.
+        let half = (outer / PAIR_SAMPLE).ceil() as usize;
+        let at = |a: usize| (a as f32 + 0.5 - half as f32) * PAIR_SAMPLE;
         let h2 = PAIR_SAMPLE * PAIR_SAMPLE;
-        // The mask's samples: (x, |p|², weight * area).
-        let samples: Vec<(f32, f32, f32)> = (0..n)
-            .flat_map(|a| (0..n).map(move |b| (a, b)))
+        // The mask's samples: (x, |p|², weight * area). With the neighbour on the x axis
+        // the integrands are even in y, so only the samples at y > 0, twice over.
+        let samples: Vec<(f32, f32, f32)> = (0..2 * half)
+            .flat_map(|a| (half..2 * half).map(move |b| (a, b)))
             .filter_map(|(a, b)| {
-                let x = (a as f32 + 0.5) * PAIR_SAMPLE - outer;
-                let y = (b as f32 + 0.5) * PAIR_SAMPLE - outer;
+                let (x, y) = (at(a), at(b));
                 let r2 = x * x + y * y;
                 let wgt = mask.weight(r2);
-                (wgt > 0.0).then_some((x, r2, wgt * h2))
+                (wgt > 0.0).then_some((x, r2, 2.0 * wgt * h2))
             })
             .collect();
         let ext = self.extent();
