@@ -78,6 +78,35 @@ pub(super) fn moment_sums(vs: &[f32], xs: &[f32], ys: &[f32], x: f32, y: f32, m:
     acc.map(f32x8::reduce_add)
 }
 
+/// [`soft_sums`] and [`moment_sums`] in one pass: `(sum w v, sum w v dx, sum w v dy,
+/// sum w v r², sum w v (dx² - dy²), sum w v 2 dx dy)` about `(x, y)`.
+pub(super) fn soft_and_moment_sums(
+    vs: &[f32],
+    xs: &[f32],
+    ys: &[f32],
+    x: f32,
+    y: f32,
+    m: Ramp,
+) -> [f32; 6] {
+    let (px, py) = (f32x8::splat(x), f32x8::splat(y));
+    let mut acc = [f32x8::ZERO; 6];
+    for k in steps(vs, xs, ys) {
+        let dx = load(xs, k) - px;
+        let dy = load(ys, k) - py;
+        // The weights as `soft_sums` computes them, to the last bit: the same centroid.
+        let (xx, yy) = (dx * dx, dy * dy);
+        let r2 = dx.mul_add(dx, yy);
+        let wv = m.weights(r2) * load(vs, k);
+        acc[0] += wv;
+        acc[1] = wv.mul_add(dx, acc[1]);
+        acc[2] = wv.mul_add(dy, acc[2]);
+        acc[3] = wv.mul_add(r2, acc[3]);
+        acc[4] = wv.mul_add(xx - yy, acc[4]);
+        acc[5] = wv.mul_add((dx + dx) * dy, acc[5]);
+    }
+    acc.map(f32x8::reduce_add)
+}
+
 /// `(sum v+, sum v+ dx, sum v+ dy)` over the pixels with `dx² + dy² <= r2` about the
 /// integer centre `(x, y)`, with `v+ = max(v, 0)`.
 pub(super) fn disc_sums(vs: &[f32], xs: &[f32], ys: &[f32], x: f32, y: f32, r2: f32) -> [f32; 3] {
@@ -168,6 +197,9 @@ mod tests {
         assert!(close(&s, &e), "{s:?} {e:?}");
         let mo = moment_sums(&vs, &xs, &ys, x, y, m);
         assert!(close(&mo, &em), "{mo:?} {em:?}");
+        let both = soft_and_moment_sums(&vs, &xs, &ys, x, y, m);
+        assert!(close(&both[..3], &e), "{both:?} {e:?}");
+        assert!(close(&both[3..], &em[1..]), "{both:?} {em:?}");
         let d = disc_sums(&vs, &xs, &ys, 9.0, 2.0, 9.0);
         assert!(close(&d, &ed), "{d:?} {ed:?}");
     }

@@ -534,11 +534,12 @@ fn refine_all(
                             .iter()
                             .map(|&j| (state[j as usize].pos(), state[j as usize].scale()));
                         let tol = tolerance(if alone { 1 } else { p.sweeps - sweep });
-                        let (q, scale) = kernel.centroid(patch, start, others, buf, tol);
+                        // The last refinement gives the moments too.
+                        let (q, scale, shape) =
+                            kernel.centroid(patch, start, others, buf, tol, last || alone);
                         state[i].set(q, scale);
-                        // The last refinement's patch holds the final position's mask too.
-                        if last || alone {
-                            state[i].set_moments(moments(patch, q[0], q[1], mask));
+                        if let Some(m) = shape {
+                            state[i].set_moments(m);
                         }
                     }
                 },

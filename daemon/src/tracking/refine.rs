@@ -169,6 +169,12 @@ impl Patch {
         )
     }
 
+    /// [`Self::soft_sums`], and the sums of [`moments`] at the same centre.
+    fn soft_and_moment_sums(&self, x: f32, y: f32, mask: SoftMask) -> [f32; 6] {
+        let (vs, xs, ys) = self.block(y, mask.outer);
+        lanes::soft_and_moment_sums(vs, xs, ys, x, y, mask.ramp)
+    }
+
     /// Soft-mask sums about local `(x, y)`: `(sum w v, sum w v dx, sum w v dy)`.
     fn soft_sums(&self, x: f32, y: f32, mask: SoftMask) -> (f32, f32, f32) {
         let (vs, xs, ys) = self.block(y, mask.outer);
@@ -480,7 +486,11 @@ impl Corrected<'_> {
     /// (their scale times the profile, at their positions `nbrs`), starting at `start`
     /// (within 1/2 px of the patch centre), iterated until a step is below `tolerance` px,
     /// at most 1 px from `start`. Returns the position and the feature's own scale (its
-    /// light in the mask over the profile's), for its neighbours' next sweep.
+    /// light in the mask over the profile's), for its neighbours' next sweep; and with
+    /// `with_moments`, [`moments`] about the centre of the last pass (a step of a few
+    /// tolerances before the position returned, which moves them by its square: the
+    /// same pass gives both, where a pass of their own at the end would cost a fifth of
+    /// the last sweep).
     pub fn centroid(
         &self,
         p: &Patch,
@@ -488,7 +498,8 @@ impl Corrected<'_> {
         nbrs: impl Iterator<Item = ([f64; 2], f32)>,
         near: &mut Vec<(f32, f32, f32)>,
         tolerance: f32,
-    ) -> ([f64; 2], f32) {
+        with_moments: bool,
+    ) -> ([f64; 2], f32, Option<(f64, f64, f64)>) {
         let (x0, y0) = p.local(start[0], start[1]);
         // Neighbours whose light can reach the mask wherever it moves (1 px per axis).
         let reach = self.profile.pair_reach();
@@ -512,8 +523,15 @@ impl Corrected<'_> {
         let (mut x, mut y) = (x0, y0);
         let mut last = (0.0f32, 0.0f32);
         let mut mass = 0.0f32;
+        let mut raw = None;
         for _ in 0..6 {
-            let (mut s, mut sx, mut sy) = p.soft_sums(x, y, self.mask);
+            let (mut s, mut sx, mut sy) = if with_moments {
+                let sums = p.soft_and_moment_sums(x, y, self.mask);
+                raw = Some([sums[0], sums[3], sums[4], sums[5]]);
+                (sums[0], sums[1], sums[2])
+            } else {
+                p.soft_sums(x, y, self.mask)
+            };
             // Less the neighbours' modelled light (their scale times the profile).
             for &(qx, qy, sj) in near.iter() {
                 let (dx, dy) = (qx - x, qy - y);
@@ -560,6 +578,7 @@ impl Corrected<'_> {
         (
             [p.ox as f64 + f64::from(x), p.oy as f64 + f64::from(y)],
             scale,
+            raw.map(shape),
         )
     }
 }
@@ -569,7 +588,13 @@ impl Corrected<'_> {
 pub(super) fn moments(p: &Patch, x: f64, y: f64, mask: SoftMask) -> (f64, f64, f64) {
     let (x, y) = p.local(x, y);
     let (vs, xs, ys) = p.block(y, mask.outer);
-    let [s, r2s, ec, es] = lanes::moment_sums(vs, xs, ys, x, y, mask.ramp).map(f64::from);
+    shape(lanes::moment_sums(vs, xs, ys, x, y, mask.ramp))
+}
+
+/// Mass, radius of gyration and eccentricity from `(sum w v, sum w v r², sum w v (dx² -
+/// dy²), sum w v 2 dx dy)`.
+fn shape(sums: [f32; 4]) -> (f64, f64, f64) {
+    let [s, r2s, ec, es] = sums.map(f64::from);
     if s <= 0.0 || r2s <= 0.0 {
         return (s, 0.0, 0.0);
     }
@@ -616,7 +641,8 @@ mod tests {
         let mut p = Patch::new(7);
         for (start, axis, bound) in [([4.6f64, 20.0], 0, 6.0), ([20.0, 35.2], 1, 33.0)] {
             p.load(&f, start[0].round() as i64, start[1].round() as i64);
-            let (q, _) = kernel.centroid(&p, start, std::iter::empty(), &mut Vec::new(), 1e-3);
+            let (q, ..) =
+                kernel.centroid(&p, start, std::iter::empty(), &mut Vec::new(), 1e-3, false);
             assert_eq!(q[axis], bound, "{start:?} -> {q:?}");
         }
     }
