@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Tracking against trackpy on the same lab-like frames: ours (cargo bench, 1 and 2
 # threads) and trackpy.locate (numba engine, preprocess on) + trackpy.link, per frame after
-# warm-up, each with its accuracy against the renderer's truth. Prints a table.
+# warm-up, each with its accuracy against the renderer's truth. Both sides take their
+# least time over seven rounds of the ten frames (locate and link apart). Prints a table.
 #
 #   scripts/bench_tracking_vs_trackpy.sh [FRAMES_DIR]
 #

@@ -2,8 +2,12 @@
 """trackpy on the frames written by the tracking bench: time per frame after warm-up (the
 numba JIT excluded) and accuracy against truth.csv, printed as one JSON line.
 
+The times are taken as the tracking bench takes its own: each round locates every frame
+and links them, and locate and link each keep their least time over the rounds (the
+machine's noise only ever adds).
+
 Usage: trackpy_bench.py DIR [--diameter 11] [--separation 5.5] [--minmass 0]
-                            [--search-range 4] [--sphere-diameter 9.5]
+                            [--search-range 4] [--sphere-diameter 9.5] [--rounds 7]
 """
 import argparse
 import glob
@@ -30,6 +34,7 @@ def main():
     ap.add_argument("--minmass", type=float, default=0.0)
     ap.add_argument("--search-range", type=float, default=4.0)
     ap.add_argument("--sphere-diameter", type=float, default=9.5)
+    ap.add_argument("--rounds", type=int, default=7)
     a = ap.parse_args()
     tp.quiet()
     paths = sorted(glob.glob(os.path.join(a.dir, "frame_*.png")))
@@ -39,20 +44,21 @@ def main():
     # Warm-up: the numba JIT compiles on the first calls.
     for _ in range(2):
         tp.locate(frames[0], **kw)
-    per_frame = []
-    found = []
+    locate_s = link_s = float("inf")
     cpu0 = time.process_time()
-    for t, f in enumerate(frames):
+    for _ in range(a.rounds):
+        found = []
         t0 = time.perf_counter()
-        df = tp.locate(f, **kw)
-        per_frame.append(time.perf_counter() - t0)
-        df["frame"] = t
-        found.append(df)
-    feats = pd.concat(found, ignore_index=True)
-    t0 = time.perf_counter()
-    tp.link(feats, a.search_range, memory=0)
-    link_s = (time.perf_counter() - t0) / len(frames)
-    cpu_s = (time.process_time() - cpu0) / len(frames)
+        for t, f in enumerate(frames):
+            df = tp.locate(f, **kw)
+            df["frame"] = t
+            found.append(df)
+        locate_s = min(locate_s, (time.perf_counter() - t0) / len(frames))
+        feats = pd.concat(found, ignore_index=True)
+        t0 = time.perf_counter()
+        tp.link(feats, a.search_range, memory=0)
+        link_s = min(link_s, (time.perf_counter() - t0) / len(frames))
+    cpu_s = (time.process_time() - cpu0) / (a.rounds * len(frames))
 
     truth = pd.read_csv(os.path.join(a.dir, "truth.csv"))
     h, w = frames[0].shape
@@ -75,7 +81,8 @@ def main():
     print(json.dumps({
         "trackpy": tp.__version__,
         "frames": len(frames),
-        "locate_ms": 1e3 * float(np.median(per_frame)),
+        "rounds": a.rounds,
+        "locate_ms": 1e3 * locate_s,
         "link_ms": 1e3 * link_s,
         "cpu_ms": 1e3 * cpu_s,
         "recall": float(hit / n_in),
