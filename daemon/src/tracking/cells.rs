@@ -106,21 +106,9 @@ impl Cells {
     /// with the old one, so each cell's members stay in order); the others' slots become
     /// padding.
     fn retain(&mut self, renumber: &[u32]) {
-        let mut start = Vec::with_capacity(self.start.len());
-        let mut members = Vec::with_capacity(self.members.len());
-        start.push(0);
-        for c in 0..self.nx * self.ny {
-            let run = self.start[c] as usize..self.start[c + 1] as usize;
-            members.extend(
-                self.members[run]
-                    .iter()
-                    .map(|&i| renumber[i as usize])
-                    .filter(|&m| m != u32::MAX),
-            );
-            start.push(members.len() as u32);
-        }
-        self.start = start;
-        self.members = members;
+        let runs = (0..self.nx * self.ny)
+            .map(|c| &self.members[self.start[c] as usize..self.start[c + 1] as usize]);
+        (self.start, self.members) = renumbered(runs, renumber);
         for (k, id) in self.ids.iter_mut().enumerate() {
             if *id != u32::MAX {
                 *id = renumber[*id as usize];
@@ -166,6 +154,22 @@ impl Cells {
             }
         }
     }
+}
+
+/// CSR lists (`start`, `items`) of the given runs of indices, each index replaced by its
+/// `renumber` and dropped where that is `u32::MAX`.
+fn renumbered<'a>(runs: impl Iterator<Item = &'a [u32]>, renumber: &[u32]) -> (Vec<u32>, Vec<u32>) {
+    let mut start = vec![0];
+    let mut items = Vec::new();
+    for run in runs {
+        items.extend(
+            run.iter()
+                .map(|&i| renumber[i as usize])
+                .filter(|&m| m != u32::MAX),
+        );
+        start.push(items.len() as u32);
+    }
+    (start, items)
 }
 
 #[inline]
@@ -283,20 +287,7 @@ impl Neighbours {
         for (k, &i) in keep.iter().enumerate() {
             renumber[i] = k as u32;
         }
-        let mut start = Vec::with_capacity(keep.len() + 1);
-        let mut items = Vec::with_capacity(self.items.len());
-        start.push(0);
-        for &i in keep {
-            items.extend(
-                self.of(i)
-                    .iter()
-                    .map(|&j| renumber[j as usize])
-                    .filter(|&m| m != u32::MAX),
-            );
-            start.push(items.len() as u32);
-        }
-        self.start = start;
-        self.items = items;
+        (self.start, self.items) = renumbered(keep.iter().map(|&i| self.of(i)), &renumber);
         self.cells.retain(&renumber);
         let cells = &self.cells;
         for colour in &mut self.colours {
