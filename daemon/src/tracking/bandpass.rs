@@ -7,6 +7,7 @@
 //! summed exactly in integers and the Gaussian in a fixed order, so a band gives the same
 //! values whichever other bands exist.
 
+use super::lanes::load;
 use wide::f32x8;
 
 /// A filtered sample at least this far above the threshold and no smaller than its eight
@@ -338,9 +339,8 @@ fn max(a: f32, b: f32) -> f32 {
     if a > b { a } else { b }
 }
 
-/// Appends the samples of `mid` at `xa..xb` that are > 0 and no smaller than
-/// their eight neighbours (flat tops give several, which the locator's separation test
-/// merges).
+/// Appends the samples of `mid` at `xa..xb` that are > 0 and no smaller than their eight
+/// neighbours (flat tops give several, which the locator's separation test merges).
 #[allow(clippy::too_many_arguments)]
 fn row_peaks(
     up: &[f32],
@@ -355,7 +355,7 @@ fn row_peaks(
     // The column maxima of the three rows, then each sample against its three columns.
     let mut k = xa - 1;
     while k + LANES <= xb + 1 {
-        let m = ld(up, k).fast_max(ld(mid, k)).fast_max(ld(dn, k));
+        let m = load(up, k).fast_max(load(mid, k)).fast_max(load(dn, k));
         vmax[k..k + LANES].copy_from_slice(&m.to_array());
         k += LANES;
     }
@@ -372,10 +372,10 @@ fn row_peaks(
     let mut x0 = xa;
     // Most chunks hold no peak: one vector test, then only the lanes that passed.
     while x0 + LANES <= xb {
-        let v = ld(mid, x0);
-        let m = ld(vmax, x0 - 1)
-            .fast_max(ld(vmax, x0))
-            .fast_max(ld(vmax, x0 + 1));
+        let v = load(mid, x0);
+        let m = load(vmax, x0 - 1)
+            .fast_max(load(vmax, x0))
+            .fast_max(load(vmax, x0 + 1));
         let mut bits = (v.simd_gt(f32x8::ZERO) & v.simd_ge(m)).to_bitmask();
         while bits != 0 {
             push(x0 + bits.trailing_zeros() as usize);
@@ -389,13 +389,6 @@ fn row_peaks(
             push(x);
         }
     }
-}
-
-/// Eight samples from `k` on.
-#[inline(always)]
-fn ld(v: &[f32], k: usize) -> f32x8 {
-    let a: [f32; LANES] = v[k..k + LANES].try_into().expect("eight lanes");
-    f32x8::from(a)
 }
 
 /// Buffers one band needs, reused across bands and frames.

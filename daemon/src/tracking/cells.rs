@@ -8,6 +8,7 @@
 //! per cell, candidate loops of a few random iterations each would cost a mispredicted
 //! branch per loop, more than the distances themselves.
 
+use super::lanes::load;
 use wide::f32x8;
 
 const LANES: usize = 8;
@@ -170,12 +171,6 @@ fn renumbered<'a>(runs: impl Iterator<Item = &'a [u32]>, renumber: &[u32]) -> (V
         start.push(items.len() as u32);
     }
     (start, items)
-}
-
-#[inline]
-fn load(v: &[f32], k: usize) -> f32x8 {
-    let a: [f32; LANES] = v[k..k + LANES].try_into().expect("eight lanes");
-    f32x8::from(a)
 }
 
 /// Indices kept when, in decreasing `weight` order, an item is dropped if a kept one lies

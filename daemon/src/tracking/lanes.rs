@@ -34,8 +34,9 @@ impl Ramp {
     }
 }
 
-#[inline]
-fn load(v: &[f32], k: usize) -> f32x8 {
+/// Eight samples from `k` on.
+#[inline(always)]
+pub(super) fn load(v: &[f32], k: usize) -> f32x8 {
     let a: [f32; LANES] = v[k..k + LANES].try_into().expect("eight lanes");
     f32x8::from(a)
 }
@@ -61,24 +62,7 @@ pub(super) fn soft_sums(vs: &[f32], xs: &[f32], ys: &[f32], x: f32, y: f32, m: R
     [s, sx, sy].map(f32x8::reduce_add)
 }
 
-/// `(sum w v, sum w v r², sum w v (dx² - dy²), sum w v 2 dx dy)` about `(x, y)`.
-pub(super) fn moment_sums(vs: &[f32], xs: &[f32], ys: &[f32], x: f32, y: f32, m: Ramp) -> [f32; 4] {
-    let (px, py) = (f32x8::splat(x), f32x8::splat(y));
-    let mut acc = [f32x8::ZERO; 4];
-    for k in steps(vs, xs, ys) {
-        let dx = load(xs, k) - px;
-        let dy = load(ys, k) - py;
-        let (xx, yy) = (dx * dx, dy * dy);
-        let wv = m.weights(xx + yy) * load(vs, k);
-        acc[0] += wv;
-        acc[1] = wv.mul_add(xx + yy, acc[1]);
-        acc[2] = wv.mul_add(xx - yy, acc[2]);
-        acc[3] = wv.mul_add((dx + dx) * dy, acc[3]);
-    }
-    acc.map(f32x8::reduce_add)
-}
-
-/// [`soft_sums`] and [`moment_sums`] in one pass: `(sum w v, sum w v dx, sum w v dy,
+/// [`soft_sums`] and the moments' sums in one pass: `(sum w v, sum w v dx, sum w v dy,
 /// sum w v r², sum w v (dx² - dy²), sum w v 2 dx dy)` about `(x, y)`.
 pub(super) fn soft_and_moment_sums(
     vs: &[f32],
@@ -195,11 +179,10 @@ mod tests {
         };
         let s = soft_sums(&vs, &xs, &ys, x, y, m);
         assert!(close(&s, &e), "{s:?} {e:?}");
-        let mo = moment_sums(&vs, &xs, &ys, x, y, m);
-        assert!(close(&mo, &em), "{mo:?} {em:?}");
         let both = soft_and_moment_sums(&vs, &xs, &ys, x, y, m);
         assert!(close(&both[..3], &e), "{both:?} {e:?}");
-        assert!(close(&both[3..], &em[1..]), "{both:?} {em:?}");
+        let mo = [both[0], both[3], both[4], both[5]];
+        assert!(close(&mo, &em), "{mo:?} {em:?}");
         let d = disc_sums(&vs, &xs, &ys, 9.0, 2.0, 9.0);
         assert!(close(&d, &ed), "{d:?} {ed:?}");
     }

@@ -135,13 +135,12 @@ impl Patch {
     /// load waits for its rows.
     pub fn prefetch(&self, f: &Frame, cx: i64, cy: i64) {
         let half = self.half as i64;
-        let last = f.px.len() - 1;
         let xa = (cx - half).clamp(0, f.w as i64 - 1) as usize;
         let xb = (cx - half + self.stride as i64 - 1).clamp(0, f.w as i64 - 1) as usize;
         for r in 0..self.rows() as i64 {
             let fy = (cy - half + r).clamp(0, f.h as i64 - 1) as usize;
-            lanes::prefetch(&f.px[(fy * f.w + xa).min(last)]);
-            lanes::prefetch(&f.px[(fy * f.w + xb).min(last)]);
+            lanes::prefetch(&f.px[fy * f.w + xa]);
+            lanes::prefetch(&f.px[fy * f.w + xb]);
         }
     }
 
@@ -489,8 +488,8 @@ impl Corrected<'_> {
     /// light in the mask over the profile's), for its neighbours' next sweep; and with
     /// `with_moments`, [`moments`] about the centre of the last pass (a step of a few
     /// tolerances before the position returned, which moves them by its square: the
-    /// same pass gives both, where a pass of their own at the end would cost a fifth of
-    /// the last sweep).
+    /// same pass gives both, where a pass of their own at the end cost 6 % of the
+    /// sweeps).
     pub fn centroid(
         &self,
         p: &Patch,
@@ -527,7 +526,7 @@ impl Corrected<'_> {
         for _ in 0..6 {
             let (mut s, mut sx, mut sy) = if with_moments {
                 let sums = p.soft_and_moment_sums(x, y, self.mask);
-                raw = Some([sums[0], sums[3], sums[4], sums[5]]);
+                raw = Some(sums);
                 (sums[0], sums[1], sums[2])
             } else {
                 p.soft_sums(x, y, self.mask)
@@ -578,7 +577,7 @@ impl Corrected<'_> {
         (
             [p.ox as f64 + f64::from(x), p.oy as f64 + f64::from(y)],
             scale,
-            raw.map(shape),
+            raw.map(|s| shape([s[0], s[3], s[4], s[5]])),
         )
     }
 }
@@ -588,7 +587,8 @@ impl Corrected<'_> {
 pub(super) fn moments(p: &Patch, x: f64, y: f64, mask: SoftMask) -> (f64, f64, f64) {
     let (x, y) = p.local(x, y);
     let (vs, xs, ys) = p.block(y, mask.outer);
-    shape(lanes::moment_sums(vs, xs, ys, x, y, mask.ramp))
+    let sums = lanes::soft_and_moment_sums(vs, xs, ys, x, y, mask.ramp);
+    shape([sums[0], sums[3], sums[4], sums[5]])
 }
 
 /// Mass, radius of gyration and eccentricity from `(sum w v, sum w v r², sum w v (dx² -
