@@ -22,6 +22,7 @@ pub struct Peak {
 /// The filter's settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Bandpass {
+    /// The Gaussian's taps at distances 0, 1, ..., its radius (normalised over both sides).
     kernel: Vec<f32>,
     box_radius: usize,
     threshold: f32,
@@ -34,17 +35,15 @@ const ROW_PAD: usize = 16;
 pub const BAND_ROWS: usize = 64;
 
 impl Bandpass {
-    /// `noise_sigma` > 0 px (kernel truncated at 4 sigma), `box_size` odd; samples below
-    /// `threshold` after subtraction are set to 0.
+    /// `noise_sigma` > 0 px, `box_size` odd; samples below `threshold` after subtraction
+    /// are set to 0. The Gaussian is truncated at 3 sigma: the taps beyond hold 3e-4 of its
+    /// weight, and at 1 px they would be two more of seven.
     pub fn new(noise_sigma: f64, box_size: usize, threshold: f64) -> Self {
-        let radius = (4.0 * noise_sigma).round().max(1.0) as usize;
-        let mut kernel: Vec<f64> = (0..=2 * radius)
-            .map(|i| {
-                let d = i as f64 - radius as f64;
-                (-d * d / (2.0 * noise_sigma * noise_sigma)).exp()
-            })
+        let radius = (3.0 * noise_sigma).round().max(1.0) as usize;
+        let mut kernel: Vec<f64> = (0..=radius)
+            .map(|d| (-((d * d) as f64) / (2.0 * noise_sigma * noise_sigma)).exp())
             .collect();
-        let sum: f64 = kernel.iter().sum();
+        let sum: f64 = 2.0 * kernel.iter().sum::<f64>() - kernel[0];
         kernel.iter_mut().for_each(|k| *k /= sum);
         Bandpass {
             kernel: kernel.into_iter().map(|k| k as f32).collect(),
@@ -56,11 +55,12 @@ impl Bandpass {
     /// The rms of the filtered noise over that of white noise in the image (the boxcar's
     /// small share left out).
     pub fn noise_gain(&self) -> f32 {
-        self.kernel.iter().map(|k| k * k).sum()
+        let k2: f32 = self.kernel.iter().map(|k| k * k).sum();
+        2.0 * k2 - self.kernel[0] * self.kernel[0]
     }
 
     fn g_radius(&self) -> usize {
-        self.kernel.len() / 2
+        self.kernel.len() - 1
     }
 
     /// Filters rows `y0..y1` of the `width x height` image `src` (one row beyond on each
@@ -104,8 +104,8 @@ impl Bandpass {
             return;
         }
         let kernel = &self.kernel[..];
-        let n = kernel.len();
         let gr = self.g_radius();
+        let n = 2 * gr + 1;
         let br = self.box_radius;
         let row_of = |y: isize| &src[y.clamp(0, height as isize - 1) as usize * w..][..w];
         // Output rows y0-1 ..= y1, output row j being image row fa + j (edges extended); it
@@ -202,8 +202,9 @@ const BLOCK: usize = 64;
 /// Then one register at a time, then single columns for the rest of the row.
 const LANES: usize = 8;
 
-/// `out[x] = sum_k kernel[k] pad[x + k]`, summed in the order of `k` whatever the block, so
-/// the values do not depend on the width.
+/// `out[x] = k0 pad[x + r] + sum_k k_k (pad[x + r - k] + pad[x + r + k])` with `r` the
+/// kernel's radius: the symmetric kernel folded, one product per pair of taps, summed in
+/// the order of `k` whatever the block, so the values do not depend on the width.
 fn hgauss(kernel: &[f32], pad: &[f32], out: &mut [f32]) {
     let x = hgauss_blocks::<BLOCK>(kernel, pad, out, 0);
     let x = hgauss_blocks::<LANES>(kernel, pad, out, x);
@@ -216,12 +217,15 @@ fn hgauss_blocks<const N: usize>(
     out: &mut [f32],
     mut x: usize,
 ) -> usize {
+    let r = kernel.len() - 1;
     while x + N <= out.len() {
-        let mut acc = [0.0f32; N];
-        for (k, &g) in kernel.iter().enumerate() {
-            let p: &[f32; N] = pad[x + k..x + k + N].try_into().unwrap();
+        let c: &[f32; N] = pad[x + r..x + r + N].try_into().unwrap();
+        let mut acc = c.map(|v| v * kernel[0]);
+        for (k, &g) in kernel.iter().enumerate().skip(1) {
+            let p: &[f32; N] = pad[x + r - k..x + r - k + N].try_into().unwrap();
+            let q: &[f32; N] = pad[x + r + k..x + r + k + N].try_into().unwrap();
             for l in 0..N {
-                acc[l] += g * p[l];
+                acc[l] += (p[l] + q[l]) * g;
             }
         }
         out[x..x + N].copy_from_slice(&acc);
@@ -230,9 +234,9 @@ fn hgauss_blocks<const N: usize>(
     x
 }
 
-/// Output row `j`: the vertical Gaussian over the ring `gh` (tap `k` in slot
-/// `(j + k) % kernel.len()`), minus the boxcar mean `bx` times `inv_area`, set to 0 below
-/// `thr`; the Gaussian summed in the order of the taps as in [`hgauss`].
+/// Output row `j`: the vertical Gaussian over the ring `gh` (image row `j + i` of the
+/// window in slot `(j + i) % (2 r + 1)`), folded and summed as in [`hgauss`], minus the
+/// boxcar mean `bx` times `inv_area`, set to 0 below `thr`.
 #[allow(clippy::too_many_arguments)]
 fn vgauss_minus_box(
     kernel: &[f32],
@@ -245,11 +249,11 @@ fn vgauss_minus_box(
     thr: f32,
     out: &mut [f32],
 ) {
-    // Where each tap's row starts in the ring (rows `ws` apart), once per row: a division
-    // per tap and block costs 4 % of the filter.
-    let n = kernel.len();
+    // Where each row of the window starts in the ring (rows `ws` apart), once per row: a
+    // division per tap and block costs 4 % of the filter.
+    let n = 2 * kernel.len() - 1;
     taps.clear();
-    taps.extend((0..n).map(|k| (j + k) % n * ws));
+    taps.extend((0..n).map(|i| (j + i) % n * ws));
     let x = vgauss_blocks::<BLOCK>(kernel, gh, taps, bx, inv_area, thr, out, 0);
     let x = vgauss_blocks::<LANES>(kernel, gh, taps, bx, inv_area, thr, out, x);
     vgauss_blocks::<1>(kernel, gh, taps, bx, inv_area, thr, out, x);
@@ -266,14 +270,15 @@ fn vgauss_blocks<const N: usize>(
     out: &mut [f32],
     mut x: usize,
 ) -> usize {
+    let r = kernel.len() - 1;
     let w = out.len();
     while x + N <= w {
-        let mut acc = [0.0f32; N];
-        for (&g, &row) in kernel.iter().zip(taps) {
-            let at = row + x;
-            let r: &[f32; N] = gh[at..at + N].try_into().unwrap();
+        let row = |i: usize| -> &[f32; N] { gh[taps[i] + x..taps[i] + x + N].try_into().unwrap() };
+        let mut acc = row(r).map(|v| v * kernel[0]);
+        for (k, &g) in kernel.iter().enumerate().skip(1) {
+            let (p, q) = (row(r - k), row(r + k));
             for l in 0..N {
-                acc[l] += g * r[l];
+                acc[l] += (p[l] + q[l]) * g;
             }
         }
         let b: &[u32; N] = bx[x..x + N].try_into().unwrap();
@@ -439,12 +444,14 @@ mod tests {
         };
         let gr = bp.g_radius() as isize;
         let br = bp.box_radius as isize;
+        // The whole kernel, -gr ..= gr, from its half.
+        let full: Vec<f32> = (-gr..=gr).map(|d| bp.kernel[d.unsigned_abs()]).collect();
         let mut out = vec![0.0f32; w * h];
         for y in 0..h as isize {
             for x in 0..w as isize {
                 let mut g = 0.0;
-                for (i, &ki) in bp.kernel.iter().enumerate() {
-                    for (j, &kj) in bp.kernel.iter().enumerate() {
+                for (i, &ki) in full.iter().enumerate() {
+                    for (j, &kj) in full.iter().enumerate() {
                         g += f64::from(ki)
                             * f64::from(kj)
                             * at(x + j as isize - gr, y + i as isize - gr);

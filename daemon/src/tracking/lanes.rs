@@ -1,12 +1,14 @@
 //! The pixel loops of the refinement, eight pixels at a time.
 //!
-//! Each loop runs over a flat block of whole patch rows with the pixels' column and row
-//! coordinates beside them (`xs`, `ys`), all of a length that is a multiple of [`LANES`].
+//! Each loop runs over the rows of a window of whole lane groups ([`Pixels`]: the frame
+//! read in place, or a copy where the window crosses the frame's edge), with the terms of
+//! each column computed once per call and those of each row once per row.
 //! Written on `wide`'s eight-lane vectors, which become AVX2 and FMA instructions where the
 //! build targets them (the project builds for x86-64-v3: `.cargo/config.toml`) and plain
 //! arithmetic elsewhere: left to itself, the compiler vectorises these short loops by
 //! spilling accumulators to the stack and shuffling lanes, at a third of the speed.
 
+use std::ops::Range;
 use wide::{f32x8, i32x8, u16x8};
 
 /// Lanes per step: eight `f32` fill an AVX register.
@@ -26,12 +28,6 @@ impl Ramp {
     pub fn weight(&self, r2: f32) -> f32 {
         ((self.outer2 - r2) * self.inv).clamp(0.0, 1.0)
     }
-
-    #[inline]
-    fn weights(&self, r2: f32x8) -> f32x8 {
-        let w = (f32x8::splat(self.outer2) - r2) * f32x8::splat(self.inv);
-        w.fast_max(f32x8::ZERO).fast_min(f32x8::ONE)
-    }
 }
 
 /// Eight samples from `k` on.
@@ -41,71 +37,192 @@ pub(super) fn load(v: &[f32], k: usize) -> f32x8 {
     f32x8::from(a)
 }
 
-/// Offsets of the whole lanes of the shortest of three slices.
-fn steps(a: &[f32], b: &[f32], c: &[f32]) -> std::iter::StepBy<std::ops::Range<usize>> {
-    let n = a.len().min(b.len()).min(c.len()) / LANES * LANES;
-    (0..n).step_by(LANES)
+/// The column offsets of a group's lanes.
+pub(super) const IOTA: [f32; LANES] = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
+
+/// A window's pixels as the kernels read them: the eight of row `r` in lane group `g`
+/// (columns `8 g .. 8 g + 8`).
+pub(super) trait Pixels {
+    fn at(&self, r: usize, g: usize) -> f32x8;
 }
 
-/// `(sum w v, sum w v dx, sum w v dy)` about `(x, y)`, with `w` the ramp's weight.
-pub(super) fn soft_sums(vs: &[f32], xs: &[f32], ys: &[f32], x: f32, y: f32, m: Ramp) -> [f32; 3] {
-    let (px, py) = (f32x8::splat(x), f32x8::splat(y));
-    let [mut s, mut sx, mut sy] = [f32x8::ZERO; 3];
-    for k in steps(vs, xs, ys) {
-        let dx = load(xs, k) - px;
-        let dy = load(ys, k) - py;
-        let wv = m.weights(dx.mul_add(dx, dy * dy)) * load(vs, k);
-        s += wv;
-        sx = wv.mul_add(dx, sx);
-        sy = wv.mul_add(dy, sy);
+/// A window inside the frame, read in place as `raw - bg`: copying it first cost more
+/// than the centroid passes that read it.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct InFrame<'a> {
+    pub px: &'a [u16],
+    /// Index of the window's pixel (0, 0) in `px`.
+    pub base: usize,
+    /// The frame's row stride.
+    pub w: usize,
+    pub bg: f32,
+}
+
+impl Pixels for InFrame<'_> {
+    #[inline(always)]
+    fn at(&self, r: usize, g: usize) -> f32x8 {
+        let k = self.base + r * self.w + g * LANES;
+        let a: [u16; LANES] = self.px[k..k + LANES].try_into().expect("eight lanes");
+        f32x8::from_i32x8(i32x8::from_u16x8(u16x8::from(a))) - f32x8::splat(self.bg)
     }
-    [s, sx, sy].map(f32x8::reduce_add)
 }
 
-/// [`soft_sums`] and the moments' sums in one pass: `(sum w v, sum w v dx, sum w v dy,
-/// sum w v r², sum w v (dx² - dy²), sum w v 2 dx dy)` about `(x, y)`.
-pub(super) fn soft_and_moment_sums(
-    vs: &[f32],
-    xs: &[f32],
-    ys: &[f32],
+/// A window copied into rows `stride` apart (where it crosses the frame's edge).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Copied<'a> {
+    pub data: &'a [f32],
+    pub stride: usize,
+}
+
+impl Pixels for Copied<'_> {
+    #[inline(always)]
+    fn at(&self, r: usize, g: usize) -> f32x8 {
+        load(self.data, r * self.stride + g * LANES)
+    }
+}
+
+/// Lane groups a kernel holds its per-column terms for at once (in registers).
+const CHUNK: usize = 4;
+
+/// Calls `chunk::<G>(g0)` over `0..groups` in runs of at most [`CHUNK`] groups, `G`
+/// known to the compiler so that each run's per-column terms stay in registers.
+macro_rules! in_chunks {
+    ($groups:expr, |$g0:ident, $n:ident| $body:expr) => {{
+        let mut $g0 = 0;
+        while $g0 < $groups {
+            match $groups - $g0 {
+                1 => {
+                    const $n: usize = 1;
+                    $body
+                }
+                2 => {
+                    const $n: usize = 2;
+                    $body
+                }
+                3 => {
+                    const $n: usize = 3;
+                    $body
+                }
+                _ => {
+                    const $n: usize = CHUNK;
+                    $body
+                }
+            }
+        }
+    }};
+}
+
+/// Soft-mask sums over rows `rows` of a window `groups` lane groups wide, about local
+/// `(x, y)`, with `w` the ramp's weight: `[sum w v, sum w v dx, sum w v dy]`, and with
+/// `MOMENTS` also `[sum w v dx², sum w v dy², sum w v dx dy]` (else zeros).
+///
+/// Row by row: a column's `dx`, `dx²` and its share of the weight are computed once per
+/// call, a row's `dy` once per row, and the `dy` sums come from each row's total. The
+/// centroid and the moments come from one kernel, so the fused pass gives the centroid
+/// of the plain one to the last bit.
+pub(super) fn soft_sums<const MOMENTS: bool>(
+    px: &impl Pixels,
+    groups: usize,
+    rows: Range<usize>,
     x: f32,
     y: f32,
     m: Ramp,
 ) -> [f32; 6] {
-    let (px, py) = (f32x8::splat(x), f32x8::splat(y));
-    let mut acc = [f32x8::ZERO; 6];
-    for k in steps(vs, xs, ys) {
-        let dx = load(xs, k) - px;
-        let dy = load(ys, k) - py;
-        // The weights as `soft_sums` computes them, to the last bit: the same centroid.
-        let (xx, yy) = (dx * dx, dy * dy);
-        let r2 = dx.mul_add(dx, yy);
-        let wv = m.weights(r2) * load(vs, k);
-        acc[0] += wv;
-        acc[1] = wv.mul_add(dx, acc[1]);
-        acc[2] = wv.mul_add(dy, acc[2]);
-        acc[3] = wv.mul_add(r2, acc[3]);
-        acc[4] = wv.mul_add(xx - yy, acc[4]);
-        acc[5] = wv.mul_add((dx + dx) * dy, acc[5]);
-    }
-    acc.map(f32x8::reduce_add)
+    let mut tot = [f32x8::ZERO; 6];
+    in_chunks!(groups, |g0, G| {
+        soft_chunk::<MOMENTS, G>(px, g0, rows.clone(), x, y, m, &mut tot);
+        g0 += G;
+    });
+    tot.map(f32x8::reduce_add)
 }
 
-/// `(sum v+, sum v+ dx, sum v+ dy)` over the pixels with `dx² + dy² <= r2` about the
-/// integer centre `(x, y)`, with `v+ = max(v, 0)`.
-pub(super) fn disc_sums(vs: &[f32], xs: &[f32], ys: &[f32], x: f32, y: f32, r2: f32) -> [f32; 3] {
-    let (px, py, lim) = (f32x8::splat(x), f32x8::splat(y), f32x8::splat(r2));
-    let [mut s, mut sx, mut sy] = [f32x8::ZERO; 3];
-    for k in steps(vs, xs, ys) {
-        let dx = load(xs, k) - px;
-        let dy = load(ys, k) - py;
-        let inside = dx.mul_add(dx, dy * dy).simd_le(lim);
-        let v = load(vs, k).fast_max(f32x8::ZERO) & inside;
-        s += v;
-        sx = v.mul_add(dx, sx);
-        sy = v.mul_add(dy, sy);
+#[inline(always)]
+fn soft_chunk<const MOMENTS: bool, const G: usize>(
+    px: &impl Pixels,
+    g0: usize,
+    rows: Range<usize>,
+    x: f32,
+    y: f32,
+    m: Ramp,
+    tot: &mut [f32x8; 6],
+) {
+    let inv = f32x8::splat(m.inv);
+    let (mut dx, mut dxx, mut a) = ([f32x8::ZERO; G], [f32x8::ZERO; G], [f32x8::ZERO; G]);
+    for k in 0..G {
+        dx[k] = f32x8::from(IOTA) + f32x8::splat(((g0 + k) * LANES) as f32 - x);
+        dxx[k] = dx[k] * dx[k];
+        a[k] = (f32x8::splat(m.outer2) - dxx[k]) * inv;
     }
-    [s, sx, sy].map(f32x8::reduce_add)
+    for r in rows {
+        let dy = r as f32 - y;
+        let b = f32x8::splat(dy * dy * m.inv);
+        let (mut s, mut sx, mut sxx) = (f32x8::ZERO, f32x8::ZERO, f32x8::ZERO);
+        for k in 0..G {
+            let wv = (a[k] - b).fast_max(f32x8::ZERO).fast_min(f32x8::ONE) * px.at(r, g0 + k);
+            s += wv;
+            sx = wv.mul_add(dx[k], sx);
+            if MOMENTS {
+                sxx = wv.mul_add(dxx[k], sxx);
+            }
+        }
+        let dy = f32x8::splat(dy);
+        tot[0] += s;
+        tot[1] += sx;
+        tot[2] = s.mul_add(dy, tot[2]);
+        if MOMENTS {
+            tot[3] += sxx;
+            tot[4] = (s * dy).mul_add(dy, tot[4]);
+            tot[5] = sx.mul_add(dy, tot[5]);
+        }
+    }
+}
+
+/// `[sum v+, sum v+ dx, sum v+ dy]` over the pixels of rows `rows` with `dx² + dy² <= r2`
+/// about the integer centre `(x, y)`, with `v+ = max(v, 0)`.
+pub(super) fn disc_sums(
+    px: &impl Pixels,
+    groups: usize,
+    rows: Range<usize>,
+    x: f32,
+    y: f32,
+    r2: f32,
+) -> [f32; 3] {
+    let mut tot = [f32x8::ZERO; 3];
+    in_chunks!(groups, |g0, G| {
+        disc_chunk::<G>(px, g0, rows.clone(), x, y, r2, &mut tot);
+        g0 += G;
+    });
+    tot.map(f32x8::reduce_add)
+}
+
+#[inline(always)]
+fn disc_chunk<const G: usize>(
+    px: &impl Pixels,
+    g0: usize,
+    rows: Range<usize>,
+    x: f32,
+    y: f32,
+    r2: f32,
+    tot: &mut [f32x8; 3],
+) {
+    let (mut dx, mut dxx) = ([f32x8::ZERO; G], [f32x8::ZERO; G]);
+    for k in 0..G {
+        dx[k] = f32x8::from(IOTA) + f32x8::splat(((g0 + k) * LANES) as f32 - x);
+        dxx[k] = dx[k] * dx[k];
+    }
+    for r in rows {
+        let dy = r as f32 - y;
+        let lim = f32x8::splat(r2 - dy * dy);
+        let (mut s, mut sx) = (f32x8::ZERO, f32x8::ZERO);
+        for k in 0..G {
+            let v = px.at(r, g0 + k).fast_max(f32x8::ZERO) & dxx[k].simd_le(lim);
+            s += v;
+            sx = v.mul_add(dx[k], sx);
+        }
+        tot[0] += s;
+        tot[1] += sx;
+        tot[2] = s.mul_add(f32x8::splat(dy), tot[2]);
+    }
 }
 
 /// `dst = src - bg` as `f32`, over the whole lanes of the shorter.
@@ -132,59 +249,91 @@ pub(super) fn prefetch<T>(v: &T) {
 mod tests {
     use super::*;
 
-    /// Coordinates, values and the direct f64 sums over a 3-lane, 5-row block.
-    fn block() -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let (w, h) = (3 * LANES, 5);
-        let xs = (0..w * h).map(|k| (k % w) as f32).collect();
-        let ys = (0..w * h).map(|k| (k / w) as f32).collect();
+    /// Values over a window five lane groups wide (a whole chunk and one more) and 7 rows.
+    fn block() -> (Vec<f32>, usize, usize) {
+        let (w, h) = (5 * LANES, 7);
         let vs = (0..w * h)
             .map(|k| ((k * 7919) % 613) as f32 - 150.0)
             .collect();
-        (vs, xs, ys)
+        (vs, w, h)
     }
 
     #[test]
     fn the_lane_sums_equal_direct_sums() {
-        let (vs, xs, ys) = block();
+        let (vs, w, h) = block();
+        let px = Copied {
+            data: &vs,
+            stride: w,
+        };
         let m = Ramp {
             outer2: 36.0,
             inv: 1.0 / 11.0,
         };
-        let (x, y) = (9.3f32, 2.4f32);
-        let (mut e, mut em, mut ed) = ([0.0f64; 3], [0.0f64; 4], [0.0f64; 3]);
-        for k in 0..vs.len() {
-            let (dx, dy, v) = (xs[k] - x, ys[k] - y, f64::from(vs[k]));
-            let r2 = dx * dx + dy * dy;
-            let wv = f64::from(m.weight(r2)) * v;
-            let (dx, dy) = (f64::from(dx), f64::from(dy));
-            e[0] += wv;
-            e[1] += wv * dx;
-            e[2] += wv * dy;
-            em[0] += wv;
-            em[1] += wv * (dx * dx + dy * dy);
-            em[2] += wv * (dx * dx - dy * dy);
-            em[3] += wv * 2.0 * dx * dy;
-            // The integer disc about (9, 2), radius 3.
-            let (ix, iy) = (f64::from(xs[k]) - 9.0, f64::from(ys[k]) - 2.0);
-            if ix * ix + iy * iy <= 9.0 {
-                ed[0] += v.max(0.0);
-                ed[1] += v.max(0.0) * ix;
-                ed[2] += v.max(0.0) * iy;
-            }
-        }
         let close = |a: &[f32], b: &[f64]| {
             a.iter()
                 .zip(b)
                 .all(|(&a, &b)| (f64::from(a) - b).abs() <= 1e-4 * b.abs().max(1e3))
         };
-        let s = soft_sums(&vs, &xs, &ys, x, y, m);
-        assert!(close(&s, &e), "{s:?} {e:?}");
-        let both = soft_and_moment_sums(&vs, &xs, &ys, x, y, m);
-        assert!(close(&both[..3], &e), "{both:?} {e:?}");
-        let mo = [both[0], both[3], both[4], both[5]];
-        assert!(close(&mo, &em), "{mo:?} {em:?}");
-        let d = disc_sums(&vs, &xs, &ys, 9.0, 2.0, 9.0);
-        assert!(close(&d, &ed), "{d:?} {ed:?}");
+        // Centres in the first and in the last chunk, all rows and a few.
+        for (x, y, rows) in [(9.3f32, 2.4f32, 0..h), (33.6, 4.1, 1..6), (20.0, 3.5, 2..3)] {
+            let (mut e, mut ed) = ([0.0f64; 6], [0.0f64; 3]);
+            for r in rows.clone() {
+                for c in 0..w {
+                    let (dx, dy, v) = (c as f32 - x, r as f32 - y, f64::from(vs[r * w + c]));
+                    let wv = f64::from(m.weight(dx * dx + dy * dy)) * v;
+                    let (dx, dy) = (f64::from(dx), f64::from(dy));
+                    for (t, term) in e.iter_mut().zip([1.0, dx, dy, dx * dx, dy * dy, dx * dy]) {
+                        *t += wv * term;
+                    }
+                    // The integer disc about (round x, round y), radius 3.
+                    let (ix, iy) = (
+                        c as f64 - f64::from(x.round()),
+                        r as f64 - f64::from(y.round()),
+                    );
+                    if ix * ix + iy * iy <= 9.0 {
+                        ed[0] += v.max(0.0);
+                        ed[1] += v.max(0.0) * ix;
+                        ed[2] += v.max(0.0) * iy;
+                    }
+                }
+            }
+            let plain = soft_sums::<false>(&px, 5, rows.clone(), x, y, m);
+            assert!(close(&plain[..3], &e[..3]), "{plain:?} {e:?}");
+            assert_eq!(plain[3..], [0.0; 3]);
+            let both = soft_sums::<true>(&px, 5, rows.clone(), x, y, m);
+            assert!(close(&both, &e), "{both:?} {e:?}");
+            // The fused pass gives the plain one's centroid sums to the last bit.
+            assert_eq!(both[..3], plain[..3]);
+            let d = disc_sums(&px, 5, rows, x.round(), y.round(), 9.0);
+            assert!(close(&d, &ed), "{d:?} {ed:?}");
+        }
+    }
+
+    #[test]
+    fn the_frame_in_place_reads_as_its_copy() {
+        let (w, h) = (37, 9);
+        let raw: Vec<u16> = (0..w * h).map(|k| ((k * 7919) % 4001) as u16).collect();
+        let (ox, oy, gw, rows, bg) = (3, 2, 2 * LANES, 5, 1000.5);
+        let mut copy = vec![0.0f32; gw * rows];
+        for r in 0..rows {
+            let src = &raw[(oy + r) * w + ox..][..gw];
+            convert(src, &mut copy[r * gw..(r + 1) * gw], bg);
+        }
+        let inside = InFrame {
+            px: &raw,
+            base: oy * w + ox,
+            w,
+            bg,
+        };
+        let copied = Copied {
+            data: &copy,
+            stride: gw,
+        };
+        for r in 0..rows {
+            for g in 0..2 {
+                assert_eq!(inside.at(r, g).to_array(), copied.at(r, g).to_array());
+            }
+        }
     }
 
     #[test]

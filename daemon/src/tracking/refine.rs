@@ -8,8 +8,9 @@
 //! time ([`super::lanes`]). Results depend only on the feature and the frame, never on
 //! threads.
 
-use super::lanes::{self, LANES, Ramp};
+use super::lanes::{self, Copied, IOTA, InFrame, LANES, Ramp};
 use rayon::prelude::*;
+use wide::f32x8;
 
 /// The soft mask of the centroids: a pixel at distance r from the centre weighs 1 inside
 /// `outer - 1`, 0 outside `outer`, and in between falls linearly in r² (not in r: no square
@@ -54,25 +55,25 @@ impl Frame<'_> {
     }
 }
 
-/// A `(2 half + 1)`-row window of `raw - background` centred on an integer pixel, rows
-/// padded to a whole number of lanes with the frame's own next pixels (or 0 past its edge);
-/// the kernels give those no weight.
+/// A `(2 half + 1)`-row window of `raw - background` centred on an integer pixel, rows a
+/// whole number of lanes wide (the frame's own next pixels, which the kernels give no
+/// weight). Inside the frame the kernels read the frame in place; a window that crosses
+/// its edge is copied, with 0 past the edge.
 #[derive(Debug, Clone, Default)]
-pub(super) struct Patch {
+pub(super) struct Patch<'f> {
     half: usize,
-    /// Row stride: `2 half + 1` rounded up to whole lanes.
+    /// Row width: `2 half + 1` rounded up to whole lanes.
     stride: usize,
     /// Frame coordinates of the patch's pixel (0, 0).
     ox: i64,
     oy: i64,
+    /// The frame, when the window lies inside it.
+    inside: Option<InFrame<'f>>,
+    /// Otherwise the copy, rows `stride` apart.
     data: Vec<f32>,
-    /// The column and row coordinates of every pixel, row after row: the soft-mask loops
-    /// run over a block of whole rows as one flat array, with no work per row.
-    flat_x: Vec<f32>,
-    flat_y: Vec<f32>,
 }
 
-impl Patch {
+impl<'f> Patch<'f> {
     pub fn new(half: usize) -> Self {
         let stride = (2 * half + 1).div_ceil(LANES) * LANES;
         Patch {
@@ -80,13 +81,8 @@ impl Patch {
             stride,
             ox: 0,
             oy: 0,
+            inside: None,
             data: vec![0.0; stride * (2 * half + 1)],
-            flat_x: (0..stride * (2 * half + 1))
-                .map(|k| (k % stride) as f32)
-                .collect(),
-            flat_y: (0..stride * (2 * half + 1))
-                .map(|k| (k / stride) as f32)
-                .collect(),
         }
     }
 
@@ -96,14 +92,35 @@ impl Patch {
 
     #[cfg(test)]
     fn row(&self, r: usize) -> &[f32] {
+        assert!(
+            self.inside.is_none(),
+            "a window inside the frame is not copied"
+        );
         &self.data[r * self.stride..(r + 1) * self.stride]
     }
 
-    /// Copies the window centred on `(cx, cy)`.
-    pub fn load(&mut self, f: &Frame, cx: i64, cy: i64) {
-        let (s, half) = (self.stride, self.half as i64);
+    /// Places the window centred on `(cx, cy)`.
+    pub fn load(&mut self, f: &Frame<'f>, cx: i64, cy: i64) {
+        let half = self.half as i64;
         self.ox = cx - half;
         self.oy = cy - half;
+        let fits = |o: i64, n: usize, len: usize| o >= 0 && o as usize + n <= len;
+        if fits(self.ox, self.stride, f.w) && fits(self.oy, self.rows(), f.h) {
+            self.inside = Some(InFrame {
+                px: f.px,
+                base: self.oy as usize * f.w + self.ox as usize,
+                w: f.w,
+                bg: f.bg,
+            });
+        } else {
+            self.copy(f);
+        }
+    }
+
+    /// Copies the window placed at `(ox, oy)`, 0 past the frame's edges.
+    fn copy(&mut self, f: &Frame<'f>) {
+        self.inside = None;
+        let s = self.stride;
         let inside_x = self.ox >= 0 && self.ox as usize + s <= f.w;
         for r in 0..self.rows() {
             let fy = self.oy + r as i64;
@@ -135,12 +152,17 @@ impl Patch {
     /// load waits for its rows.
     pub fn prefetch(&self, f: &Frame, cx: i64, cy: i64) {
         let half = self.half as i64;
-        let xa = (cx - half).clamp(0, f.w as i64 - 1) as usize;
-        let xb = (cx - half + self.stride as i64 - 1).clamp(0, f.w as i64 - 1) as usize;
-        for r in 0..self.rows() as i64 {
-            let fy = (cy - half + r).clamp(0, f.h as i64 - 1) as usize;
-            lanes::prefetch(&f.px[fy * f.w + xa]);
-            lanes::prefetch(&f.px[fy * f.w + xb]);
+        let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
+        let (xa, xb) = (
+            clamp(cx - half, f.w),
+            clamp(cx - half + self.stride as i64 - 1, f.w),
+        );
+        let (ya, yb) = (clamp(cy - half, f.h), clamp(cy + half, f.h));
+        // The rows' first and last pixels (the rows are 32 bytes at 15 px, so they span at
+        // most two cache lines).
+        for row in f.px[ya * f.w..(yb + 1) * f.w].chunks_exact(f.w) {
+            lanes::prefetch(&row[xa]);
+            lanes::prefetch(&row[xb]);
         }
     }
 
@@ -150,35 +172,36 @@ impl Patch {
     }
 
     /// Rows a disc of radius `outer` about local `y` touches.
-    fn rows_of(&self, y: f32, outer: f32) -> std::ops::RangeInclusive<usize> {
+    fn rows_of(&self, y: f32, outer: f32) -> std::ops::Range<usize> {
         let a = (y - outer).ceil().max(0.0) as usize;
         let b = ((y + outer).floor().max(0.0) as usize).min(self.rows() - 1);
-        a..=b
+        a..b + 1
     }
 
-    /// The flat block of whole rows a disc of radius `outer` about local `y` touches: the
-    /// pixels, and their column and row coordinates.
-    fn block(&self, y: f32, outer: f32) -> (&[f32], &[f32], &[f32]) {
-        let rows = self.rows_of(y, outer);
-        let range = rows.start() * self.stride..(rows.end() + 1) * self.stride;
-        (
-            &self.data[range.clone()],
-            &self.flat_x[range.clone()],
-            &self.flat_y[range],
-        )
+    /// [`lanes::soft_sums`] about local `(x, y)`, with the moments' sums if `MOMENTS`.
+    fn soft_sums<const MOMENTS: bool>(&self, x: f32, y: f32, mask: SoftMask) -> [f32; 6] {
+        let (rows, groups) = (self.rows_of(y, mask.outer), self.stride / LANES);
+        match &self.inside {
+            Some(px) => lanes::soft_sums::<MOMENTS>(px, groups, rows, x, y, mask.ramp),
+            None => lanes::soft_sums::<MOMENTS>(&self.copied(), groups, rows, x, y, mask.ramp),
+        }
     }
 
-    /// [`Self::soft_sums`], and the sums of [`moments`] at the same centre.
-    fn soft_and_moment_sums(&self, x: f32, y: f32, mask: SoftMask) -> [f32; 6] {
-        let (vs, xs, ys) = self.block(y, mask.outer);
-        lanes::soft_and_moment_sums(vs, xs, ys, x, y, mask.ramp)
+    /// [`lanes::disc_sums`] over the integer disc of radius `r` about local `(x, y)`.
+    fn disc_sums(&self, x: f32, y: f32, r: usize) -> [f32; 3] {
+        let (rows, groups) = (self.rows_of(y, r as f32), self.stride / LANES);
+        let r2 = (r * r) as f32;
+        match &self.inside {
+            Some(px) => lanes::disc_sums(px, groups, rows, x, y, r2),
+            None => lanes::disc_sums(&self.copied(), groups, rows, x, y, r2),
+        }
     }
 
-    /// Soft-mask sums about local `(x, y)`: `(sum w v, sum w v dx, sum w v dy)`.
-    fn soft_sums(&self, x: f32, y: f32, mask: SoftMask) -> (f32, f32, f32) {
-        let (vs, xs, ys) = self.block(y, mask.outer);
-        let [s, sx, sy] = lanes::soft_sums(vs, xs, ys, x, y, mask.ramp);
-        (s, sx, sy)
+    fn copied(&self) -> Copied<'_> {
+        Copied {
+            data: &self.data,
+            stride: self.stride,
+        }
     }
 }
 
@@ -191,15 +214,12 @@ pub(super) fn integer_centroid(p: &Patch, rmi: usize, f: &Frame, m: i64) -> (f64
     let c = p.half as i64;
     let (x0, y0) = (p.ox + c, p.oy + c);
     let (wmax, hmax) = (f.w as i64 - 1 - m, f.h as i64 - 1 - m);
-    let r2 = (rmi * rmi) as f32;
     // Offsets of the mask centre from the patch centre, at most 2 px (the patch holds it).
     let (mut mx, mut my) = (0i64, 0i64);
     let mut result = (x0 as f64, y0 as f64, 0.0);
     for _ in 0..10 {
         let (cx, cy) = (c + mx, c + my);
-        let (vs, xs, ys) = p.block(cy as f32, rmi as f32);
-        let (fx, fy) = (cx as f32, cy as f32);
-        let [s, sx, sy] = lanes::disc_sums(vs, xs, ys, fx, fy, r2);
+        let [s, sx, sy] = p.disc_sums(cx as f32, cy as f32, rmi);
         let (cx, cy) = (x0 + mx, y0 + my);
         if s <= 0.0 {
             return (cx as f64, cy as f64, 0.0);
@@ -231,22 +251,24 @@ pub(super) struct Profile {
     by_r2: Vec<f32>,
     /// Past this (px²) the profile is 0.
     extent2: f32,
-    /// A neighbour's light in the soft mask, by the distance `d` of its centre from the
-    /// mask's: `mass[k]` is the integral of `w(|p|) P(|p - D|)` and `lever[k]` that of
-    /// `w(|p|) P(|p - D|) (p . D / d)`, at `d = k * PAIR_STEP`. Integrals, not pixel sums,
-    /// so that one table serves every sub-pixel placement: the pixel sums of the same model
-    /// differ from them by the aliasing of two edges a pixel wide on a small overlap, at
-    /// most about 1 % of a sphere's own light at contact (see the test below), and that
-    /// averages out over placements.
-    mass: Vec<f32>,
-    lever: Vec<f32>,
+    /// A neighbour's light in the soft mask, by the square of the distance `d` of its
+    /// centre from the mask's: at `d² = k PAIR_STEP2`, `pairs[k]` holds the integral `m`
+    /// of `w(|p|) P(|p - D|)`, that `l` of `w(|p|) P(|p - D|) (p . D) / d²` (the lever
+    /// over `d`, so a correction needs no square root and no division), and each one's
+    /// step to the next entry, for the linear interpolation: `[m, dm, l, dl]`. Integrals,
+    /// not pixel sums, so that one table serves every sub-pixel placement: the pixel sums
+    /// of the same model differ from them by the aliasing of two edges a pixel wide on a
+    /// small overlap, at most about 1 % of a sphere's own light at contact (see the test
+    /// below), and that averages out over placements.
+    pairs: Vec<[f32; 4]>,
     /// `mass` at distance 0: the profile's own light in the mask. A feature's light in the
     /// mask over this is its scale.
     own: f32,
 }
 
-/// Distance step of the neighbour tables, px.
-const PAIR_STEP: f32 = 0.125;
+/// Step of the neighbour tables in squared distance, px²: 0.11 px in distance at
+/// contact (9.5 px), finer beyond, where the overlap is small.
+const PAIR_STEP2: f32 = 2.0;
 /// Sample spacing of the integrals behind them, px.
 const PAIR_SAMPLE: f32 = 1.0 / 3.0;
 
@@ -298,27 +320,41 @@ impl Profile {
                         let sj = prior.map_or(0.0, |p| p.1[j as usize]);
                         ((q[0] - x) as f32, (q[1] - y) as f32, sj)
                     }));
+                    // Eight columns at a time for the distances and the Voronoi test; the
+                    // pixels that pass are averaged one by one.
+                    let dx0 = (xa as f64 - x) as f32;
+                    let ext2 = f32x8::splat(extent * extent);
                     for py in ya..=yb {
                         let dy = (py as f64 - y) as f32;
-                        for px in xa..=xb {
-                            let dx = (px as f64 - x) as f32;
-                            let r2 = dx * dx + dy * dy;
-                            if r2 >= extent * extent {
+                        let dyy = f32x8::splat(dy * dy);
+                        for c in (xa..=xb).step_by(LANES) {
+                            let dx = f32x8::from(IOTA) + f32x8::splat((c - xa) as f32 + dx0);
+                            let r2 = dx.mul_add(dx, dyy);
+                            let cols = f32x8::from(IOTA).simd_lt(f32x8::splat((xb + 1 - c) as f32));
+                            let r = r2.sqrt();
+                            let lim = (r + f32x8::ONE) * (r + f32x8::ONE);
+                            let mut own = cols & r2.simd_lt(ext2);
+                            for &(qx, qy, _) in &near {
+                                let (ex, ey) = (dx - f32x8::splat(qx), f32x8::splat(dy - qy));
+                                own &= ex.mul_add(ex, ey * ey).simd_gt(lim);
+                            }
+                            let mut bits = own.to_bitmask();
+                            if bits == 0 {
                                 continue;
                             }
-                            let r = r2.sqrt();
-                            let lim = (r + 1.0) * (r + 1.0);
-                            let own = near
-                                .iter()
-                                .all(|&(qx, qy, _)| (dx - qx).powi(2) + (dy - qy).powi(2) > lim);
-                            if own {
-                                let mut v = f.val(px, py);
+                            let (dxs, rs) = (dx.to_array(), r.to_array());
+                            while bits != 0 {
+                                let l = bits.trailing_zeros() as usize;
+                                bits &= bits - 1;
+                                let mut v = f.val(c + l, py);
                                 if let Some((p, _)) = prior {
                                     for &(qx, qy, sj) in &near {
-                                        v -= sj * p.at_r2((dx - qx).powi(2) + (dy - qy).powi(2));
+                                        v -=
+                                            sj * p.at_r2((dxs[l] - qx).powi(2) + (dy - qy).powi(2));
                                     }
                                 }
-                                let k = (r / PROFILE_BIN).round() as usize;
+                                // Round to the nearest bin (r >= 0).
+                                let k = (rs[l] * (1.0 / PROFILE_BIN) + 0.5) as usize;
                                 sum[k] += f64::from(v);
                                 cnt[k] += 1;
                             }
@@ -373,8 +409,7 @@ impl Profile {
             inv_bin2: 1.0 / PROFILE_BIN2,
             by_r2,
             extent2,
-            mass: Vec::new(),
-            lever: Vec::new(),
+            pairs: Vec::new(),
             own: 0.0,
         };
         profile.tabulate_pairs(mask, closest);
@@ -403,7 +438,7 @@ impl Profile {
             })
             .collect();
         let ext = self.extent();
-        let nd = ((outer + ext) / PAIR_STEP).ceil() as usize + 2;
+        let nd = ((outer + ext).powi(2) / PAIR_STEP2).ceil() as usize + 2;
         // With the neighbour at (d, 0) only samples with x > d - extent see its light:
         // sorted by decreasing x, each distance stops at the first that cannot.
         let mut samples = samples;
@@ -415,41 +450,49 @@ impl Profile {
                 m += f64::from(v);
                 l += f64::from(v * x);
             }
-            (m as f32, l as f32)
+            (
+                m as f32,
+                if d > 0.0 {
+                    (l / f64::from(d)) as f32
+                } else {
+                    0.0
+                },
+            )
         };
         let own = integrals(0.0).0;
-        let k_lo = (((closest - 3.0).max(0.0) / PAIR_STEP) as usize).min(nd - 2);
+        let closest2 = (closest - 3.0).max(0.0).powi(2);
+        let k_lo = ((closest2 / PAIR_STEP2) as usize).min(nd - 2);
         // Each distance on its own (in parallel inside the locator's pool): the same values
         // on any number of threads.
-        let table: Vec<(f32, f32)> = (k_lo..nd)
+        let mut table: Vec<(f32, f32)> = (k_lo..nd)
             .into_par_iter()
-            .map(|k| integrals(k as f32 * PAIR_STEP))
+            .map(|k| integrals((k as f32 * PAIR_STEP2).sqrt()))
             .collect();
-        let (mut mass, mut lever) = (vec![table[0].0; k_lo], vec![table[0].1; k_lo]);
-        mass.extend(table.iter().map(|t| t.0));
-        lever.extend(table.iter().map(|t| t.1));
+        *table.last_mut().expect("at least two distances") = (0.0, 0.0);
+        let mut values = vec![table[0]; k_lo];
+        values.extend(table);
         self.own = own;
-        self.mass = mass;
-        self.lever = lever;
-        *self.mass.last_mut().expect("at least two distances") = 0.0;
-        *self.lever.last_mut().expect("at least two distances") = 0.0;
+        self.pairs = values
+            .iter()
+            .zip(values.iter().skip(1).chain(values.last()))
+            .map(|(&(m0, l0), &(m1, l1))| [m0, m1 - m0, l0, l1 - l0])
+            .collect();
     }
 
-    /// The neighbour tables at distance `d`: (light in the mask, its lever along the
-    /// direction to the neighbour).
+    /// The neighbour tables at squared distance `d2` < [`Self::pair_reach2`]: (light in
+    /// the mask, its lever along the direction to the neighbour over the distance).
     #[inline]
-    fn pair(&self, d: f32) -> (f32, f32) {
-        let t = d * (1.0 / PAIR_STEP);
-        let k = (t as usize).min(self.mass.len() - 2);
-        let fr = (t - k as f32).min(1.0);
-        let (m0, m1) = (self.mass[k], self.mass[k + 1]);
-        let (l0, l1) = (self.lever[k], self.lever[k + 1]);
-        (m0 + fr * (m1 - m0), l0 + fr * (l1 - l0))
+    fn pair(&self, d2: f32) -> (f32, f32) {
+        let t = d2 * (1.0 / PAIR_STEP2);
+        let k = t as usize;
+        let fr = t - k as f32;
+        let [m, dm, l, dl] = self.pairs[k];
+        (fr.mul_add(dm, m), fr.mul_add(dl, l))
     }
 
-    /// Distance beyond which a neighbour's light does not reach the mask, px.
-    fn pair_reach(&self) -> f32 {
-        (self.mass.len() - 1) as f32 * PAIR_STEP
+    /// Squared distance beyond which a neighbour's light does not reach the mask, px².
+    fn pair_reach2(&self) -> f32 {
+        (self.pairs.len() - 1) as f32 * PAIR_STEP2
     }
 
     #[inline]
@@ -501,9 +544,8 @@ impl Corrected<'_> {
     ) -> ([f64; 2], f32, Option<(f64, f64, f64)>) {
         let (x0, y0) = p.local(start[0], start[1]);
         // Neighbours whose light can reach the mask wherever it moves (1 px per axis).
-        let reach = self.profile.pair_reach();
-        let reach2 = reach * reach;
-        let far = (reach + std::f32::consts::SQRT_2).powi(2);
+        let reach2 = self.profile.pair_reach2();
+        let far = (reach2.sqrt() + std::f32::consts::SQRT_2).powi(2);
         near.clear();
         near.extend(nbrs.filter_map(|(q, sj)| {
             let (qx, qy) = p.local(q[0], q[1]);
@@ -524,13 +566,14 @@ impl Corrected<'_> {
         let mut mass = 0.0f32;
         let mut raw = None;
         for _ in 0..6 {
-            let (mut s, mut sx, mut sy) = if with_moments {
-                let sums = p.soft_and_moment_sums(x, y, self.mask);
+            let sums = if with_moments {
+                let sums = p.soft_sums::<true>(x, y, self.mask);
                 raw = Some(sums);
-                (sums[0], sums[1], sums[2])
+                sums
             } else {
-                p.soft_sums(x, y, self.mask)
+                p.soft_sums::<false>(x, y, self.mask)
             };
+            let [mut s, mut sx, mut sy, ..] = sums;
             // Less the neighbours' modelled light (their scale times the profile).
             for &(qx, qy, sj) in near.iter() {
                 let (dx, dy) = (qx - x, qy - y);
@@ -538,9 +581,8 @@ impl Corrected<'_> {
                 if d2 >= reach2 || d2 <= 0.0 {
                     continue;
                 }
-                let d = d2.sqrt();
-                let (m, l) = self.profile.pair(d);
-                let k = sj * l / d;
+                let (m, l) = self.profile.pair(d2);
+                let k = sj * l;
                 s -= sj * m;
                 sx -= k * dx;
                 sy -= k * dy;
@@ -549,14 +591,16 @@ impl Corrected<'_> {
                 break;
             }
             mass = s;
-            let (ox, oy) = (sx / s, sy / s);
-            // The iteration contracts the error by a steady factor q per axis (the share
-            // of the sphere's light the mask edge leaves out): from two steps, jump to the
-            // limit.
+            let inv = 1.0 / s;
+            let (ox, oy) = (sx * inv, sy * inv);
+            // The iteration contracts the error by a steady factor q = o / prev per axis
+            // (the share of the sphere's light the mask edge leaves out): from two steps,
+            // jump to the limit o / (1 - q) = o prev / (prev - o). Tested without dividing:
+            // the divisions were the pass's longest chain.
             let jump = |o: f32, prev: f32| {
-                let q = o / prev;
-                if prev.abs() > tolerance && (0.05..0.9).contains(&q) {
-                    o / (1.0 - q)
+                let (a, b) = (o.abs(), prev.abs());
+                if b > tolerance && o * prev > 0.0 && a > 0.05 * b && a < 0.9 * b {
+                    o * prev / (prev - o)
                 } else {
                     o
                 }
@@ -577,7 +621,7 @@ impl Corrected<'_> {
         (
             [p.ox as f64 + f64::from(x), p.oy as f64 + f64::from(y)],
             scale,
-            raw.map(|s| shape([s[0], s[3], s[4], s[5]])),
+            raw.map(shape),
         )
     }
 }
@@ -586,15 +630,14 @@ impl Corrected<'_> {
 /// radius `outer` about `(x, y)`, which lies within 1/2 px of the patch centre.
 pub(super) fn moments(p: &Patch, x: f64, y: f64, mask: SoftMask) -> (f64, f64, f64) {
     let (x, y) = p.local(x, y);
-    let (vs, xs, ys) = p.block(y, mask.outer);
-    let sums = lanes::soft_and_moment_sums(vs, xs, ys, x, y, mask.ramp);
-    shape([sums[0], sums[3], sums[4], sums[5]])
+    shape(p.soft_sums::<true>(x, y, mask))
 }
 
-/// Mass, radius of gyration and eccentricity from `(sum w v, sum w v r², sum w v (dx² -
-/// dy²), sum w v 2 dx dy)`.
-fn shape(sums: [f32; 4]) -> (f64, f64, f64) {
-    let [s, r2s, ec, es] = sums.map(f64::from);
+/// Mass, radius of gyration and eccentricity from the soft-mask sums `[sum w v, _, _,
+/// sum w v dx², sum w v dy², sum w v dx dy]`.
+fn shape(sums: [f32; 6]) -> (f64, f64, f64) {
+    let [s, _, _, xx, yy, xy] = sums.map(f64::from);
+    let (r2s, ec, es) = (xx + yy, xx - yy, 2.0 * xy);
     if s <= 0.0 || r2s <= 0.0 {
         return (s, 0.0, 0.0);
     }
@@ -656,9 +699,16 @@ mod tests {
         let f = frame_of(&px, w, h, 100.0);
         let mut p = Patch::new(7);
         p.load(&f, 20, 19);
+        assert!(p.inside.is_some(), "read in place");
         let (x, y, outer) = (20.3f32, 18.6f32, 6.0f32);
         let mask = SoftMask::new(outer);
-        let (s, sx, sy) = p.soft_sums(x - 13.0, y - 12.0, mask);
+        let [s, sx, sy, ..] = p.soft_sums::<false>(x - 13.0, y - 12.0, mask);
+        // The same window copied gives the same sums to the last bit.
+        p.copy(&f);
+        assert_eq!(
+            p.soft_sums::<false>(x - 13.0, y - 12.0, mask),
+            [s, sx, sy, 0.0, 0.0, 0.0]
+        );
         let (mut es, mut esx, mut esy) = (0.0f64, 0.0f64, 0.0f64);
         for py in 0..h {
             for qx in 0..w {
@@ -720,7 +770,8 @@ mod tests {
                     l += f64::from(v * (dx * a.cos() + dy * a.sin()));
                 }
             }
-            let (tm, tl) = prof.pair(d);
+            let (tm, tl) = prof.pair(d * d);
+            let tl = tl * d;
             worst_m = worst_m.max((tm - m as f32).abs() / own);
             worst_l = worst_l.max((tl - l as f32).abs() / own);
         }
