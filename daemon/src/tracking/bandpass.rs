@@ -143,7 +143,6 @@ impl Bandpass {
                 *c += u32::from(v);
             }
         }
-        s.bx.resize(w, 0);
         // Filtered output row j in slot j % 3.
         s.bp.resize(3 * ws, 0.0);
         s.vmax.resize(w, 0.0);
@@ -161,14 +160,15 @@ impl Bandpass {
             if j > 0 {
                 let add = row_of(fa + (j + br) as isize);
                 let sub = row_of(fa + j as isize - br as isize - 1);
-                for ((c, &a), &b) in s.cols[br..br + w].iter_mut().zip(add).zip(sub) {
-                    *c = *c + u32::from(a) - u32::from(b);
+                let cols = &mut s.cols[br..br + w];
+                for x in 0..w {
+                    cols[x] = cols[x] + u32::from(add[x]) - u32::from(sub[x]);
                 }
             }
             let (first, last) = (s.cols[br], s.cols[br + w - 1]);
             s.cols[..br].fill(first);
             s.cols[br + w..].fill(last);
-            hbox(&s.cols, 2 * br + 1, &mut s.bx, &mut s.sums);
+            quads(&s.cols, &mut s.quads);
             let slot = j % 3;
             vgauss_minus_box(
                 kernel,
@@ -176,7 +176,11 @@ impl Bandpass {
                 j,
                 ws,
                 &mut s.taps,
-                &s.bx,
+                Boxcar {
+                    cols: &s.cols,
+                    quads: &s.quads,
+                    n: 2 * br + 1,
+                },
                 inv_area,
                 thr,
                 &mut s.bp[slot * ws..slot * ws + w],
@@ -236,7 +240,7 @@ fn hgauss_blocks<const N: usize>(
 
 /// Output row `j`: the vertical Gaussian over the ring `gh` (image row `j + i` of the
 /// window in slot `(j + i) % (2 r + 1)`), folded and summed as in [`hgauss`], minus the
-/// boxcar mean `bx` times `inv_area`, set to 0 below `thr`.
+/// boxcar mean (the sums `bx` times `inv_area`), set to 0 below `thr`.
 #[allow(clippy::too_many_arguments)]
 fn vgauss_minus_box(
     kernel: &[f32],
@@ -244,7 +248,7 @@ fn vgauss_minus_box(
     j: usize,
     ws: usize,
     taps: &mut Vec<usize>,
-    bx: &[u32],
+    bx: Boxcar,
     inv_area: f32,
     thr: f32,
     out: &mut [f32],
@@ -264,7 +268,7 @@ fn vgauss_blocks<const N: usize>(
     kernel: &[f32],
     gh: &[f32],
     taps: &[usize],
-    bx: &[u32],
+    bx: Boxcar,
     inv_area: f32,
     thr: f32,
     out: &mut [f32],
@@ -281,7 +285,7 @@ fn vgauss_blocks<const N: usize>(
                 acc[l] += (p[l] + q[l]) * g;
             }
         }
-        let b: &[u32; N] = bx[x..x + N].try_into().unwrap();
+        let b = bx.sums::<N>(x);
         let o: &mut [f32; N] = (&mut out[x..x + N]).try_into().unwrap();
         for l in 0..N {
             // Box sums stay far below 2^31, and the signed conversion is one instruction.
@@ -293,47 +297,46 @@ fn vgauss_blocks<const N: usize>(
     x
 }
 
-/// Sums of `n` consecutive samples of `cols` (`out.len() + n - 1` long, `n` odd): sums of
-/// 2, 4, 8, ... samples by doubling, added to `cols` itself (the 1s digit, as `n` is odd)
-/// as the other binary digits of `n` ask. A running sum would wait on one addition per
-/// sample; these passes are independent across the row and run eight lanes wide.
-fn hbox(cols: &[u32], n: usize, out: &mut [u32], bufs: &mut [Vec<u32>; 2]) {
-    debug_assert!(n % 2 == 1);
-    let w = out.len();
-    if n == 1 {
-        out.copy_from_slice(&cols[..w]);
-        return;
+/// `quads[x] = cols[x] + ... + cols[x + 3]`: the boxcar's building block.
+fn quads(cols: &[u32], quads: &mut Vec<u32>) {
+    let n = cols.len().saturating_sub(3);
+    quads.resize(n, 0);
+    // Slices of one length, so the loop runs without bounds checks, eight lanes wide.
+    let (a, b, c, d) = (&cols[..n], &cols[1..n + 1], &cols[2..n + 2], &cols[3..n + 3]);
+    for x in 0..n {
+        quads[x] = a[x] + b[x] + c[x] + d[x];
     }
-    let [a, b] = bufs;
-    // `cur[x]` is the sum of `width` samples from `x`; `offset` samples are in `out`.
-    let (mut cur, mut next): (&mut Vec<u32>, &mut Vec<u32>) = (a, b);
-    let (mut width, mut offset, mut rest) = (1, 1, n >> 1);
-    let mut first = true;
-    while rest > 0 {
-        // The next level, from `cols` for the first.
-        let src: &[u32] = if width == 1 { cols } else { cur };
-        let len = src.len() - width;
-        next.resize(len, 0);
-        for ((o, &p), &q) in next.iter_mut().zip(&src[..len]).zip(&src[width..]) {
-            *o = p + q;
-        }
-        std::mem::swap(&mut cur, &mut next);
-        width *= 2;
-        if rest & 1 == 1 {
-            let part = &cur[offset..offset + w];
-            if first {
-                for ((o, &c), &p) in out.iter_mut().zip(cols).zip(part) {
-                    *o = c + p;
-                }
-                first = false;
-            } else {
-                for (o, &p) in out.iter_mut().zip(part) {
-                    *o += p;
-                }
+}
+
+/// The boxcar's sums along a row: of `n` consecutive column sums from `x` on, as `n / 4`
+/// sums of four from [`quads`] and the rest from `cols`. Read where the filter needs them,
+/// so no row of box sums is stored and read back; sums of 2, 4, 8 and 16 by doubling,
+/// each pass storing its row, took twice the instructions.
+#[derive(Clone, Copy)]
+struct Boxcar<'a> {
+    cols: &'a [u32],
+    quads: &'a [u32],
+    n: usize,
+}
+
+impl Boxcar<'_> {
+    #[inline(always)]
+    fn sums<const N: usize>(&self, x: usize) -> [u32; N] {
+        let mut b = [0u32; N];
+        let whole = self.n / 4;
+        for i in 0..whole {
+            let q: &[u32; N] = self.quads[x + 4 * i..x + 4 * i + N].try_into().unwrap();
+            for l in 0..N {
+                b[l] += q[l];
             }
-            offset += width;
         }
-        rest >>= 1;
+        for r in 4 * whole..self.n {
+            let c: &[u32; N] = self.cols[x + r..x + r + N].try_into().unwrap();
+            for l in 0..N {
+                b[l] += c[l];
+            }
+        }
+        b
     }
 }
 
@@ -402,8 +405,7 @@ pub struct BandScratch {
     gh: Vec<f32>,
     pad: Vec<f32>,
     cols: Vec<u32>,
-    sums: [Vec<u32>; 2],
-    bx: Vec<u32>,
+    quads: Vec<u32>,
     bp: Vec<f32>,
     vmax: Vec<f32>,
     taps: Vec<usize>,
@@ -493,14 +495,22 @@ mod tests {
 
     #[test]
     fn box_sums_equal_direct_sums_for_every_odd_width() {
-        let mut bufs = Default::default();
+        let mut q = Vec::new();
         for n in (1..=45).step_by(2) {
             for w in [1, 7, 8, 9, 70] {
                 let cols: Vec<u32> = (0..w + n - 1).map(|i| (i * 7919 % 1013) as u32).collect();
-                let mut out = vec![0; w];
-                hbox(&cols, n, &mut out, &mut bufs);
+                quads(&cols, &mut q);
+                let bx = Boxcar {
+                    cols: &cols,
+                    quads: &q,
+                    n,
+                };
                 let direct: Vec<u32> = (0..w).map(|x| cols[x..x + n].iter().sum()).collect();
-                assert_eq!(out, direct, "n {n}, w {w}");
+                let one: Vec<u32> = (0..w).map(|x| bx.sums::<1>(x)[0]).collect();
+                assert_eq!(one, direct, "n {n}, w {w}");
+                for x in 0..w.saturating_sub(7) {
+                    assert_eq!(bx.sums::<8>(x)[..], direct[x..x + 8], "n {n}, w {w}, x {x}");
+                }
             }
         }
     }
