@@ -301,6 +301,9 @@ fn vgauss_blocks<const N: usize>(
 fn quads(cols: &[u32], quads: &mut Vec<u32>) {
     let n = cols.len().saturating_sub(3);
     quads.resize(n, 0);
+    if n == 0 {
+        return;
+    }
     // Slices of one length, so the loop runs without bounds checks, eight lanes wide.
     let (a, b, c, d) = (&cols[..n], &cols[1..n + 1], &cols[2..n + 2], &cols[3..n + 3]);
     for x in 0..n {
