@@ -305,7 +305,12 @@ fn quads(cols: &[u32], quads: &mut Vec<u32>) {
         return;
     }
     // Slices of one length, so the loop runs without bounds checks, eight lanes wide.
-    let (a, b, c, d) = (&cols[..n], &cols[1..n + 1], &cols[2..n + 2], &cols[3..n + 3]);
+    let (a, b, c, d) = (
+        &cols[..n],
+        &cols[1..n + 1],
+        &cols[2..n + 2],
+        &cols[3..n + 3],
+    );
     for x in 0..n {
         quads[x] = a[x] + b[x] + c[x] + d[x];
     }

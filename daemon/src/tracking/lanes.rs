@@ -40,10 +40,11 @@ pub(super) fn load(v: &[f32], k: usize) -> f32x8 {
 /// The column offsets of a group's lanes.
 pub(super) const IOTA: [f32; LANES] = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
 
-/// A window's pixels as the kernels read them: the eight of row `r` in lane group `g`
-/// (columns `8 g .. 8 g + 8`).
+/// A window's pixels as the kernels read them: the `G` lane groups of row `r` from group
+/// `g0` on (columns `8 g0 .. 8 (g0 + G)`), from one slice of the row, so that only one
+/// bounds check guards them.
 pub(super) trait Pixels {
-    fn at(&self, r: usize, g: usize) -> f32x8;
+    fn at<const G: usize>(&self, r: usize, g0: usize) -> [f32x8; G];
 }
 
 /// A window inside the frame, read in place as `raw - bg`: copying it first cost more
@@ -60,10 +61,16 @@ pub(super) struct InFrame<'a> {
 
 impl Pixels for InFrame<'_> {
     #[inline(always)]
-    fn at(&self, r: usize, g: usize) -> f32x8 {
-        let k = self.base + r * self.w + g * LANES;
-        let a: [u16; LANES] = self.px[k..k + LANES].try_into().expect("eight lanes");
-        f32x8::from_i32x8(i32x8::from_u16x8(u16x8::from(a))) - f32x8::splat(self.bg)
+    fn at<const G: usize>(&self, r: usize, g0: usize) -> [f32x8; G] {
+        let k = self.base + r * self.w + g0 * LANES;
+        let row = &self.px[k..k + G * LANES];
+        let bg = f32x8::splat(self.bg);
+        std::array::from_fn(|g| {
+            let a: [u16; LANES] = row[g * LANES..(g + 1) * LANES]
+                .try_into()
+                .expect("eight lanes");
+            f32x8::from_i32x8(i32x8::from_u16x8(u16x8::from(a))) - bg
+        })
     }
 }
 
@@ -76,8 +83,10 @@ pub(super) struct Copied<'a> {
 
 impl Pixels for Copied<'_> {
     #[inline(always)]
-    fn at(&self, r: usize, g: usize) -> f32x8 {
-        load(self.data, r * self.stride + g * LANES)
+    fn at<const G: usize>(&self, r: usize, g0: usize) -> [f32x8; G] {
+        let k = r * self.stride + g0 * LANES;
+        let row = &self.data[k..k + G * LANES];
+        std::array::from_fn(|g| load(row, g * LANES))
     }
 }
 
@@ -157,8 +166,9 @@ fn soft_chunk<const MOMENTS: bool, const G: usize>(
         let dy = r as f32 - y;
         let b = f32x8::splat(dy * dy * m.inv);
         let (mut s, mut sx, mut sxx) = (f32x8::ZERO, f32x8::ZERO, f32x8::ZERO);
+        let v = px.at::<G>(r, g0);
         for k in 0..G {
-            let wv = (a[k] - b).fast_max(f32x8::ZERO).fast_min(f32x8::ONE) * px.at(r, g0 + k);
+            let wv = (a[k] - b).fast_max(f32x8::ZERO).fast_min(f32x8::ONE) * v[k];
             s += wv;
             sx = wv.mul_add(dx[k], sx);
             if MOMENTS {
@@ -214,8 +224,9 @@ fn disc_chunk<const G: usize>(
         let dy = r as f32 - y;
         let lim = f32x8::splat(r2 - dy * dy);
         let (mut s, mut sx) = (f32x8::ZERO, f32x8::ZERO);
+        let vs = px.at::<G>(r, g0);
         for k in 0..G {
-            let v = px.at(r, g0 + k).fast_max(f32x8::ZERO) & dxx[k].simd_le(lim);
+            let v = vs[k].fast_max(f32x8::ZERO) & dxx[k].simd_le(lim);
             s += v;
             sx = v.mul_add(dx[k], sx);
         }
@@ -330,9 +341,9 @@ mod tests {
             stride: gw,
         };
         for r in 0..rows {
-            for g in 0..2 {
-                assert_eq!(inside.at(r, g).to_array(), copied.at(r, g).to_array());
-            }
+            let (a, b) = (inside.at::<2>(r, 0), copied.at::<2>(r, 0));
+            assert_eq!(a.map(|v| v.to_array()), b.map(|v| v.to_array()));
+            assert_eq!(inside.at::<1>(r, 1)[0].to_array(), b[1].to_array());
         }
     }
 

@@ -275,14 +275,16 @@ impl Locator {
     }
 
     /// The camera noise, counts rms: 1.4826 times the median absolute difference of
-    /// horizontal neighbours over sqrt(2), on every 8th row (robust to sphere edges; 65 k
-    /// differences in a 1024 px frame put the median within 0.5 %).
+    /// horizontal neighbours over sqrt(2), on rows spread over the frame (robust to sphere
+    /// edges; the 32 k differences of every 16th row of a 1024 px frame put the median
+    /// within 1 %, finer than the counts' own steps at the lab's noise).
     fn noise(&mut self, img: &Image) -> f32 {
         let n = 1usize << img.bit_depth();
         self.hist.clear();
         self.hist.resize(n, 0);
         let mut count = 0u32;
-        for y in (0..img.height()).step_by(8) {
+        let step = (img.width() * img.height() / SAMPLES / 2).clamp(1, 16);
+        for y in (0..img.height()).step_by(step) {
             for p in img.row(y).chunks_exact(2) {
                 self.hist[usize::from(p[0].abs_diff(p[1])).min(n - 1)] += 1;
                 count += 1;
@@ -298,7 +300,8 @@ impl Locator {
         0.0
     }
 
-    /// The 20th percentile of every 4th sample of every 4th row: between the spheres.
+    /// The 20th percentile of every 4th sample of rows spread over the frame (every 8th
+    /// at 1024 px): between the spheres.
     ///
     /// Counted in four histograms, the `k`-th of every four samples in the `k`-th:
     /// neighbouring samples of the background often fall in one bin, and a single
@@ -308,7 +311,8 @@ impl Locator {
         self.hist.clear();
         self.hist.resize(4 * n, 0);
         let mut count = 0u32;
-        for y in (0..img.height()).step_by(4) {
+        let step = (img.width() * img.height() / SAMPLES / 4).clamp(1, 8);
+        for y in (0..img.height()).step_by(step) {
             let row = img.row(y);
             let quads = row.chunks_exact(16);
             let rest = quads.remainder();
@@ -395,6 +399,10 @@ impl Locator {
         keep.into_iter().map(|i| peaks[i]).collect()
     }
 }
+
+/// Samples the noise and the background are estimated from, about: their time is a
+/// twentieth of the band-pass's at 1024 px.
+const SAMPLES: usize = 32 * 1024;
 
 /// A candidate's band-passed value must exceed this many times the band-passed noise.
 const PEAK_SNR: f32 = 6.0;
