@@ -359,7 +359,7 @@ impl Locator {
                     self.scratch.push(BandScratch::default());
                 }
                 let s = &mut self.scratch[0];
-                let mut out = Vec::new();
+                let mut out = Vec::with_capacity(w * h / PIXELS_PER_PEAK);
                 for &(y0, y1) in &bands {
                     bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
                 }
@@ -370,7 +370,7 @@ impl Locator {
                 bands
                     .par_iter()
                     .map_init(BandScratch::default, |s, &(y0, y1)| {
-                        let mut out = Vec::new();
+                        let mut out = Vec::with_capacity(w * (y1 - y0) / PIXELS_PER_PEAK);
                         bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
                         out
                     })
@@ -399,6 +399,10 @@ impl Locator {
         keep.into_iter().map(|i| peaks[i]).collect()
     }
 }
+
+/// Room reserved for candidates: one per this many pixels of the frame (the lab's frames
+/// give one per 100), so the list is not grown and copied a dozen times.
+const PIXELS_PER_PEAK: usize = 64;
 
 /// Samples the noise and the background are estimated from, about: their time is a
 /// twentieth of the band-pass's at 1024 px.
