@@ -203,6 +203,79 @@ pub(super) fn suppress(pts: &[[f64; 2]], weight: impl Fn(usize) -> f64, radius: 
     })
 }
 
+/// [`suppress`] for distinct pixels in row-major order (`px[i] = (x, y)`, sorted by `y`,
+/// then `x`), as the band-pass gives its candidates: the pixels are marked in a bitmap, and
+/// a pixel's others within `radius` are the marked bits of a few words about it, masked by
+/// the disc, with no grid to build and no branch per pair (a lab frame's 4700 candidates,
+/// nearly all alone: 0.12 ms, against 0.31 to 0.46 ms for [`suppress`]).
+pub(super) fn suppress_pixels(
+    px: &[(u32, u32)],
+    weight: impl Fn(usize) -> f64,
+    radius: f64,
+) -> Vec<usize> {
+    let n = px.len();
+    debug_assert!(px.is_sorted_by_key(|&(x, y)| (y, x)));
+    // Within radius: |dx| and |dy| at most `reach`, and dx² + dy² < radius².
+    let reach = (radius.ceil() as i64 - 1).max(0) as usize;
+    if radius <= 0.0 || n == 0 || 2 * reach + 1 > 64 {
+        let pts: Vec<[f64; 2]> = px.iter().map(|&(x, y)| [x.into(), y.into()]).collect();
+        return suppress(&pts, weight, radius);
+    }
+    let r2 = radius * radius;
+    // The disc's bits, row by row: bit `dx + reach` of `masks[dy + reach]`.
+    let masks: Vec<u64> = (0..=2 * reach)
+        .map(|a| {
+            let dy = a as f64 - reach as f64;
+            (0..=2 * reach)
+                .filter(|&b| {
+                    let dx = b as f64 - reach as f64;
+                    dx * dx + dy * dy < r2
+                })
+                .fold(0u64, |m, b| m | 1 << b)
+        })
+        .collect();
+    // Pixel (x, y) at bit x + reach of row y + reach: the window of a pixel's
+    // neighbourhood then starts at bit x, never before the row.
+    let width = px.iter().map(|p| p.0).max().unwrap_or(0) as usize + 1 + 2 * reach;
+    let words = width.div_ceil(64) + 1;
+    let rows = px[n - 1].1 as usize + 1 + 2 * reach;
+    let mut bits = vec![0u64; words * rows];
+    for &(x, y) in px {
+        let c = x as usize + reach;
+        bits[(y as usize + reach) * words + c / 64] |= 1 << (c % 64);
+    }
+    // The bits of row `r` from bit `x` on.
+    let window = |r: usize, x: usize| {
+        let (k, sh) = (r * words + x / 64, x % 64);
+        let hi = if sh == 0 { 0 } else { bits[k + 1] << (64 - sh) };
+        (bits[k] >> sh) | hi
+    };
+    let others = |i: usize, dy: usize| {
+        let (x, y) = (px[i].0 as usize, px[i].1 as usize);
+        let own = if dy == reach { !(1u64 << reach) } else { !0 };
+        window(y + dy, x) & masks[dy] & own
+    };
+    let crowded: Vec<bool> = (0..n)
+        .map(|i| (0..=2 * reach).any(|dy| others(i, dy) != 0))
+        .collect();
+    // The crowded ones' others (a few per frame), found back by their coordinates.
+    greedy(n, &crowded, weight, |i, f| {
+        let (x, y) = (px[i].0 as usize, px[i].1 as usize);
+        for dy in 0..=2 * reach {
+            let mut m = others(i, dy);
+            while m != 0 {
+                let b = m.trailing_zeros() as usize;
+                m &= m - 1;
+                let q = ((x + b - reach) as u32, (y + dy - reach) as u32);
+                let j = px
+                    .binary_search_by_key(&(q.1, q.0), |&(x, y)| (y, x))
+                    .expect("a marked pixel is a candidate");
+                f(j);
+            }
+        }
+    })
+}
+
 /// The greedy pass of [`suppress`], given which items have another within the radius
 /// and a way to visit those others (`near(i, f)` calls `f` on each).
 fn greedy(
@@ -396,6 +469,35 @@ mod tests {
             assert_eq!(suppress(&pts, |i| w[i], radius), want, "n {n} side {side}");
             let nb = Neighbours::new(&pts, radius + 1.0);
             assert_eq!(nb.suppress(&pts, |i| w[i], radius), want, "lists, n {n}");
+        }
+    }
+
+    /// Pixels in row-major order, in clusters and rows of runs, at radii below, at and
+    /// above whole pixels: what the direct greedy keeps.
+    #[test]
+    fn pixel_suppression_keeps_what_the_direct_greedy_keeps() {
+        let mut u = uniform(11);
+        for (n, side, radius, seed) in [
+            (400, 120.0, 2.75, 4),
+            (300, 60.0, 3.0, 5),
+            (200, 300.0, 1.5, 6),
+            (300, 40.0, 5.5, 7),
+        ] {
+            let mut px: Vec<(u32, u32)> = clustered(n, side, seed)
+                .iter()
+                .map(|q| (q[0].round().max(0.0) as u32, q[1].round().max(0.0) as u32))
+                .collect();
+            px.sort_unstable_by_key(|&(x, y)| (y, x));
+            px.dedup();
+            let pts: Vec<[f64; 2]> = px.iter().map(|&(x, y)| [x.into(), y.into()]).collect();
+            let w: Vec<f64> = (0..px.len()).map(|_| (u() * 20.0).floor()).collect();
+            let want = suppress_directly(&pts, &w, radius);
+            assert!(want.len() < px.len() && !want.is_empty(), "radius {radius}");
+            assert_eq!(
+                suppress_pixels(&px, |i| w[i], radius),
+                want,
+                "radius {radius}"
+            );
         }
     }
 

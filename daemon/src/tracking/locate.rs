@@ -19,7 +19,7 @@
 //!    gyration) and eccentricity.
 
 use super::bandpass::{BAND_ROWS, BandScratch, Bandpass, Peak};
-use super::cells::{Neighbours, suppress};
+use super::cells::{Neighbours, suppress, suppress_pixels};
 use super::image::Image;
 use super::refine::{Corrected, Frame, Patch, Profile, SoftMask, integer_centroid, moments};
 use rayon::prelude::*;
@@ -387,11 +387,9 @@ impl Locator {
                 .max(PEAK_SNR * noise * self.bandpass.noise_gain());
             peaks.retain(|p| p.value >= floor);
         }
-        let at: Vec<[f64; 2]> = peaks
-            .iter()
-            .map(|p| [f64::from(p.x), f64::from(p.y)])
-            .collect();
-        let keep = suppress(
+        // In row-major order, as the bands found them.
+        let at: Vec<(u32, u32)> = peaks.iter().map(|p| (p.x, p.y)).collect();
+        let keep = suppress_pixels(
             &at,
             |i| f64::from(peaks[i].value),
             self.resolved.separation / 2.0,
