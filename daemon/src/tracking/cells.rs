@@ -157,6 +157,60 @@ impl Cells {
     }
 }
 
+impl Cells {
+    /// Calls `f` with the points closer than `sqrt(r2)` to `(x, y)` in lanes `lanes`,
+    /// those with an index above `after` only.
+    #[inline]
+    fn hits_in(
+        &self,
+        lanes: std::ops::Range<usize>,
+        x: f64,
+        y: f64,
+        r2: f32,
+        after: u32,
+        mut f: impl FnMut(u32),
+    ) {
+        let (px, py) = (
+            f32x8::splat((x - self.x0) as f32),
+            f32x8::splat((y - self.y0) as f32),
+        );
+        let lim = f32x8::splat(r2);
+        for l in lanes {
+            let k = l * LANES;
+            let dx = load(&self.xs, k) - px;
+            let dy = load(&self.ys, k) - py;
+            let mut hits = dx.mul_add(dx, dy * dy).simd_lt(lim).to_bitmask();
+            while hits != 0 {
+                let j = self.ids[k + hits.trailing_zeros() as usize];
+                if j > after || after == u32::MAX {
+                    f(j);
+                }
+                hits &= hits - 1;
+            }
+        }
+    }
+
+    /// Half of [`Self::within`] for point `i` at `(x, y)`: the points of its own cell after
+    /// it, and those of the cell to its right and of the three below, so that each pair of
+    /// points closer than `sqrt(r2)` is met once, from one of its two points.
+    pub fn forward(&self, i: u32, x: f64, y: f64, r2: f32, mut f: impl FnMut(u32)) {
+        let (gx, gy) = self.cell(x, y);
+        let row = gy * self.nx;
+        let own = self.lanes[row + gx] as usize..self.lanes[row + gx + 1] as usize;
+        self.hits_in(own, x, y, r2, i, &mut f);
+        if gx + 1 < self.nx {
+            let right = self.lanes[row + gx + 1] as usize..self.lanes[row + gx + 2] as usize;
+            self.hits_in(right, x, y, r2, u32::MAX, &mut f);
+        }
+        if gy + 1 < self.ny {
+            let row = row + self.nx;
+            let (xa, xb) = (gx.saturating_sub(1), (gx + 1).min(self.nx - 1));
+            let below = self.lanes[row + xa] as usize..self.lanes[row + xb + 1] as usize;
+            self.hits_in(below, x, y, r2, u32::MAX, &mut f);
+        }
+    }
+}
+
 /// CSR lists (`start`, `items`) of the given runs of indices, each index replaced by its
 /// `renumber` and dropped where that is `u32::MAX`.
 fn renumbered<'a>(runs: impl Iterator<Item = &'a [u32]>, renumber: &[u32]) -> (Vec<u32>, Vec<u32>) {
@@ -301,8 +355,8 @@ fn greedy(
     (0..n).filter(|&i| state[i] < 2).collect()
 }
 
-/// For each feature, the others within `reach` (CSR lists, in the order of
-/// [`Cells::within`]); and the features by cells `reach` wide, the cells in four colours
+/// For each feature, the others within `reach` (CSR lists, in the order their pairs are
+/// met by [`Cells::forward`]); and the features by cells `reach` wide, the cells in four colours
 /// by the parity of their column and row. Two features in different cells of one colour
 /// lie at least a cell apart along one axis, so are never neighbours.
 pub(super) struct Neighbours {
@@ -317,16 +371,26 @@ impl Neighbours {
     pub fn new(pos: &[[f64; 2]], reach: f64) -> Self {
         let cells = Cells::new(pos, reach);
         let r2 = (reach * reach) as f32;
-        let mut start = Vec::with_capacity(pos.len() + 1);
-        let mut items: Vec<u32> = Vec::with_capacity(pos.len() * 8);
-        start.push(0);
+        // Each pair once (half the distance tests of a query per point), then both ways.
+        let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(pos.len() * 4);
         for (i, &[x, y]) in pos.iter().enumerate() {
-            cells.within(x, y, r2, |j| {
-                if j as usize != i {
-                    items.push(j)
-                }
-            });
-            start.push(items.len() as u32);
+            cells.forward(i as u32, x, y, r2, |j| pairs.push((i as u32, j)));
+        }
+        let mut start = vec![0u32; pos.len() + 1];
+        for &(i, j) in &pairs {
+            start[i as usize + 1] += 1;
+            start[j as usize + 1] += 1;
+        }
+        for k in 0..pos.len() {
+            start[k + 1] += start[k];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![0u32; 2 * pairs.len()];
+        for &(i, j) in &pairs {
+            items[fill[i as usize] as usize] = j;
+            fill[i as usize] += 1;
+            items[fill[j as usize] as usize] = i;
+            fill[j as usize] += 1;
         }
         let mut colours: [Vec<u32>; 4] = Default::default();
         for cy in 0..cells.ny {
