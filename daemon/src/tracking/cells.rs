@@ -134,32 +134,16 @@ impl Cells {
     #[inline]
     pub fn within(&self, x: f64, y: f64, r2: f32, mut f: impl FnMut(u32)) {
         let (gx, gy) = self.cell(x, y);
-        let (px, py) = (
-            f32x8::splat((x - self.x0) as f32),
-            f32x8::splat((y - self.y0) as f32),
-        );
-        let lim = f32x8::splat(r2);
         let (xa, xb) = (gx.saturating_sub(1), (gx + 1).min(self.nx - 1));
         for cy in gy.saturating_sub(1)..=(gy + 1).min(self.ny - 1) {
             let row = cy * self.nx;
             let lanes = self.lanes[row + xa] as usize..self.lanes[row + xb + 1] as usize;
-            for l in lanes {
-                let k = l * LANES;
-                let dx = load(&self.xs, k) - px;
-                let dy = load(&self.ys, k) - py;
-                let mut hits = dx.mul_add(dx, dy * dy).simd_lt(lim).to_bitmask();
-                while hits != 0 {
-                    f(self.ids[k + hits.trailing_zeros() as usize]);
-                    hits &= hits - 1;
-                }
-            }
+            self.hits_in(lanes, x, y, r2, None, &mut f);
         }
     }
-}
 
-impl Cells {
     /// Calls `f` with the points closer than `sqrt(r2)` to `(x, y)` in lanes `lanes`,
-    /// those with an index above `after` only.
+    /// with an index above `after` only, if given.
     #[inline]
     fn hits_in(
         &self,
@@ -167,7 +151,7 @@ impl Cells {
         x: f64,
         y: f64,
         r2: f32,
-        after: u32,
+        after: Option<u32>,
         mut f: impl FnMut(u32),
     ) {
         let (px, py) = (
@@ -182,7 +166,7 @@ impl Cells {
             let mut hits = dx.mul_add(dx, dy * dy).simd_lt(lim).to_bitmask();
             while hits != 0 {
                 let j = self.ids[k + hits.trailing_zeros() as usize];
-                if j > after || after == u32::MAX {
+                if after.is_none_or(|a| j > a) {
                     f(j);
                 }
                 hits &= hits - 1;
@@ -197,16 +181,16 @@ impl Cells {
         let (gx, gy) = self.cell(x, y);
         let row = gy * self.nx;
         let own = self.lanes[row + gx] as usize..self.lanes[row + gx + 1] as usize;
-        self.hits_in(own, x, y, r2, i, &mut f);
+        self.hits_in(own, x, y, r2, Some(i), &mut f);
         if gx + 1 < self.nx {
             let right = self.lanes[row + gx + 1] as usize..self.lanes[row + gx + 2] as usize;
-            self.hits_in(right, x, y, r2, u32::MAX, &mut f);
+            self.hits_in(right, x, y, r2, None, &mut f);
         }
         if gy + 1 < self.ny {
             let row = row + self.nx;
             let (xa, xb) = (gx.saturating_sub(1), (gx + 1).min(self.nx - 1));
             let below = self.lanes[row + xa] as usize..self.lanes[row + xb + 1] as usize;
-            self.hits_in(below, x, y, r2, u32::MAX, &mut f);
+            self.hits_in(below, x, y, r2, None, &mut f);
         }
     }
 }
@@ -517,6 +501,9 @@ mod tests {
         kept
     }
 
+    /// Clustered points, and the same rounded to distinct pixels in row-major order, at
+    /// radii below, at and above whole pixels: each suppression keeps what the direct
+    /// greedy keeps.
     #[test]
     fn suppression_keeps_what_the_direct_greedy_keeps() {
         let mut u = uniform(7);
@@ -524,44 +511,33 @@ mod tests {
             (400, 200.0, 3.0, 1),
             (300, 60.0, 5.5, 2),
             (50, 500.0, 2.0, 3),
+            (400, 120.0, 2.75, 4),
+            (200, 300.0, 1.5, 6),
         ] {
             let pts = clustered(n, side, seed);
-            // Ties in weight too.
-            let w: Vec<f64> = (0..pts.len()).map(|_| (u() * 20.0).floor()).collect();
-            let want = suppress_directly(&pts, &w, radius);
-            assert!(want.len() < pts.len() && !want.is_empty());
-            assert_eq!(suppress(&pts, |i| w[i], radius), want, "n {n} side {side}");
-            let nb = Neighbours::new(&pts, radius + 1.0);
-            assert_eq!(nb.suppress(&pts, |i| w[i], radius), want, "lists, n {n}");
-        }
-    }
-
-    /// Pixels in row-major order, in clusters and rows of runs, at radii below, at and
-    /// above whole pixels: what the direct greedy keeps.
-    #[test]
-    fn pixel_suppression_keeps_what_the_direct_greedy_keeps() {
-        let mut u = uniform(11);
-        for (n, side, radius, seed) in [
-            (400, 120.0, 2.75, 4),
-            (300, 60.0, 3.0, 5),
-            (200, 300.0, 1.5, 6),
-            (300, 40.0, 5.5, 7),
-        ] {
-            let mut px: Vec<(u32, u32)> = clustered(n, side, seed)
+            let mut px: Vec<(u32, u32)> = pts
                 .iter()
                 .map(|q| (q[0].round().max(0.0) as u32, q[1].round().max(0.0) as u32))
                 .collect();
             px.sort_unstable_by_key(|&(x, y)| (y, x));
             px.dedup();
-            let pts: Vec<[f64; 2]> = px.iter().map(|&(x, y)| [x.into(), y.into()]).collect();
-            let w: Vec<f64> = (0..px.len()).map(|_| (u() * 20.0).floor()).collect();
-            let want = suppress_directly(&pts, &w, radius);
-            assert!(want.len() < px.len() && !want.is_empty(), "radius {radius}");
-            assert_eq!(
-                suppress_pixels(&px, |i| w[i], radius),
-                want,
-                "radius {radius}"
-            );
+            let on_pixels: Vec<[f64; 2]> = px.iter().map(|&(x, y)| [x.into(), y.into()]).collect();
+            for (pts, pixels) in [(&pts, None), (&on_pixels, Some(&px))] {
+                // Ties in weight too.
+                let w: Vec<f64> = (0..pts.len()).map(|_| (u() * 20.0).floor()).collect();
+                let want = suppress_directly(pts, &w, radius);
+                assert!(
+                    want.len() < pts.len() && !want.is_empty(),
+                    "radius {radius}"
+                );
+                assert_eq!(suppress(pts, |i| w[i], radius), want, "n {n} side {side}");
+                let nb = Neighbours::new(pts, radius + 1.0);
+                assert_eq!(nb.suppress(pts, |i| w[i], radius), want, "lists, n {n}");
+                if let Some(px) = pixels {
+                    let got = suppress_pixels(px, |i| w[i], radius);
+                    assert_eq!(got, want, "pixels, radius {radius}");
+                }
+            }
         }
     }
 

@@ -1,11 +1,11 @@
 //! The per-feature pixel work of the locator: a window of the frame around a feature, the
 //! integer-mask centroid, the neighbour-corrected soft-mask centroid and the moments.
 //!
-//! Every kernel reads a [`Patch`], a square window of `raw - background` copied once per
-//! feature into rows padded to whole vector lanes. Pixel coordinates inside it are small
-//! numbers, so the kernels work in `f32` (exact to well below 1e-3 px), over a block of
-//! whole rows as one flat array with the pixels' coordinates beside it, eight lanes at a
-//! time ([`super::lanes`]). Results depend only on the feature and the frame, never on
+//! Every kernel reads a [`Patch`], a square window of `raw - background` about a feature,
+//! whole vector lanes wide: the frame itself where the window lies inside it, a padded
+//! copy where it crosses the edge. Pixel coordinates inside it are small numbers, so the
+//! kernels work in `f32` (exact to well below 1e-3 px), row by row, eight lanes at a time
+//! ([`super::lanes`]). Results depend only on the feature and the frame, never on
 //! threads.
 
 use super::lanes::{self, Copied, IOTA, InFrame, LANES, Ramp};
