@@ -318,8 +318,8 @@ fn quads(cols: &[u32], quads: &mut Vec<u32>) {
 
 /// The boxcar's sums along a row: of `n` consecutive column sums from `x` on, as `n / 4`
 /// sums of four from [`quads`] and the rest from `cols`. Read where the filter needs them,
-/// so no row of box sums is stored and read back; sums of 2, 4, 8 and 16 by doubling,
-/// each pass storing its row, took twice the instructions.
+/// so no row of box sums is stored and read back (sums of 2, 4, 8 and 16 by doubling,
+/// each pass storing its row, cost 4 % more of the band-pass's instructions).
 #[derive(Clone, Copy)]
 struct Boxcar<'a> {
     cols: &'a [u32],

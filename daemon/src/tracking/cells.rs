@@ -244,8 +244,8 @@ pub(super) fn suppress(pts: &[[f64; 2]], weight: impl Fn(usize) -> f64, radius: 
 /// [`suppress`] for distinct pixels in row-major order (`px[i] = (x, y)`, sorted by `y`,
 /// then `x`), as the band-pass gives its candidates: the pixels are marked in a bitmap, and
 /// a pixel's others within `radius` are the marked bits of a few words about it, masked by
-/// the disc, with no grid to build and no branch per pair (a lab frame's 4700 candidates,
-/// nearly all alone: 0.12 ms, against 0.31 to 0.46 ms for [`suppress`]).
+/// the disc, with no grid to build and no branch per pair: on a lab frame's candidates,
+/// nearly all alone, building the grid of [`suppress`] costs more than the test itself.
 pub(super) fn suppress_pixels(
     px: &[(u32, u32)],
     weight: impl Fn(usize) -> f64,

@@ -402,8 +402,8 @@ impl Locator {
 /// give one per 100), so the list is not grown and copied a dozen times.
 const PIXELS_PER_PEAK: usize = 64;
 
-/// Samples the noise and the background are estimated from, about: their time is a
-/// twentieth of the band-pass's at 1024 px.
+/// Samples the noise and the background are estimated from, about: half as many as
+/// before, with the same recall and rms error on the tracking bench's frames.
 const SAMPLES: usize = 32 * 1024;
 
 /// A candidate's band-passed value must exceed this many times the band-passed noise.

@@ -261,7 +261,7 @@ pub(super) struct Profile {
     /// small overlap, at most about 1 % of a sphere's own light at contact (see the test
     /// below), and that averages out over placements.
     pairs: Vec<[f32; 4]>,
-    /// `mass` at distance 0: the profile's own light in the mask. A feature's light in the
+    /// The light at distance 0: the profile's own light in the mask. A feature's light in the
     /// mask over this is its scale.
     own: f32,
 }
