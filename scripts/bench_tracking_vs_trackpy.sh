@@ -2,7 +2,12 @@
 # Tracking against trackpy on the same lab-like frames: ours (cargo bench, 1 and 2
 # threads) and trackpy.locate (numba engine, preprocess on) + trackpy.link, per frame after
 # warm-up, each with its accuracy against the renderer's truth. Both sides take their
-# least time over seven rounds of the ten frames (locate and link apart). Prints a table.
+# least time over seven rounds (locate and link apart), and the rounds are of one length:
+# a round of trackpy's locates the ten frames once, about two seconds; ours locates them
+# again and again for as long. Rounds of one pass of the frames (a tenth of a second for
+# ours) would sample the machine's speed, which drifts by a third over seconds, over a
+# span a twentieth of trackpy's: the first run of ours below, which writes the frames,
+# does that, and its figures are printed for comparison. Prints a table.
 #
 #   scripts/bench_tracking_vs_trackpy.sh [FRAMES_DIR]
 #
@@ -17,17 +22,23 @@ if ! "$venv/bin/python" -c 'import trackpy, numba, PIL, scipy' 2>/dev/null; then
     "$venv/bin/pip" install -q trackpy numba pillow scipy
 fi
 echo "machine: nproc $(nproc), $(lscpu | grep 'Model name' | sed 's/  */ /g'), load $(cut -d' ' -f1-3 /proc/loadavg)"
-KOVACS_TRACKING_FRAMES_DIR="$dir" cargo bench -q -p kovacs-daemon --bench tracking | tee "$dir/ours.txt"
+KOVACS_TRACKING_FRAMES_DIR="$dir" cargo bench -q -p kovacs-daemon --bench tracking | tee "$dir/ours-short.txt"
 "$venv/bin/python" scripts/trackpy_bench.py "$dir" --diameter 11 --separation 5.5 \
     --minmass 0 --search-range 4 | tee "$dir/trackpy.json"
+round_s=$("$venv/bin/python" -c 'import json,sys; print(json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])["round_s"])' "$dir/trackpy.json")
+KOVACS_TRACKING_ROUND_SECONDS="$round_s" cargo bench -q -p kovacs-daemon --bench tracking | tee "$dir/ours.txt"
 "$venv/bin/python" - "$dir" <<'PY'
 import json, re, sys
 d = sys.argv[1]
-ours = {}
-for line in open(f"{d}/ours.txt"):
-    if line.startswith("RESULT"):
-        kv = dict(x.split("=") for x in line.split()[1:])
-        ours[int(kv["threads"])] = kv
+def results(path):
+    out = {}
+    for line in open(path):
+        if line.startswith("RESULT"):
+            kv = dict(x.split("=") for x in line.split()[1:])
+            out[int(kv["threads"])] = kv
+    return out
+ours = results(f"{d}/ours.txt")
+short = results(f"{d}/ours-short.txt")
 tp = json.loads(open(f"{d}/trackpy.json").read().strip().splitlines()[-1])
 rows = [
     ("ours, 1 thread", float(ours[1]["locate_ms"]), float(ours[1]["link_ms"]),
@@ -45,4 +56,13 @@ ttp = rows[2][1] + rows[2][2]
 for name, lo, li, cpu, rec, fp, rms in rows:
     tot = lo + li
     print(f"| {name} | {lo:.2f} | {li:.2f} | {tot:.2f} | {ttp / tot:.1f}x | {cpu:.2f} | {rec} | {fp} | {rms} |")
+print()
+print(f"Rounds of {tp['round_s']:.2f} s. Medians of the rounds, locate + least link, ms/frame:")
+med_tp = tp["locate_median_ms"] + tp["link_ms"]
+for t in (1, 2):
+    med = float(ours[t]["locate_median_ms"]) + float(ours[t]["link_ms"])
+    print(f"  ours, {t} thread(s): {med:.2f} ({med_tp / med:.1f}x); trackpy {med_tp:.1f}")
+for t in (1, 2):
+    s = float(short[t]["locate_ms"]) + float(short[t]["link_ms"])
+    print(f"  ours, {t} thread(s), rounds of one pass of the frames: least {s:.2f} ({ttp / s:.1f}x)")
 PY

@@ -45,6 +45,7 @@ def main():
     for _ in range(2):
         tp.locate(frames[0], **kw)
     locate_s = link_s = float("inf")
+    rounds = []
     cpu0 = time.process_time()
     for _ in range(a.rounds):
         found = []
@@ -53,7 +54,8 @@ def main():
             df = tp.locate(f, **kw)
             df["frame"] = t
             found.append(df)
-        locate_s = min(locate_s, (time.perf_counter() - t0) / len(frames))
+        rounds.append(time.perf_counter() - t0)
+        locate_s = min(locate_s, rounds[-1] / len(frames))
         feats = pd.concat(found, ignore_index=True)
         t0 = time.perf_counter()
         tp.link(feats, a.search_range, memory=0)
@@ -83,6 +85,8 @@ def main():
         "frames": len(frames),
         "rounds": a.rounds,
         "locate_ms": 1e3 * locate_s,
+        "locate_median_ms": 1e3 * float(np.median(rounds)) / len(frames),
+        "round_s": float(np.mean(rounds)),
         "link_ms": 1e3 * link_s,
         "cpu_ms": 1e3 * cpu_s,
         "recall": float(hit / n_in),

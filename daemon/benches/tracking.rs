@@ -8,7 +8,10 @@
 //! ```
 //!
 //! `KOVACS_TRACKING_SWEEPS` sets `LocateParams::sweeps` (default 2), for speed against
-//! error.
+//! error. `KOVACS_TRACKING_ROUND_SECONDS` makes each round locate the frames again until
+//! it has lasted that long (default: once): `scripts/bench_tracking_vs_trackpy.sh` sets
+//! it to trackpy's round, so that both sides take their least of seven rounds of one
+//! length, over one span of the machine's time.
 //!
 //! The frames: 4711 spheres of 9.5 px on the lab's 1024 px plate (area fraction 0.41,
 //! random sequential addition), 12-bit with shot and read noise, each frame the previous
@@ -72,6 +75,15 @@ fn main() {
         Err(_) => LocateParams::default().sweeps,
     };
     println!("sweeps {sweeps}");
+    let round_seconds: f64 = match std::env::var("KOVACS_TRACKING_ROUND_SECONDS") {
+        Ok(v) => v
+            .parse()
+            .expect("KOVACS_TRACKING_ROUND_SECONDS: a round's least length in seconds"),
+        Err(_) => 0.0,
+    };
+    if round_seconds > 0.0 {
+        println!("rounds of at least {round_seconds:.2} s (the frames located again until then)");
+    }
     let mut reference: Option<Vec<Vec<Feature>>> = None;
     for threads in [1, 2] {
         let mut loc = Locator::new(LocateParams {
@@ -83,20 +95,29 @@ fn main() {
         // Warm-up: buffers and the thread pool.
         loc.locate(&frames[0]).unwrap();
         let cpu0 = cpu_seconds();
+        let mut located = 0;
+        let mut rounds = Vec::with_capacity(ROUNDS);
         let mut best_locate = f64::MAX;
         let mut best_link = f64::MAX;
         let mut stages: Option<Stages> = None;
         let mut found = Vec::new();
         let mut link_ok = (0, 0);
         for _ in 0..ROUNDS {
-            found.clear();
             let t0 = Instant::now();
             let mut round = Stages::default();
-            for f in &frames {
-                found.push(loc.locate(f).unwrap());
-                round.add(loc.timings());
+            let mut passes = 0;
+            // The frames once, or again until the round has lasted `round_seconds`.
+            while passes == 0 || t0.elapsed().as_secs_f64() < round_seconds {
+                found.clear();
+                for f in &frames {
+                    found.push(loc.locate(f).unwrap());
+                    round.add(loc.timings());
+                }
+                passes += 1;
             }
-            let took = t0.elapsed().as_secs_f64() / FRAMES as f64;
+            located += passes * FRAMES;
+            let took = t0.elapsed().as_secs_f64() / (passes * FRAMES) as f64;
+            rounds.push(took);
             best_locate = best_locate.min(took);
             stages.keep_least(round);
             let positions: Vec<Vec<[f64; 2]>> = found
@@ -113,7 +134,9 @@ fn main() {
             best_link = best_link.min(t1.elapsed().as_secs_f64() / FRAMES as f64);
             link_ok = links_right(&truth, &found, &steps);
         }
-        let cpu = (cpu_seconds() - cpu0) / (ROUNDS * FRAMES) as f64;
+        let cpu = (cpu_seconds() - cpu0) / located as f64;
+        rounds.sort_by(f64::total_cmp);
+        let median_locate = rounds[rounds.len() / 2];
         match &reference {
             None => reference = Some(found.clone()),
             Some(r) => assert_eq!(r, &found, "results differ between 1 and {threads} threads"),
@@ -135,10 +158,19 @@ fn main() {
             stages.expect("rounds ran").show()
         );
         println!(
-            "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} cpu_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4}",
+            "  locate over the rounds, ms/frame: least {:.2}, median {:.2}, greatest {:.2} \
+             ({} frames located in all)",
+            best_locate * 1e3,
+            median_locate * 1e3,
+            rounds[rounds.len() - 1] * 1e3,
+            located
+        );
+        println!(
+            "RESULT threads={threads} locate_ms={:.3} link_ms={:.3} cpu_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4} locate_median_ms={:.3}",
             best_locate * 1e3,
             best_link * 1e3,
-            cpu * 1e3
+            cpu * 1e3,
+            median_locate * 1e3
         );
     }
 }

@@ -142,7 +142,11 @@ pub(super) fn soft_sums<const MOMENTS: bool>(
         soft_chunk::<MOMENTS, G>(px, g0, rows.clone(), x, y, m, &mut tot);
         g0 += G;
     });
-    tot.map(f32x8::reduce_add)
+    let mut sums = [0.0; 6];
+    for (s, t) in sums.iter_mut().zip(&tot).take(if MOMENTS { 6 } else { 3 }) {
+        *s = t.reduce_add();
+    }
+    sums
 }
 
 #[inline(always)]
@@ -165,14 +169,18 @@ fn soft_chunk<const MOMENTS: bool, const G: usize>(
     for r in rows {
         let dy = r as f32 - y;
         let b = f32x8::splat(dy * dy * m.inv);
-        let (mut s, mut sx, mut sxx) = (f32x8::ZERO, f32x8::ZERO, f32x8::ZERO);
         let v = px.at::<G>(r, g0);
-        for k in 0..G {
-            let wv = (a[k] - b).fast_max(f32x8::ZERO).fast_min(f32x8::ONE) * v[k];
-            s += wv;
-            sx = wv.mul_add(dx[k], sx);
+        let wv: [f32x8; G] =
+            std::array::from_fn(|k| (a[k] - b).fast_max(f32x8::ZERO).fast_min(f32x8::ONE) * v[k]);
+        // From the first group's terms, not from 0: an addition of 0 is not free in
+        // floating point (it turns -0 into 0), so the compiler keeps it.
+        let (mut s, mut sx) = (wv[0], wv[0] * dx[0]);
+        let mut sxx = if MOMENTS { wv[0] * dxx[0] } else { f32x8::ZERO };
+        for k in 1..G {
+            s += wv[k];
+            sx = wv[k].mul_add(dx[k], sx);
             if MOMENTS {
-                sxx = wv.mul_add(dxx[k], sxx);
+                sxx = wv[k].mul_add(dxx[k], sxx);
             }
         }
         let dy = f32x8::splat(dy);
@@ -223,12 +231,13 @@ fn disc_chunk<const G: usize>(
     for r in rows {
         let dy = r as f32 - y;
         let lim = f32x8::splat(r2 - dy * dy);
-        let (mut s, mut sx) = (f32x8::ZERO, f32x8::ZERO);
         let vs = px.at::<G>(r, g0);
-        for k in 0..G {
-            let v = vs[k].fast_max(f32x8::ZERO) & dxx[k].simd_le(lim);
-            s += v;
-            sx = v.mul_add(dx[k], sx);
+        let v: [f32x8; G] =
+            std::array::from_fn(|k| vs[k].fast_max(f32x8::ZERO) & dxx[k].simd_le(lim));
+        let (mut s, mut sx) = (v[0], v[0] * dx[0]);
+        for k in 1..G {
+            s += v[k];
+            sx = v[k].mul_add(dx[k], sx);
         }
         tot[0] += s;
         tot[1] += sx;

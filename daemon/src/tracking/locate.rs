@@ -227,6 +227,20 @@ impl Locator {
 
     /// The features of one frame, in row-major order of their first candidate.
     pub fn locate(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
+        self.in_pool(|loc| loc.locate_here(img))
+    }
+
+    /// Runs `job` on the locator's own pool, all of it: with one thread a frame is then
+    /// worked on one thread from band-pass to filters, not handed from the caller's thread
+    /// to the pool's halfway through.
+    fn in_pool<T: Send>(&mut self, job: impl FnOnce(&mut Self) -> T + Send) -> T {
+        let pool = self.pool.take().expect("a pool is always built");
+        let out = pool.install(|| job(self));
+        self.pool = Some(pool);
+        out
+    }
+
+    fn locate_here(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
         let (w, h) = (img.width(), img.height());
         let need = 2 * self.resolved.margin + 3;
         if w < need || h < need {
@@ -253,14 +267,13 @@ impl Locator {
             h,
             bg,
         };
-        let r = self.resolved.clone();
-        let params = &self.params;
-        let times = &mut self.timings;
-        let features = match &self.pool {
-            Some(pool) => pool.install(|| refine_all(&frame, &peaks, &r, params, times)),
-            None => refine_all(&frame, &peaks, &r, params, times),
-        };
-        Ok(features)
+        Ok(refine_all(
+            &frame,
+            &peaks,
+            &self.resolved,
+            &self.params,
+            &mut self.timings,
+        ))
     }
 
     /// Where the last [`Locator::locate`] spent its time (wall clock).
@@ -270,8 +283,10 @@ impl Locator {
 
     /// The candidates of stage 1 (before refinement), for inspection.
     pub fn candidates(&mut self, img: &Image) -> Vec<Peak> {
-        let noise = self.noise(img);
-        self.peaks(img, noise)
+        self.in_pool(|loc| {
+            let noise = loc.noise(img);
+            loc.peaks(img, noise)
+        })
     }
 
     /// The camera noise, counts rms: 1.4826 times the median absolute difference of
@@ -342,7 +357,8 @@ impl Locator {
         0.0
     }
 
-    /// Candidates of the whole frame, band by band (in parallel with a pool).
+    /// Candidates of the whole frame, band by band (in parallel on the locator's pool,
+    /// which runs it: [`Self::in_pool`]).
     fn peaks(&mut self, img: &Image, noise: f32) -> Vec<Peak> {
         let (w, h) = (img.width(), img.height());
         let bands: Vec<(usize, usize)> = (0..h)
@@ -353,30 +369,26 @@ impl Locator {
         let bp = &self.bandpass;
         let src = img.pixels();
         let serial = self.params.threads == 1;
-        let mut peaks = match &self.pool {
-            _ if serial => {
-                if self.scratch.is_empty() {
-                    self.scratch.push(BandScratch::default());
-                }
-                let s = &mut self.scratch[0];
-                let mut out = Vec::with_capacity(w * h / PIXELS_PER_PEAK);
-                for &(y0, y1) in &bands {
-                    bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
-                }
-                out
+        let mut peaks = if serial {
+            if self.scratch.is_empty() {
+                self.scratch.push(BandScratch::default());
             }
-            None => unreachable!("a pool is always built"),
-            Some(pool) => pool.install(|| {
-                bands
-                    .par_iter()
-                    .map_init(BandScratch::default, |s, &(y0, y1)| {
-                        let mut out = Vec::with_capacity(w * (y1 - y0) / PIXELS_PER_PEAK);
-                        bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
-                        out
-                    })
-                    .collect::<Vec<_>>()
-                    .concat()
-            }),
+            let s = &mut self.scratch[0];
+            let mut out = Vec::with_capacity(w * h / PIXELS_PER_PEAK);
+            for &(y0, y1) in &bands {
+                bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
+            }
+            out
+        } else {
+            bands
+                .par_iter()
+                .map_init(BandScratch::default, |s, &(y0, y1)| {
+                    let mut out = Vec::with_capacity(w * (y1 - y0) / PIXELS_PER_PEAK);
+                    bp.peaks_in_band(src, w, h, y0, y1, margin, s, &mut out);
+                    out
+                })
+                .collect::<Vec<_>>()
+                .concat()
         };
         // Peaks within the noise, or far below the bright ones, are noise on the background.
         if !peaks.is_empty() {
@@ -427,7 +439,7 @@ fn refine_all(
     let half = ((r.mask_radius + 2.0).ceil() as usize - 1).max(rmi + 2);
     let m = r.margin as i64;
     let mask = SoftMask::new((r.mask_radius + 0.5) as f32);
-    // Stage 2, in parallel when called inside a pool.
+    // Stage 2, in parallel on the locator's pool.
     let coarse: Vec<(f64, f64, f64)> = peaks
         .par_iter()
         .enumerate()

@@ -479,11 +479,12 @@ impl Profile {
             .collect();
     }
 
-    /// The neighbour tables at squared distance `d2` < [`Self::pair_reach2`]: (light in
-    /// the mask, its lever along the direction to the neighbour over the distance).
+    /// The neighbour tables at squared distance `d2` >= 0: (light in the mask, its lever
+    /// along the direction to the neighbour over the distance), both 0 from
+    /// [`Self::pair_reach2`] on (the table's last entry), so a caller needs no test.
     #[inline]
     fn pair(&self, d2: f32) -> (f32, f32) {
-        let t = d2 * (1.0 / PAIR_STEP2);
+        let t = (d2 * (1.0 / PAIR_STEP2)).min((self.pairs.len() - 1) as f32);
         let k = t as usize;
         let fr = t - k as f32;
         let [m, dm, l, dl] = self.pairs[k];
@@ -566,6 +567,21 @@ impl Corrected<'_> {
         let mut mass = 0.0f32;
         let mut raw = None;
         for _ in 0..6 {
+            // The neighbours' modelled light in the mask (their scale times the profile):
+            // it does not depend on the pixel sums, so it is summed apart and taken off
+            // after them, and the two chains of additions overlap.
+            let (mut cs, mut cx, mut cy) = (0.0f32, 0.0f32, 0.0f32);
+            for &(qx, qy, sj) in near.iter() {
+                let (dx, dy) = (qx - x, qy - y);
+                let d2 = dx * dx + dy * dy;
+                let (m, l) = self.profile.pair(d2);
+                // A neighbour on the centre itself has no direction: left out.
+                let sj = if d2 > 0.0 { sj } else { 0.0 };
+                let k = sj * l;
+                cs = sj.mul_add(m, cs);
+                cx = k.mul_add(dx, cx);
+                cy = k.mul_add(dy, cy);
+            }
             let sums = if with_moments {
                 let sums = p.soft_sums::<true>(x, y, self.mask);
                 raw = Some(sums);
@@ -573,20 +589,7 @@ impl Corrected<'_> {
             } else {
                 p.soft_sums::<false>(x, y, self.mask)
             };
-            let [mut s, mut sx, mut sy, ..] = sums;
-            // Less the neighbours' modelled light (their scale times the profile).
-            for &(qx, qy, sj) in near.iter() {
-                let (dx, dy) = (qx - x, qy - y);
-                let d2 = dx * dx + dy * dy;
-                if d2 >= reach2 || d2 <= 0.0 {
-                    continue;
-                }
-                let (m, l) = self.profile.pair(d2);
-                let k = sj * l;
-                s -= sj * m;
-                sx -= k * dx;
-                sy -= k * dy;
-            }
+            let (s, sx, sy) = (sums[0] - cs, sums[1] - cx, sums[2] - cy);
             if s <= 0.0 {
                 break;
             }
