@@ -3,7 +3,7 @@
 # threads) and trackpy.locate (numba engine, preprocess on) + trackpy.link, per frame after
 # warm-up, each with its accuracy against the renderer's truth. Both sides take their
 # least time over seven rounds (locate and link apart), and the rounds are of one length:
-# a round of trackpy's locates the ten frames once, about two seconds; ours locates them
+# a round of trackpy's locates the ten frames once (1.2 to 1.5 s here); ours locates them
 # again and again for as long. Rounds of one pass of the frames (a tenth of a second for
 # ours) would sample the machine's speed, which drifts by a third over seconds, over a
 # span a twentieth of trackpy's: the first run of ours below, which writes the frames,

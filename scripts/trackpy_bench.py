@@ -4,7 +4,8 @@ numba JIT excluded) and accuracy against truth.csv, printed as one JSON line.
 
 The times are taken as the tracking bench takes its own: each round locates every frame
 and links them, and locate and link each keep their least time over the rounds (the
-machine's noise only ever adds).
+machine's noise only ever adds). The mean length of a round's locating is printed too
+(`round_s`): the comparison script gives it to our bench, whose rounds then last as long.
 
 Usage: trackpy_bench.py DIR [--diameter 11] [--separation 5.5] [--minmass 0]
                             [--search-range 4] [--sphere-diameter 9.5] [--rounds 7]
