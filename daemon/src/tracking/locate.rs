@@ -23,6 +23,7 @@ use super::cells::{Neighbours, suppress, suppress_pixels};
 use super::image::Image;
 use super::refine::{Corrected, Frame, Patch, Profile, SoftMask, integer_centroid, moments};
 use rayon::prelude::*;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 use std::time::{Duration, Instant};
 
@@ -125,7 +126,7 @@ pub struct Locator {
     bandpass: Bandpass,
     scratch: Vec<BandScratch>,
     hist: Vec<u32>,
-    pool: Option<rayon::ThreadPool>,
+    pool: Arc<rayon::ThreadPool>,
     timings: StageTimes,
 }
 
@@ -194,7 +195,7 @@ impl Locator {
         }
         // A pool of its own even for one thread: the parallel iterators of the refinement
         // then run on exactly `threads` threads, never on the global pool.
-        let pool = Some(
+        let pool = Arc::new(
             rayon::ThreadPoolBuilder::new()
                 .num_threads(params.threads)
                 .build()
@@ -232,12 +233,10 @@ impl Locator {
 
     /// Runs `job` on the locator's own pool, all of it: with one thread a frame is then
     /// worked on one thread from band-pass to filters, not handed from the caller's thread
-    /// to the pool's halfway through.
+    /// to the pool's halfway through. (A handle of its own, as `job` borrows the locator.)
     fn in_pool<T: Send>(&mut self, job: impl FnOnce(&mut Self) -> T + Send) -> T {
-        let pool = self.pool.take().expect("a pool is always built");
-        let out = pool.install(|| job(self));
-        self.pool = Some(pool);
-        out
+        let pool = Arc::clone(&self.pool);
+        pool.install(|| job(self))
     }
 
     fn locate_here(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
@@ -414,8 +413,8 @@ impl Locator {
 /// give one per 100), so the list is not grown and copied a dozen times.
 const PIXELS_PER_PEAK: usize = 64;
 
-/// Samples the noise and the background are estimated from, about: half as many as
-/// before, with the same recall and rms error on the tracking bench's frames.
+/// Samples the noise and the background are estimated from, about: twice as many gave the
+/// same recall and rms error on the tracking bench's frames.
 const SAMPLES: usize = 32 * 1024;
 
 /// A candidate's band-passed value must exceed this many times the band-passed noise.
