@@ -132,6 +132,11 @@ pub struct RunData {
     pub kovacs: BTreeMap<usize, (f64, AveragedCurve)>,
     /// Step 5: the table, by Gamma_w index.
     pub rows: BTreeMap<usize, KovacsRow>,
+    /// (rig time, Gamma) of the levels commanded on each realization under way, by (step,
+    /// realization): the live plot can take a realization up halfway through (when the
+    /// one it followed ends first, on another rig), and its setpoint curve then starts
+    /// with the levels already commanded.
+    pub levels: BTreeMap<(String, u32), Vec<(f64, f64)>>,
 }
 
 struct Inner {
@@ -266,6 +271,7 @@ impl Progress {
             .live
             .send_modify(|l| l.realizations_done = Some(l.realizations_done.unwrap_or(0) + 1));
         let mut data = self.data();
+        data.levels.remove(&(step.to_string(), index));
         if data
             .live
             .followed
@@ -277,13 +283,16 @@ impl Progress {
         }
     }
 
-    /// Whether the live plot follows this realization, claiming it when none is followed.
-    fn follows(live: &mut LiveCurve, step: &str, realization: u32) -> bool {
-        match &live.followed {
+    /// Whether the live plot follows this realization, claiming it when none is followed
+    /// (with the levels commanded on it so far).
+    fn follows(data: &mut RunData, step: &str, realization: u32) -> bool {
+        match &data.live.followed {
             Some((s, r)) => s == step && *r == realization,
             None => {
-                *live = LiveCurve {
-                    followed: Some((step.to_string(), realization)),
+                let key = (step.to_string(), realization);
+                data.live = LiveCurve {
+                    setpoint: data.levels.get(&key).cloned().unwrap_or_default(),
+                    followed: Some(key),
                     ..LiveCurve::default()
                 };
                 true
@@ -296,9 +305,15 @@ impl Progress {
             .live
             .send_modify(|l| l.gamma_setpoint = Some(gamma));
         let mut data = self.data();
-        if Self::follows(&mut data.live, step, realization) {
-            data.live.setpoint.push((at.secs(), gamma));
+        let followed = Self::follows(&mut data, step, realization);
+        let level = (at.secs(), gamma);
+        if followed {
+            data.live.setpoint.push(level);
         }
+        data.levels
+            .entry((step.to_string(), realization))
+            .or_default()
+            .push(level);
     }
 
     pub(crate) fn measured(&self, gamma: f64) {
@@ -315,7 +330,7 @@ impl Progress {
         let latest = last.temperature;
         self.inner.live.send_modify(|l| l.latest_t = Some(latest));
         let mut data = self.data();
-        if !Self::follows(&mut data.live, step, realization) {
+        if !Self::follows(&mut data, step, realization) {
             return;
         }
         let live = &mut data.live;
@@ -443,6 +458,8 @@ mod tests {
             assert_eq!(d.live.trigger, Some(2.0));
             assert_eq!(d.live.setpoint, vec![(1.0, 12.5)]);
         });
+        // A level commanded on the other realization while it is not followed.
+        p.setpoint("3-relaxation", 1, RigTime::from_secs(0.05), 8.5);
         p.realization_done("3-relaxation", 0);
         p.frames(
             "3-relaxation",
@@ -453,6 +470,9 @@ mod tests {
         p.with_data(|d| {
             assert_eq!(d.live.followed, Some(("3-relaxation".to_string(), 1)));
             assert_eq!(d.live.temperature, vec![8.0]);
+            // Taken up halfway, it brings the levels already commanded on it.
+            assert_eq!(d.live.setpoint, vec![(0.05, 8.5)]);
+            assert!(!d.levels.contains_key(&("3-relaxation".to_string(), 0)));
         });
         assert_eq!(p.live().realizations_done, Some(1));
     }
