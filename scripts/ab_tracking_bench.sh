@@ -4,7 +4,7 @@
 # of a shared machine whose speed drifts by a third over seconds (the cores drift apart
 # less). Prints each run's one-thread total and stages, ms/frame.
 #
-#   cargo bench -p kovacs-daemon --bench tracking --no-run   # at each of the two commits,
+#   cargo bench -p kovacs-tracking --bench tracking --no-run   # at each of the two commits,
 #   cp target/release/deps/tracking-<hash> /tmp/old          # copying the binary it names
 #   scripts/ab_tracking_bench.sh /tmp/old /tmp/new [PAIRS]   # PAIRS: 4 by default
 #

@@ -67,7 +67,7 @@ lmp_run() { # cores, then lmp arguments
 KOVACSD=./target/release/kovacsd
 HAVE_MD=0
 if [ -z "${LAMMPS_ONLY:-}" ]; then
-  cargo build --release -p kovacs-daemon 2>&1 | tail -3
+  cargo build --release -p kovacsd 2>&1 | tail -3
   if "$KOVACSD" md --help >/dev/null 2>&1; then
     HAVE_MD=1
   else

@@ -22,11 +22,11 @@ if ! "$venv/bin/python" -c 'import trackpy, numba, PIL, scipy' 2>/dev/null; then
     "$venv/bin/pip" install -q trackpy numba pillow scipy
 fi
 echo "machine: nproc $(nproc), $(lscpu | grep 'Model name' | sed 's/  */ /g'), load $(cut -d' ' -f1-3 /proc/loadavg)"
-KOVACS_TRACKING_FRAMES_DIR="$dir" cargo bench -q -p kovacs-daemon --bench tracking | tee "$dir/ours-short.txt"
+KOVACS_TRACKING_FRAMES_DIR="$dir" cargo bench -q -p kovacs-tracking --bench tracking | tee "$dir/ours-short.txt"
 "$venv/bin/python" scripts/trackpy_bench.py "$dir" --diameter 11 --separation 5.5 \
     --minmass 0 --search-range 4 | tee "$dir/trackpy.json"
 round_s=$("$venv/bin/python" -c 'import json,sys; print(json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])["round_s"])' "$dir/trackpy.json")
-KOVACS_TRACKING_ROUND_SECONDS="$round_s" cargo bench -q -p kovacs-daemon --bench tracking | tee "$dir/ours.txt"
+KOVACS_TRACKING_ROUND_SECONDS="$round_s" cargo bench -q -p kovacs-tracking --bench tracking | tee "$dir/ours.txt"
 "$venv/bin/python" - "$dir" <<'PY'
 import json, re, sys
 d = sys.argv[1]

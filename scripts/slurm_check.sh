@@ -22,7 +22,7 @@ if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
         --no-install-recommends slurm-wlm munge
 fi
 if [ -z "${KOVACSD:-}" ]; then
-    (cd "$root" && cargo build -q -p kovacs-daemon --bin kovacsd)
+    (cd "$root" && cargo build -q -p kovacsd --bin kovacsd)
     KOVACSD=$root/target/debug/kovacsd
 fi
 export KOVACSD

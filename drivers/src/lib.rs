@@ -1,29 +1,21 @@
-//! The rig as the protocols see it: one small async trait per instrument kind, the units they
-//! speak, the clock every protocol waits on, and the error kinds protocols react to.
+//! The lab's instrument drivers behind the traits of `kovacs-rig`: the Keysight scope over
+//! SCPI, the Modbus shaker controller and DAQ, the serial trigger box, the Phantom's .cine
+//! files, the lab rig built from them, and protocol-level emulators of each instrument.
 //!
-//! Protocols are generic over a [`RigKind`]: the same code drives the lab rig and the simulated
-//! one in `kovacs-sim`. Every trait method documents its physical contract: when it returns
-//! relative to the physical effect, its units, and the safe state it leaves the rig in.
-//!
-//! The traits return `impl Future + Send` so that protocols stay spawnable on a multi-threaded
-//! runtime without boxing; implementations may simply write `async fn`.
+//! The traits, units and errors are re-exported here under their old paths, so that a driver
+//! reads `crate::units::Gamma` as it always has.
 
-pub mod accelerometer;
-pub mod camera;
+pub use kovacs_rig::{
+    accelerometer, camera, clock, edges, error, oscilloscope, rig, shaker, units,
+};
+
 pub mod cine;
-pub mod clock;
-pub mod edges;
-pub mod error;
 pub mod keysight;
 pub mod lab;
 pub mod modbus;
-pub mod oscilloscope;
 pub mod retry;
-pub mod rig;
 mod secs;
-pub mod shaker;
 pub mod trigger_box;
-pub mod units;
 
 pub use accelerometer::{AccelReading, Accelerometer};
 pub use camera::{Camera, CameraImage, CameraTrigger, Clip, Frame, FrameData, Moments, Particles};

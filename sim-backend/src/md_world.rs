@@ -6,7 +6,7 @@
 //! the default dt = t_c/50) from the frame's stamp, far below the 1 ms between frames.
 
 use crate::md::{MdError, MdParams, MdSystem};
-use kovacs_drivers::{FrameData, Moments, Particles};
+use kovacs_rig::{FrameData, Moments, Particles};
 
 /// Steps between updates of the plates' amplitude while the level ramps: about a tenth of a
 /// drive period at the default dt, so a ramp is followed to a fraction of a percent.

@@ -7,8 +7,8 @@
 
 use crate::scene::Scene;
 use crate::world::{Recording, SimError, Truth, World};
-use kovacs_drivers::error::Result;
-use kovacs_drivers::{
+use kovacs_rig::error::Result;
+use kovacs_rig::{
     AccelReading, Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, DriverError, ErrorKind,
     Gamma, Hertz, Instrument, Oscilloscope, Rig, RigKind, RigPool, RigTime, ScopeSignal, Shaker,
     ShakerLimits, ShakerStatus, Trace,
@@ -154,7 +154,7 @@ pub fn build_rig(scene: Arc<Scene>, seed: u64, pace: Option<f64>) -> Result<Rig<
     })
 }
 
-fn bad_scene(e: kovacs_drivers::units::UnitError) -> DriverError {
+fn bad_scene(e: kovacs_rig::units::UnitError) -> DriverError {
     DriverError::new(Instrument::Shaker, ErrorKind::OutOfRange, e.to_string())
 }
 
@@ -222,7 +222,7 @@ impl SimPlate {
         };
         let phase = (std::f64::consts::TAU * w.frequency_at(t) * t).sin();
         let h = w.scene.accelerometer.horizontal;
-        let g = kovacs_drivers::units::G0;
+        let g = kovacs_rig::units::G0;
         let tilt = if level > 0.0 { g * phase } else { 0.0 };
         [level * g * phase, h[0] * tilt, h[1] * tilt]
     }

@@ -10,8 +10,8 @@ use crate::kinetic::KineticEngine;
 use crate::md_world::MdLayer;
 use crate::render::{Profile, Renderer};
 use crate::scene::{CameraOutput, ModelKind, Scene};
-use kovacs_drivers::units::G0;
-use kovacs_drivers::{CameraImage, Frame, FrameData, Moments};
+use kovacs_rig::units::G0;
+use kovacs_rig::{CameraImage, Frame, FrameData, Moments};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -61,7 +61,7 @@ pub(crate) struct World {
     /// Drive frequency, Hz, from each instant on.
     frequencies: Vec<(f64, f64)>,
     pub running: bool,
-    pub setpoint: Option<kovacs_drivers::Drive>,
+    pub setpoint: Option<kovacs_rig::Drive>,
     pub camera: Option<Recording>,
     pub capture: Option<(f64, f64)>,
     pub truth: Truth,

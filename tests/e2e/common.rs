@@ -1,11 +1,11 @@
 //! A small run of the whole protocol, shared by the tests that check its results and its
 //! recording, so it runs once per test binary.
 
-use kovacs_daemon::protocol::config::PAPER_SIMULATION;
-use kovacs_daemon::protocol::{Ctx, Protocol, RunError, run_kovacs};
-use kovacs_daemon::recorder::{Recorder, RunInfo};
-use kovacs_daemon::results::Results;
 use kovacs_drivers::{RigKind, RigPool};
+use kovacs_run::protocol::config::PAPER_SIMULATION;
+use kovacs_run::protocol::{Ctx, Protocol, RunError, run_kovacs};
+use kovacs_run::recorder::{Recorder, RunInfo};
+use kovacs_run::results::Results;
 use kovacs_sim::{Scene, Sim, SimPool};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};

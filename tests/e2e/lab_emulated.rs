@@ -3,11 +3,11 @@
 //! in real time.
 
 use crate::common::{run_protocol, temp_path};
-use kovacs_daemon::emulate;
-use kovacs_daemon::protocol::{Protocol, RunError};
-use kovacs_daemon::results::Results;
 use kovacs_drivers::lab::{Lab, RigConfig, SingleRig, connect};
+use kovacs_run::protocol::{Protocol, RunError};
+use kovacs_run::results::Results;
 use kovacs_sim::Scene;
+use kovacsd::emulate;
 use std::path::PathBuf;
 use std::sync::Arc;
 

@@ -3,7 +3,7 @@
 //! moments recorded beside them so that the frame-difference bias is measured.
 
 use crate::common::{block_on, run_protocol};
-use kovacs_daemon::protocol::Protocol;
+use kovacs_run::protocol::Protocol;
 use kovacs_sim::{Scene, Sim, SimPool};
 use std::sync::Arc;
 
@@ -39,7 +39,7 @@ record = 0.3
 
 /// Runs MD_SMOKE on `scene`; returns the results and the mean bias of the measured T against
 /// the exact one over the recorded clips.
-fn run_on(scene: Scene, file: &str) -> (kovacs_daemon::results::Results, f64) {
+fn run_on(scene: Scene, file: &str) -> (kovacs_run::results::Results, f64) {
     let _alone = crate::common::WALL_CLOCK.blocking_lock();
     let protocol = Protocol::from_toml(MD_SMOKE, "md-smoke").unwrap();
     let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));

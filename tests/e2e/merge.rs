@@ -2,9 +2,9 @@
 //! of one machine with the same seeds, and the merges refuse parts that do not make a run.
 
 use crate::common::{block_on, recorder, temp_path};
-use kovacs_daemon::protocol::{Ctx, Protocol, run_kovacs};
-use kovacs_daemon::results::Results;
-use kovacs_daemon::scaleout::{
+use kovacs_run::protocol::{Ctx, Protocol, run_kovacs};
+use kovacs_run::results::Results;
+use kovacs_run::scaleout::{
     self, KovacsPart, Origin, Plan, RelaxationPart, ScaleoutError, kovacs_phase, relaxation_phase,
 };
 use kovacs_sim::{Scene, Sim, SimPool};
@@ -57,7 +57,7 @@ fn scene() -> Scene {
     .unwrap()
 }
 
-fn ctx(p: &Protocol, scene: &Scene, name: &str) -> (Ctx, kovacs_daemon::recorder::Recorder) {
+fn ctx(p: &Protocol, scene: &Scene, name: &str) -> (Ctx, kovacs_run::recorder::Recorder) {
     let rec = recorder(&temp_path(name), p, scene);
     let ctx = Ctx::new(
         Arc::new(p.clone()),

@@ -116,7 +116,7 @@ fn the_experimental_protocol_runs_on_the_twin_with_its_short_waiting_times() {
     // nu = 180 Hz, Gamma_0 = 7 -> 3.15: the switch to Gamma_w = 6.5 comes under 10 ms after
     // the quench, so both switches sit in a few milliseconds of scope trace.
     use crate::common::{block_on, run_protocol};
-    use kovacs_daemon::protocol::Protocol;
+    use kovacs_run::protocol::Protocol;
     use kovacs_sim::{Scene, Sim, SimPool};
     use std::sync::Arc;
     let protocol = Protocol::named("paper-experiment").unwrap();

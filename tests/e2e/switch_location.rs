@@ -2,9 +2,9 @@
 //! shaker ramps and whose instruments are noisy.
 
 use crate::common::{recorder, small_protocol, temp_path};
-use kovacs_daemon::protocol::Ctx;
-use kovacs_daemon::protocol::measure::record_switches;
 use kovacs_drivers::Gamma;
+use kovacs_run::protocol::Ctx;
+use kovacs_run::protocol::measure::record_switches;
 use kovacs_sim::{Scene, build_rig};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;

@@ -1,0 +1,601 @@
+//! `kovacsd`: runs the Kovacs protocol on a rig, prints the kinetic theory's closed forms, and
+//! inspects recorded runs.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use kovacs_run::recorder::{self, Interruption, LogLayer};
+use kovacs_run::runner::{self, Outcome, RigSpec, RunRequest, Target};
+use kovacs_sim::Scene;
+use kovacs_sim::kinetic::LinearTheory;
+use kovacsd::serve::{self, ConfigFile, DaemonOptions, logs::LogHub};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::SystemTime;
+use tokio_util::sync::CancellationToken;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
+
+mod split_cli;
+
+#[derive(Parser)]
+#[command(name = "kovacsd", version, about = "The Kovacs rig daemon")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the Kovacs protocol of Appendix C on the simulated rig.
+    Run(RunArgs),
+    /// Locate (and link) spheres in PNG/TIFF frames or a .cine file; write frame,x,y[,particle].
+    Track(kovacsd::track_cli::TrackArgs),
+    /// Print the linear kinetic theory: r = Tz_s/T_s, lambda_1, lambda_2 and s_min.
+    Theory(TheoryArgs),
+    /// Serve a simulated rig through the emulators of the lab's instruments.
+    Emulate(EmulateArgs),
+    /// Run the daemon: one task owns the rig, an HTTP API and the panel serve requests.
+    Serve(ServeArgs),
+    /// Rewrite recordings a crash left unfinished into finished ones (originals kept as
+    /// `*.mcap.partial`).
+    Recover {
+        /// An MCAP file, or a directory to search (three levels deep).
+        path: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The MD engine on its own: steady states, throughput, binary collisions.
+    Md(kovacsd::md_cli::MdArgs),
+    /// Figures (SVG and PNG) of a results.json: Kovacs humps, step-down collapse, Tz(T).
+    Plot(kovacsd::plot::PlotArgs),
+    /// Merge the part files of a run split over machines (docs/SLURM.md): phase-1 parts into
+    /// plan.json, or the plan and phase-2 parts into results.json.
+    Merge {
+        /// `relaxation` (parts of `run --phase relaxation` into plan.json) or `kovacs`.
+        #[arg(long, default_value = "kovacs")]
+        phase: String,
+        /// Part files, or the directories holding them (and, for `kovacs`, the plan).
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// The plan of phase `kovacs`, if not among the parts.
+        #[arg(long)]
+        plan: Option<PathBuf>,
+        /// Directory for plan.json or results.json.
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+    },
+    /// Summarise a recorded run: topics, message counts, time span, protocol.
+    Inspect {
+        /// The MCAP file.
+        file: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// Protocol file, or the name of an embedded protocol (paper-simulation, paper-experiment).
+    /// A file's top-level `kind` picks the experiment: kovacs (default), step-down, manifold.
+    #[arg(long, default_value = "paper-simulation")]
+    protocol: String,
+    /// Scene file of the simulated rig; the embedded kinetic scene by default.
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Rig config file: run on the lab rig through its drivers instead of a simulated rig.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Directory for the MCAP file and results.json.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Simulated rigs run at once; the number of CPUs by default.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Simulated seconds per wall-clock second, for demos; as fast as possible by default.
+    #[arg(long)]
+    pace: Option<f64>,
+    /// Run one phase of a run split over machines (docs/SLURM.md): `relaxation` (steps 1-3)
+    /// or `kovacs` (step 5, from --plan); writes a part file for `kovacsd merge`.
+    #[arg(long)]
+    phase: Option<String>,
+    /// The realizations of this phase, A..B (A to B - 1); all by default.
+    #[arg(long, requires = "phase")]
+    realizations: Option<String>,
+    /// The plan.json of `kovacsd merge --phase relaxation`, for `--phase kovacs`.
+    #[arg(long, requires = "phase")]
+    plan: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct EmulateArgs {
+    /// Scene of the simulated rig; the embedded kinetic scene by default.
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Rig config whose addresses to serve on (port 0: any free port); the embedded
+    /// deploy/lab-emulated.toml by default.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Write the rig config of the emulators as bound to this file (stdout otherwise).
+    #[arg(long)]
+    rig_out: Option<PathBuf>,
+    /// Seed of the simulated rig's noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// Rig config file: serve the lab rig through its drivers.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Scene of the simulated rig; the embedded kinetic scene by default.
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Address to listen on [default: 127.0.0.1:8470, this machine only].
+    #[arg(long)]
+    bind: Option<String>,
+    /// Data directory: run records, recordings, results, the token [default: ./kovacsd-data].
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Daemon config file (see deploy/serve.toml); options given here override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Control token [default: the config's, else generated at first start, printed, and
+    /// kept in the data directory].
+    #[arg(long)]
+    token: Option<String>,
+    /// Simulated seconds per wall-clock second on a simulated rig, so that the twin behaves
+    /// like the rig; 0: as fast as possible [default: 1].
+    #[arg(long)]
+    pace: Option<f64>,
+    /// Simulated rigs run at once; the number of CPUs by default.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Directory of more named protocols (every *.toml in it).
+    #[arg(long)]
+    protocol_dir: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct TheoryArgs {
+    /// Coefficient of normal restitution.
+    #[arg(long, default_value_t = 0.95)]
+    alpha: f64,
+    /// Reduced gap eps = (h - sigma)/sigma.
+    #[arg(long, default_value_t = 1.0)]
+    eps: f64,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The embedded rig config of the emulated rig (`deploy/lab-emulated.toml`).
+const LAB_EMULATED: &str = include_str!("../../../deploy/lab-emulated.toml");
+
+/// Forwards log events to the recording of the run in progress.
+static LOG_LAYER: std::sync::LazyLock<LogLayer> = std::sync::LazyLock::new(LogLayer::new);
+
+/// Keeps the recent log lines for `kovacsd serve`'s API and panel.
+static LOG_HUB: std::sync::LazyLock<LogHub> = std::sync::LazyLock::new(LogHub::new);
+
+fn main() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    tracing_subscriber::registry()
+        .with(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        .with(LOG_LAYER.clone())
+        .with(LOG_HUB.clone())
+        .init();
+    match cli.command {
+        Command::Run(args) => run(args),
+        Command::Emulate(args) => emulate(args),
+        Command::Serve(args) => serve_daemon(args),
+        Command::Recover { path, json } => recover(&path, json),
+        Command::Theory(args) => theory(args),
+        Command::Track(args) => kovacsd::track_cli::track(&args)
+            .map(|_| ExitCode::SUCCESS)
+            .map_err(Into::into),
+        Command::Md(args) => kovacsd::md_cli::run(args),
+        Command::Merge {
+            phase,
+            parts,
+            plan,
+            out,
+        } => split_cli::merge(&phase, &parts, plan.as_deref(), &out),
+        Command::Plot(args) => kovacsd::plot::run(args),
+        Command::Inspect { file, json } => {
+            let report = recorder::inspect(&file)
+                .with_context(|| format!("cannot inspect {}", file.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn theory(args: TheoryArgs) -> Result<ExitCode> {
+    let t = LinearTheory::new(args.alpha, args.eps)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&t)?);
+    } else {
+        println!("alpha     = {}", t.alpha);
+        println!("eps       = {}", t.eps);
+        println!("r         = Tz_s/T_s = {:.12}", t.r);
+        println!("lambda_1  = {:.12e}", t.lambda1);
+        println!("lambda_2  = {:.12e}", t.lambda2);
+        println!("lambda_2/lambda_1 = {:.6e}", t.lambda2 / t.lambda1);
+        println!("s_min     = {:.12}", t.s_min);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Ctrl-C, or the SIGTERM a service manager sends: both end a run the same safe way.
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+fn run(args: RunArgs) -> Result<ExitCode> {
+    if let Some(phase) = args.phase {
+        return split_cli::run_phase(split_cli::PhaseArgs {
+            phase,
+            realizations: args.realizations,
+            plan: args.plan,
+            protocol: args.protocol,
+            scene: args.scene,
+            rig: args.rig,
+            out: args.out,
+            jobs: args.jobs.unwrap_or_else(default_jobs),
+            pace: args.pace,
+        });
+    }
+    if let Some(family) = family_protocol(&args.protocol)? {
+        return run_family(args, family);
+    }
+    // Everything that can be wrong with the input is refused before anything is created.
+    let protocol = Arc::new(runner::load_protocol(&args.protocol)?);
+    let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
+    if let Some(pace) = args.pace
+        && !(pace.is_finite() && pace > 0.0)
+    {
+        bail!("--pace must be a positive number of simulated seconds per second, got {pace}");
+    }
+    let jobs = args.jobs.unwrap_or_else(default_jobs);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let target = Target::connect(&rig, jobs, args.pace).await?;
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+        recover_out_dir(&args.out, &rig, &target).await;
+        // Two runs started within a second get distinct names: neither file overwrites the other.
+        let base = runner::run_id(&protocol.name, SystemTime::now());
+        let mut id = base.clone();
+        for n in 2.. {
+            if !args.out.join(format!("{id}.mcap")).exists() {
+                break;
+            }
+            id = format!("{base}-{n}");
+        }
+        let cancel = CancellationToken::new();
+        let watcher = {
+            let cancel = cancel.clone();
+            tokio::spawn(async move {
+                shutdown_signal().await;
+                tracing::warn!("interrupted: stopping every shaker and closing the recording");
+                cancel.cancel();
+            })
+        };
+        let results_path = args.out.join("results.json");
+        let report = runner::execute(
+            &target,
+            &rig,
+            RunRequest {
+                mcap: args.out.join(format!("{id}.mcap")),
+                results: results_path.clone(),
+                id,
+                protocol,
+                cancel,
+                progress: None,
+                log_layer: Some(&LOG_LAYER),
+            },
+        )
+        .await;
+        watcher.abort();
+        let report = report?;
+        if let Some(results) = &report.results {
+            println!("{}", results.table());
+            println!("results: {}", results_path.display());
+        }
+        println!(
+            "recording: {} ({} messages, {:.1} MB)",
+            report.recording.path.display(),
+            report.recording.messages,
+            report.recording.bytes as f64 / 1e6
+        );
+        Ok(match report.outcome {
+            Outcome::Finished => ExitCode::SUCCESS,
+            Outcome::Aborted => ExitCode::from(130),
+            Outcome::Failed => ExitCode::FAILURE,
+        })
+    })
+}
+
+/// The step-down or manifold protocol in the file `spec`; `None` for a Kovacs protocol (by
+/// file or embedded name).
+fn family_protocol(
+    spec: &str,
+) -> Result<Option<Arc<kovacs_run::protocol::family::FamilyProtocol>>> {
+    use kovacs_run::protocol::family::FamilyProtocol;
+    use kovacs_run::protocol::kinds::ProtocolKind;
+    let path = Path::new(spec);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read protocol file {spec}"))?;
+    Ok(match ProtocolKind::of_toml(&text, spec)? {
+        ProtocolKind::Kovacs => None,
+        _ => Some(Arc::new(FamilyProtocol::from_toml(&text, spec)?)),
+    })
+}
+
+/// `kovacsd run` of a step-down or manifold protocol.
+fn run_family(
+    args: RunArgs,
+    protocol: Arc<kovacs_run::protocol::family::FamilyProtocol>,
+) -> Result<ExitCode> {
+    let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
+    let pace = runner::check_pace(args.pace)?;
+    let jobs = args.jobs.unwrap_or_else(default_jobs);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let target = Target::connect(&rig, jobs, pace).await?;
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+        recover_out_dir(&args.out, &rig, &target).await;
+        let base = runner::run_id(&protocol.name, SystemTime::now());
+        let mut id = base.clone();
+        for n in 2.. {
+            if !args.out.join(format!("{id}.mcap")).exists() {
+                break;
+            }
+            id = format!("{base}-{n}");
+        }
+        let cancel = CancellationToken::new();
+        let watcher = {
+            let cancel = cancel.clone();
+            tokio::spawn(async move {
+                shutdown_signal().await;
+                tracing::warn!("interrupted: stopping every shaker and closing the recording");
+                cancel.cancel();
+            })
+        };
+        let results_path = args.out.join("results.json");
+        let report = kovacs_run::family_run::execute_family(
+            &target,
+            &rig,
+            &id,
+            protocol,
+            args.out.join(format!("{id}.mcap")),
+            results_path.clone(),
+            cancel,
+        )
+        .await;
+        watcher.abort();
+        let report = report?;
+        if let Some(results) = &report.results {
+            println!("{}", results.table());
+            println!("results: {}", results_path.display());
+        }
+        println!(
+            "recording: {} ({} messages, {:.1} MB)",
+            report.recording.path.display(),
+            report.recording.messages,
+            report.recording.bytes as f64 / 1e6
+        );
+        Ok(match report.outcome {
+            Outcome::Finished => ExitCode::SUCCESS,
+            Outcome::Aborted => ExitCode::from(130),
+            Outcome::Failed => ExitCode::FAILURE,
+        })
+    })
+}
+
+/// Recordings in `out` that an earlier `kovacsd run` left unfinished (killed, power cut):
+/// recovered, and the rig's shaker commanded to stop, before the new run starts.
+async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
+    let unfinished = runner::unfinished_recordings(out, 0);
+    if unfinished.is_empty() {
+        return;
+    }
+    let stop = target.stop_shaker(rig.name()).await;
+    tracing::warn!(
+        "{} unfinished recording(s) in {}: an earlier run was interrupted; shaker of {} \
+         commanded to stop (accepted: {}, running: {:?})",
+        unfinished.len(),
+        out.display(),
+        rig.name(),
+        stop.accepted,
+        stop.running
+    );
+    runner::recover_all(
+        &unfinished,
+        &Interruption {
+            detail: "the run did not end (crash or kill); recovered by the next kovacsd run".into(),
+            shaker_stop: Some(stop),
+        },
+    );
+}
+
+fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
+    let config = match &args.config {
+        Some(path) => ConfigFile::load(path)?,
+        None => ConfigFile::default(),
+    };
+    // A rig or scene on the command line replaces the config's choice whole.
+    let (rig, scene) = if args.rig.is_some() || args.scene.is_some() {
+        (args.rig.clone(), args.scene.clone())
+    } else {
+        (config.rig.clone(), config.scene.clone())
+    };
+    let rig = RigSpec::from_paths(rig.as_deref(), scene.as_deref())?;
+    let pace = args.pace.or(config.pace).unwrap_or(1.0);
+    if !(pace.is_finite() && pace >= 0.0) {
+        bail!("--pace must be 0 (as fast as possible) or a positive rate, got {pace}");
+    }
+    let bind_text = args
+        .bind
+        .or(config.bind)
+        .unwrap_or_else(|| serve::DEFAULT_BIND.to_string());
+    let bind: SocketAddr = bind_text
+        .parse()
+        .with_context(|| format!("--bind {bind_text}: not an address like 127.0.0.1:8470"))?;
+    let options = DaemonOptions {
+        data: args
+            .data
+            .or(config.data)
+            .unwrap_or_else(|| PathBuf::from(serve::DEFAULT_DATA)),
+        token: args.token.or(config.token),
+        rig,
+        pace: (pace > 0.0).then_some(pace),
+        jobs: args.jobs.or(config.jobs).unwrap_or_else(default_jobs),
+        protocol_dir: args.protocol_dir.or(config.protocol_dir),
+    };
+    if let Some(token) = &options.token
+        && token.trim().is_empty()
+    {
+        bail!("the control token must not be empty");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(serve::serve(
+        options,
+        bind,
+        LOG_HUB.clone(),
+        LOG_LAYER.clone(),
+        shutdown_signal(),
+    ))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn recover(path: &Path, json: bool) -> Result<ExitCode> {
+    let paths = if path.is_dir() {
+        runner::unfinished_recordings(path, 3)
+    } else {
+        vec![path.to_path_buf()]
+    };
+    let note = Interruption {
+        detail: "the run did not end (crash or kill); recovered by kovacsd recover".into(),
+        shaker_stop: None,
+    };
+    let recovered = runner::recover_all(&paths, &note);
+    let mut records = Vec::new();
+    for r in recovered.iter().filter(|r| r.recovery.is_some()) {
+        if let Some(record) =
+            serve::state::mark_interrupted_beside(&r.path, serde_json::json!({ "recording": r }))
+        {
+            records.push(record);
+        }
+    }
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "recordings": recovered,
+                "runs_marked_interrupted": records,
+            }))?
+        );
+    } else if recovered.is_empty() {
+        println!("no unfinished recording under {}", path.display());
+    } else {
+        for r in &recovered {
+            match (&r.recovery, &r.error) {
+                (Some(x), _) => println!(
+                    "{}: recovered {} messages in {} chunks (original kept as {}){}",
+                    r.path.display(),
+                    x.messages,
+                    x.chunks,
+                    x.partial.display(),
+                    x.stopped_at
+                        .as_deref()
+                        .map(|s| format!("; the rest was unreadable: {s}"))
+                        .unwrap_or_default()
+                ),
+                (None, Some(e)) => println!("{}: not recovered: {e}", r.path.display()),
+                (None, None) => println!("{}: finished already", r.path.display()),
+            }
+        }
+        for record in &records {
+            println!("run {} marked interrupted", record.id);
+        }
+    }
+    Ok(if recovered.iter().any(|r| r.error.is_some()) {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn emulate(args: EmulateArgs) -> Result<ExitCode> {
+    let scene = Arc::new(match &args.scene {
+        Some(path) => Scene::load(path)?,
+        None => Scene::default_kinetic(),
+    });
+    let template = match &args.rig {
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read rig config {}", path.display()))?,
+        None => LAB_EMULATED.to_string(),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let emulation = kovacsd::emulate::start(scene, &template, args.seed).await?;
+        if let Some(out) = &args.rig_out {
+            std::fs::write(out, &emulation.rig_toml)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            tracing::info!("rig config of the emulators written to {}", out.display());
+        } else {
+            println!("{}", emulation.rig_toml);
+        }
+        shutdown_signal().await;
+        tracing::info!("emulators stopped");
+        drop(emulation);
+        Ok(ExitCode::SUCCESS)
+    })
+}

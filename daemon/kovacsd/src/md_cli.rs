@@ -1,0 +1,318 @@
+//! `kovacsd md`: the MD engine on its own — steady states, throughput and the binary collision.
+//!
+//! With `--json` each command prints one line of JSON (the last line of its output), so that
+//! scripts can read it without parsing the text form.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use kovacs_sim::Scene;
+use kovacs_sim::md::collide::{CollisionKind, binary_collision};
+use kovacs_sim::md::steady::{Estimate, measure_steady};
+use kovacs_sim::md::{MdParams, MdSystem};
+use kovacs_sim::scene::ModelKind;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// The embedded MD scene: the paper's values, N = 1000.
+const MD_SCENE: &str = include_str!("../../../sim-backend/scenes/md.toml");
+
+#[derive(Args)]
+pub struct MdArgs {
+    #[command(subcommand)]
+    pub command: MdCommand,
+}
+
+#[derive(Subcommand)]
+pub enum MdCommand {
+    /// Steady-state T, Tz and K at one Gamma, with standard errors.
+    Steady(SteadyArgs),
+    /// Atom-steps per second at one Gamma, after an untimed warm-up.
+    Bench(BenchArgs),
+    /// The binary collision's e_n and t_c against the contact law's analytic values.
+    Collide(CollideArgs),
+}
+
+#[derive(Args)]
+pub struct SteadyArgs {
+    /// MD scene file; the embedded paper scene (N = 1000) by default.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// Reduced drive acceleration Gamma = A omega^2 / g.
+    #[arg(long)]
+    pub gamma: f64,
+    /// Drive cycles to run, the transient included.
+    #[arg(long, default_value_t = 1000)]
+    pub cycles: usize,
+    /// Drive frequency, Hz; the scene's by default.
+    #[arg(long)]
+    pub frequency: Option<f64>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads of the step (the result does not depend on it).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Spheres, at the paper's density and parameters.
+    #[arg(long, default_value_t = 1000)]
+    pub n: usize,
+    #[arg(long, default_value_t = 12.5)]
+    pub gamma: f64,
+    /// Timed steps.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Untimed drive cycles before the timed steps.
+    #[arg(long, default_value_t = 100)]
+    pub warmup_cycles: u64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct CollideArgs {
+    /// A sphere on the resting plate instead of two spheres head on.
+    #[arg(long)]
+    pub wall: bool,
+    /// MD scene file for the contact parameters; the embedded paper scene by default.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// dt = t_c / divisor; the scene's by default.
+    #[arg(long)]
+    pub dt_divisor: Option<f64>,
+    /// Contact phases within a step averaged over.
+    #[arg(long, default_value_t = 128)]
+    pub phases: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: MdArgs) -> Result<ExitCode> {
+    match args.command {
+        MdCommand::Steady(a) => steady(a),
+        MdCommand::Bench(a) => bench(a),
+        MdCommand::Collide(a) => collide(a),
+    }
+}
+
+fn md_params(scene: Option<&PathBuf>) -> Result<MdParams> {
+    let scene = match scene {
+        Some(path) => Scene::load(path)?,
+        None => Scene::from_toml(MD_SCENE, "md (embedded)")?,
+    };
+    if scene.model != ModelKind::Md {
+        bail!("scene `{}` is not an MD scene (model = \"md\")", scene.name);
+    }
+    Ok(scene.md)
+}
+
+fn steady(a: SteadyArgs) -> Result<ExitCode> {
+    let p = md_params(a.scene.as_ref())?;
+    let frequency = a.frequency.unwrap_or(p.frequency);
+    let mut sys = MdSystem::new(&p, a.seed)?;
+    sys.set_threads(a.threads)?;
+    let r = measure_steady(&mut sys, a.gamma, frequency, a.cycles)
+        .context("steady-state measurement failed")?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let pm = |e: Estimate| format!("{:.6e} ± {:.2e}", e.value, e.stderr);
+    println!(
+        "MD steady state: Gamma = {}, f = {} Hz, N = {}, {} cycles ({} discarded as transient)",
+        r.gamma, r.frequency, r.n, r.cycles, r.discarded_cycles
+    );
+    println!(
+        "T  = {} J   = {} m (A omega)^2",
+        pm(r.si.t),
+        pm(r.reduced.t)
+    );
+    println!(
+        "Tz = {} J   = {} m (A omega)^2",
+        pm(r.si.tz),
+        pm(r.reduced.tz)
+    );
+    println!("K  = {}", pm(r.si.k));
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Serialize)]
+struct BenchReport {
+    n: usize,
+    gamma: f64,
+    steps: u64,
+    threads: usize,
+    seconds: f64,
+    atom_steps_per_second: f64,
+}
+
+fn bench(a: BenchArgs) -> Result<ExitCode> {
+    let p = MdParams {
+        n: a.n,
+        ..MdParams::default()
+    };
+    let mut sys = MdSystem::new(&p, a.seed)?;
+    sys.set_threads(a.threads)?;
+    sys.set_drive(a.gamma, p.frequency)?;
+    let per_cycle = (1.0 / (p.frequency * sys.dt())).round() as u64;
+    sys.run_steps(a.warmup_cycles * per_cycle)?;
+    let t0 = Instant::now();
+    sys.run_steps(a.steps)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let r = BenchReport {
+        n: a.n,
+        gamma: a.gamma,
+        steps: a.steps,
+        threads: sys.threads(),
+        seconds,
+        atom_steps_per_second: a.n as f64 * a.steps as f64 / seconds,
+    };
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "N = {}, Gamma = {}, {} steps on {} thread(s): {:.3} s, {:.4e} atom-steps/s",
+            r.n, r.gamma, r.steps, r.threads, r.seconds, r.atom_steps_per_second
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn collide(a: CollideArgs) -> Result<ExitCode> {
+    let mut p = md_params(a.scene.as_ref())?;
+    if let Some(d) = a.dt_divisor {
+        p.dt_divisor = d;
+    }
+    let kind = if a.wall {
+        CollisionKind::Wall
+    } else {
+        CollisionKind::Pair
+    };
+    let r = binary_collision(&p, kind, a.phases)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "{} collision, dt = {:.6e} s (t_c/{}), {} contact phases:",
+            if a.wall {
+                "sphere-plate"
+            } else {
+                "sphere-sphere"
+            },
+            r.dt,
+            p.dt_divisor,
+            a.phases
+        );
+        println!(
+            "e_n measured {:.9}  analytic {:.9}  (rel. error {:.2e})",
+            r.e_n.measured,
+            r.e_n.analytic,
+            r.e_n.relative_error()
+        );
+        println!(
+            "t_c measured {:.9e} s  analytic {:.9e} s  (rel. error {:.2e})",
+            r.t_c.measured,
+            r.t_c.analytic,
+            r.t_c.relative_error()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(subcommand)]
+        md: MdCommand,
+    }
+
+    #[test]
+    fn arguments_parse() {
+        let c = Cli::try_parse_from(["md", "steady", "--gamma", "12.5", "--cycles", "64"]).unwrap();
+        assert!(matches!(
+            c.md,
+            MdCommand::Steady(SteadyArgs { cycles: 64, .. })
+        ));
+        let c = Cli::try_parse_from([
+            "md",
+            "bench",
+            "--n",
+            "100",
+            "--gamma",
+            "3",
+            "--steps",
+            "10",
+            "--threads",
+            "2",
+            "--json",
+        ])
+        .unwrap();
+        assert!(matches!(
+            c.md,
+            MdCommand::Bench(BenchArgs {
+                n: 100,
+                threads: 2,
+                json: true,
+                ..
+            })
+        ));
+        let c = Cli::try_parse_from(["md", "collide", "--wall", "--json"]).unwrap();
+        assert!(matches!(
+            c.md,
+            MdCommand::Collide(CollideArgs { wall: true, .. })
+        ));
+        assert!(
+            Cli::try_parse_from(["md", "steady"]).is_err(),
+            "--gamma is required"
+        );
+    }
+
+    /// The JSON shapes that scripts read.
+    #[test]
+    fn json_shapes() {
+        let p = md_params(Some(&PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../sim-backend/scenes/md-small.toml"
+        ))))
+        .unwrap();
+        let mut sys = MdSystem::new(&p, 1).unwrap();
+        let r = measure_steady(&mut sys, 12.5, p.frequency, 64).unwrap();
+        let v = serde_json::to_value(r).unwrap();
+        for key in ["gamma", "frequency", "n", "cycles", "discarded_cycles"] {
+            assert!(v.get(key).is_some(), "{key}");
+        }
+        for m in ["T", "Tz", "K"] {
+            assert!(
+                v["si"][m]["value"].is_f64() && v["si"][m]["stderr"].is_f64(),
+                "{m}"
+            );
+        }
+        for m in ["T", "Tz"] {
+            assert!(v["reduced"][m]["value"].is_f64(), "{m}");
+        }
+        let c = binary_collision(&p, CollisionKind::Wall, 4).unwrap();
+        let v = serde_json::to_value(c).unwrap();
+        assert_eq!(v["kind"], "wall");
+        assert!(v["dt"].is_f64() && v["e_n"]["analytic"].is_f64() && v["t_c"]["measured"].is_f64());
+        assert!(
+            md_params(Some(&PathBuf::from(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../sim-backend/scenes/kinetic.toml"
+            ))))
+            .is_err()
+        );
+    }
+}

@@ -1,0 +1,699 @@
+//! The HTTP API: the router driven directly (`tower::ServiceExt::oneshot`, no socket) for the
+//! contract and every refusal, and over real TCP on 127.0.0.1:0 for the event stream.
+
+mod support;
+
+use axum::Router;
+use axum::body::{Body, Bytes};
+use axum::http::{HeaderMap, Request, StatusCode, header};
+use http_body_util::BodyExt;
+use kovacs_run::recorder::LogLayer;
+use kovacs_run::runner::RigSpec;
+use kovacs_sim::Scene;
+use kovacsd::serve::logs::LogHub;
+use kovacsd::serve::{Daemon, DaemonOptions, ServeError};
+use serde_json::Value;
+use std::future::IntoFuture;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use support::{SMOKE, block_on, scratch};
+use tower::ServiceExt;
+
+const TOKEN: &str = "api-test-token";
+const PROTOCOLS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocols");
+
+fn options(data: &Path, pace: Option<f64>) -> DaemonOptions {
+    DaemonOptions {
+        data: data.to_path_buf(),
+        token: Some(TOKEN.into()),
+        rig: RigSpec::Scene(Box::new(Scene::default_kinetic())),
+        pace,
+        jobs: 2,
+        protocol_dir: Some(PROTOCOLS.into()),
+    }
+}
+
+async fn start(data: &Path, pace: Option<f64>) -> Daemon {
+    Daemon::start(options(data, pace), LogHub::new(), LogLayer::new())
+        .await
+        .unwrap()
+}
+
+struct Answer {
+    status: StatusCode,
+    headers: HeaderMap,
+    body: Bytes,
+}
+
+impl Answer {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
+    }
+
+    fn content_type(&self) -> &str {
+        self.headers
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+    }
+
+    /// A refusal: the expected status, with a JSON message.
+    fn refused(&self, status: StatusCode) -> String {
+        assert_eq!(
+            self.status,
+            status,
+            "{}",
+            String::from_utf8_lossy(&self.body)
+        );
+        assert!(self.content_type().starts_with("application/json"));
+        let v = self.json();
+        assert_eq!(v["status"], status.as_u16());
+        v["error"].as_str().expect("an error message").to_string()
+    }
+}
+
+async fn ask(
+    router: &Router,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    body: Option<Vec<u8>>,
+) -> Answer {
+    let mut req = Request::builder().method(method).uri(path);
+    if let Some(t) = token {
+        req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    }
+    let body = match body {
+        Some(b) => {
+            req = req.header(header::CONTENT_TYPE, "application/json");
+            Body::from(b)
+        }
+        None => Body::empty(),
+    };
+    let res = router
+        .clone()
+        .oneshot(req.body(body).unwrap())
+        .await
+        .unwrap();
+    let status = res.status();
+    let headers = res.headers().clone();
+    let body = res.into_body().collect().await.unwrap().to_bytes();
+    Answer {
+        status,
+        headers,
+        body,
+    }
+}
+
+async fn get(router: &Router, path: &str) -> Value {
+    let a = ask(router, "GET", path, None, None).await;
+    assert_eq!(a.status, StatusCode::OK, "GET {path}");
+    a.json()
+}
+
+fn submit_body(toml: &str) -> Vec<u8> {
+    serde_json::json!({ "protocol_toml": toml })
+        .to_string()
+        .into_bytes()
+}
+
+async fn submit(router: &Router, toml: &str) -> Value {
+    let a = ask(
+        router,
+        "POST",
+        "/api/runs",
+        Some(TOKEN),
+        Some(submit_body(toml)),
+    )
+    .await;
+    assert_eq!(
+        a.status,
+        StatusCode::CREATED,
+        "{}",
+        String::from_utf8_lossy(&a.body)
+    );
+    a.json()
+}
+
+async fn wait_for(
+    router: &Router,
+    what: &str,
+    limit: Duration,
+    test: impl Fn(&Value) -> bool,
+    path: &str,
+) -> Value {
+    let start = Instant::now();
+    loop {
+        let v = get(router, path).await;
+        if test(&v) {
+            return v;
+        }
+        assert!(start.elapsed() < limit, "{what}: still {v}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+async fn wait_run(router: &Router, id: &str, status: &str) -> Value {
+    wait_for(
+        router,
+        &format!("run {id} {status}"),
+        Duration::from_secs(60),
+        |r| r["status"] == status,
+        &format!("/api/runs/{id}"),
+    )
+    .await
+}
+
+/// The smoke protocol with `n` realizations.
+fn smoke(n: u32) -> String {
+    SMOKE.replace("realizations = 1", &format!("realizations = {n}"))
+}
+
+#[test]
+fn the_panel_the_document_and_the_status_are_served() {
+    block_on(async {
+        let dir = scratch("api-static");
+        let daemon = start(&dir, None).await;
+        let router = daemon.router();
+        for (path, ty) in [
+            ("/", "text/html"),
+            ("/app.js", "text/javascript"),
+            ("/style.css", "text/css"),
+        ] {
+            let a = ask(&router, "GET", path, None, None).await;
+            assert_eq!(a.status, StatusCode::OK, "{path}");
+            assert!(
+                a.content_type().starts_with(ty),
+                "{path}: {}",
+                a.content_type()
+            );
+            let text = String::from_utf8_lossy(&a.body).to_lowercase();
+            // The panel loads nothing from elsewhere: it must work on an air-gapped network.
+            for external in [
+                "src=\"http",
+                "src='http",
+                "href=\"http",
+                "href='http",
+                "url(http",
+                "@import \"http",
+            ] {
+                assert!(!text.contains(external), "{path} loads {external}...");
+            }
+        }
+        let index = ask(&router, "GET", "/", None, None).await;
+        assert!(String::from_utf8_lossy(&index.body).contains("<html"));
+
+        let doc = get(&router, "/api/openapi.json").await;
+        assert_eq!(doc["openapi"], "3.1.0");
+        for (method, path) in kovacsd::serve::api::route_table() {
+            assert!(
+                doc["paths"][path][method].is_object(),
+                "{method} {path} is not in the OpenAPI document"
+            );
+        }
+
+        let status = get(&router, "/api/status").await;
+        assert_eq!(status["rig"]["kind"], "simulated");
+        assert_eq!(status["rig"]["name"], "kinetic");
+        let names: Vec<&str> = status["rig"]["instruments"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| {
+                assert_eq!(i["healthy"], true, "{i}");
+                i["name"].as_str().unwrap()
+            })
+            .collect();
+        assert_eq!(
+            names,
+            ["shaker", "accelerometer", "scope", "trigger", "camera"]
+        );
+        assert_eq!(status["live"]["state"], "idle");
+        assert!(status["live"]["run_id"].is_null());
+
+        let protocols = get(&router, "/api/protocols").await;
+        let names: Vec<&str> = protocols
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["name"].as_str().unwrap())
+            .collect();
+        for name in ["paper-simulation", "paper-experiment", "emulated-smoke"] {
+            assert!(names.contains(&name), "{names:?}");
+        }
+        assert!(
+            protocols[0]["description"]
+                .as_str()
+                .unwrap()
+                .contains("Gamma_0")
+        );
+        assert_eq!(get(&router, "/api/runs").await, serde_json::json!([]));
+        let logs = get(&router, "/api/logs?n=5").await;
+        assert!(logs.as_array().unwrap().len() <= 5);
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+#[test]
+fn every_bad_request_gets_a_json_4xx_and_queues_nothing() {
+    block_on(async {
+        let dir = scratch("api-refusals");
+        let daemon = start(&dir, None).await;
+        let r = daemon.router();
+        let good = submit_body(SMOKE);
+
+        let m = ask(&r, "POST", "/api/runs", None, Some(good.clone()))
+            .await
+            .refused(StatusCode::UNAUTHORIZED);
+        assert!(m.contains("token"), "{m}");
+        ask(&r, "POST", "/api/runs", Some("wrong"), Some(good.clone()))
+            .await
+            .refused(StatusCode::UNAUTHORIZED);
+
+        let m = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(b"{\"protocol\": ".to_vec()),
+        )
+        .await
+        .refused(StatusCode::BAD_REQUEST);
+        assert!(m.contains("JSON"), "{m}");
+
+        let m = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(br#"{"protocol": "paper-simulaton"}"#.to_vec()),
+        )
+        .await
+        .refused(StatusCode::NOT_FOUND);
+        assert!(
+            m.contains("paper-simulaton") && m.contains("paper-simulation"),
+            "{m}"
+        );
+
+        let bad = SMOKE.replace("gamma_s = 5.0", "gamma_s = -5.0");
+        let m = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(submit_body(&bad)),
+        )
+        .await
+        .refused(StatusCode::BAD_REQUEST);
+        assert!(m.contains("gamma_s"), "{m}");
+        let m = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(submit_body("name = ")),
+        )
+        .await
+        .refused(StatusCode::BAD_REQUEST);
+        assert!(m.contains("protocol"), "{m}");
+        let both =
+            serde_json::json!({"protocol": "paper-simulation", "protocol_toml": SMOKE}).to_string();
+        ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(both.into_bytes()),
+        )
+        .await
+        .refused(StatusCode::BAD_REQUEST);
+
+        let huge = submit_body(&format!("{SMOKE}\n# {}\n", "x".repeat(300 * 1024)));
+        let m = ask(&r, "POST", "/api/runs", Some(TOKEN), Some(huge))
+            .await
+            .refused(StatusCode::PAYLOAD_TOO_LARGE);
+        assert!(m.contains("256"), "{m}");
+
+        ask(&r, "GET", "/api/runs/nope", None, None)
+            .await
+            .refused(StatusCode::NOT_FOUND);
+        ask(&r, "GET", "/api/runs/nope/curves", None, None)
+            .await
+            .refused(StatusCode::NOT_FOUND);
+        ask(&r, "GET", "/api/runs/nope/results.json", None, None)
+            .await
+            .refused(StatusCode::NOT_FOUND);
+        ask(&r, "POST", "/api/runs/nope/pause", Some(TOKEN), None)
+            .await
+            .refused(StatusCode::NOT_FOUND);
+        ask(&r, "POST", "/api/runs/nope/abort", None, None)
+            .await
+            .refused(StatusCode::UNAUTHORIZED);
+        ask(&r, "DELETE", "/api/runs/nope", Some("wrong"), None)
+            .await
+            .refused(StatusCode::UNAUTHORIZED);
+        ask(&r, "GET", "/api/logs?n=many", None, None)
+            .await
+            .refused(StatusCode::BAD_REQUEST);
+        ask(&r, "PUT", "/api/runs", Some(TOKEN), None)
+            .await
+            .refused(StatusCode::METHOD_NOT_ALLOWED);
+        ask(&r, "GET", "/api/nothing-here", None, None)
+            .await
+            .refused(StatusCode::NOT_FOUND);
+
+        assert_eq!(
+            get(&r, "/api/runs").await,
+            serde_json::json!([]),
+            "nothing was queued"
+        );
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// A run submitted, carried out and read back; its history after a restart; the data
+/// directory kept from a second daemon.
+#[test]
+fn a_run_finishes_with_its_files_and_its_history_survives_a_restart() {
+    block_on(async {
+        let dir = scratch("api-run");
+        let daemon = start(&dir, None).await;
+        let r = daemon.router();
+        let run = submit(&r, &smoke(2)).await;
+        let id = run["id"].as_str().unwrap().to_string();
+        assert!(
+            run["status"] == "queued" || run["status"] == "running",
+            "{run}"
+        );
+        assert_eq!(run["protocol"], "emulated-smoke");
+        for key in [
+            "submitted",
+            "started",
+            "ended",
+            "error",
+            "has_results",
+            "has_recording",
+        ] {
+            assert!(run.get(key).is_some(), "RUN lacks {key}");
+        }
+        let run = wait_run(&r, &id, "finished").await;
+        assert_eq!(run["has_results"], true);
+        assert_eq!(run["has_recording"], true);
+        assert!(run["started"].as_str().unwrap() >= run["submitted"].as_str().unwrap());
+        assert!(run["ended"].as_str().unwrap().ends_with('Z'));
+        assert_eq!(get(&r, "/api/runs").await[0]["id"], id.as_str());
+
+        let results = get(&r, &format!("/api/runs/{id}/results.json")).await;
+        let h_min = results["kovacs"][0]["H_min"].as_f64().unwrap();
+        // The Kovacs hump of a granular gas is anomalous: T first falls below T_s*.
+        assert!(h_min < 0.0, "H_min = {h_min}");
+
+        let table = get(&r, &format!("/api/runs/{id}/table")).await;
+        assert_eq!(table.as_array().unwrap().len(), 1);
+        assert_eq!(table[0]["h_min"].as_f64().unwrap(), h_min);
+        assert_eq!(table[0]["gamma_w"], 8.5);
+        for key in ["t_w", "h_min_err", "t_min", "t_m"] {
+            assert!(table[0].get(key).is_some(), "row lacks {key}");
+        }
+
+        let curves = get(&r, &format!("/api/runs/{id}/curves")).await;
+        let relax = &curves["relaxation"];
+        let (t, temp) = (
+            relax["t"].as_array().unwrap(),
+            relax["T"].as_array().unwrap(),
+        );
+        assert_eq!(t.len(), temp.len());
+        assert_eq!(relax["stderr"].as_array().unwrap().len(), t.len());
+        assert!(!t.is_empty() && t.len() <= 1000);
+        // The quench from Gamma_0 to Gamma_s cools the layer.
+        assert!(temp.last().unwrap().as_f64() < temp.first().unwrap().as_f64());
+        assert!(curves["waiting_times"][0]["t_w"].as_f64().unwrap() > 0.0);
+        let h = curves["kovacs"][0]["H"].as_array().unwrap();
+        let lowest = h
+            .iter()
+            .filter_map(Value::as_f64)
+            .fold(f64::INFINITY, f64::min);
+        // The decimated curve keeps the hump's minimum (H_min refines it between samples).
+        assert!(
+            lowest
+                <= h_min + results["kovacs"][0]["H_min_err"].as_f64().unwrap() + 1e-3 * h_min.abs(),
+            "{lowest} vs {h_min}"
+        );
+        assert!(!curves["live"]["T"].as_array().unwrap().is_empty());
+        assert!(!curves["setpoint"].as_array().unwrap().is_empty());
+        let small = get(&r, &format!("/api/runs/{id}/curves?points=3")).await;
+        assert!(
+            small["relaxation"]["t"].as_array().unwrap().len() <= 10,
+            "points clamped to 10"
+        );
+
+        let a = ask(
+            &r,
+            "GET",
+            &format!("/api/runs/{id}/recording.mcap"),
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(a.status, StatusCode::OK);
+        assert_eq!(a.content_type(), "application/octet-stream");
+        let messages = support::json_messages(&a.body);
+        assert!(
+            messages
+                .iter()
+                .any(|(t, v)| t == "/protocol/events" && v["event"] == "finished")
+        );
+        let copy = dir.join("downloaded.mcap");
+        std::fs::write(&copy, &a.body).unwrap();
+        support::python_reads(&copy);
+
+        // One daemon per data directory.
+        match Daemon::start(options(&dir, None), LogHub::new(), LogLayer::new()).await {
+            Err(ServeError::Locked { .. }) => {}
+            Err(e) => panic!("unexpected error: {e}"),
+            Ok(_) => panic!("a second daemon took the same data directory"),
+        }
+        daemon.shutdown().await;
+        drop(daemon);
+
+        let again = start(&dir, None).await;
+        let r = again.router();
+        let runs = get(&r, "/api/runs").await;
+        assert_eq!(runs[0]["id"], id.as_str());
+        assert_eq!(runs[0]["status"], "finished");
+        // Curves and table now come from results.json.
+        let table = get(&r, &format!("/api/runs/{id}/table")).await;
+        assert_eq!(table[0]["h_min"].as_f64().unwrap(), h_min);
+        let curves = get(&r, &format!("/api/runs/{id}/curves")).await;
+        assert_eq!(curves["kovacs"].as_array().unwrap().len(), 1);
+        again.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+#[test]
+fn pause_resume_abort_and_cancel() {
+    block_on(async {
+        let dir = scratch("api-control");
+        // Paced: the run takes long enough to be paused and aborted on the way.
+        let daemon = start(&dir, Some(1.0)).await;
+        let r = daemon.router();
+        let a = submit(&r, &smoke(1)).await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let b = submit(&r, &smoke(1)).await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        assert_ne!(a, b);
+        wait_run(&r, &a, "running").await;
+        assert_eq!(get(&r, &format!("/api/runs/{b}")).await["status"], "queued");
+
+        // The queued run is cancelled without ever starting.
+        let cancelled = ask(&r, "DELETE", &format!("/api/runs/{b}"), Some(TOKEN), None).await;
+        assert_eq!(cancelled.status, StatusCode::OK);
+        let cancelled = cancelled.json();
+        assert_eq!(cancelled["status"], "aborted");
+        assert_eq!(cancelled["has_recording"], false);
+        assert!(cancelled["started"].is_null());
+
+        let paused = ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{a}/pause"),
+            Some(TOKEN),
+            None,
+        )
+        .await;
+        assert_eq!(paused.status, StatusCode::OK);
+        let status = wait_for(
+            &r,
+            "paused",
+            Duration::from_secs(30),
+            |s| s["live"]["state"] == "paused",
+            "/api/status",
+        )
+        .await;
+        let step = status["live"]["step_index"].as_u64().unwrap();
+        assert!(
+            (1..=4).contains(&step),
+            "paused at a step boundary, not after the last: {status}"
+        );
+        wait_run(&r, &a, "paused").await;
+        let m = ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{a}/pause"),
+            Some(TOKEN),
+            None,
+        )
+        .await
+        .refused(StatusCode::CONFLICT);
+        assert!(m.contains("already"), "{m}");
+        // While paused the run stays where it is.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let still = get(&r, "/api/status").await;
+        assert_eq!(still["live"]["step_index"].as_u64().unwrap(), step);
+        assert_eq!(still["live"]["state"], "paused");
+
+        let resumed = ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{a}/resume"),
+            Some(TOKEN),
+            None,
+        )
+        .await;
+        assert_eq!(resumed.status, StatusCode::OK);
+        wait_run(&r, &a, "running").await;
+        ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{a}/resume"),
+            Some(TOKEN),
+            None,
+        )
+        .await
+        .refused(StatusCode::CONFLICT);
+
+        let aborting = ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{a}/abort"),
+            Some(TOKEN),
+            None,
+        )
+        .await;
+        assert_eq!(aborting.status, StatusCode::OK);
+        let run = wait_run(&r, &a, "aborted").await;
+        assert_eq!(run["error"], "aborted by the operator");
+        assert_eq!(run["has_results"], false);
+        assert_eq!(get(&r, "/api/status").await["live"]["state"], "idle");
+        ask(
+            &r,
+            "GET",
+            &format!("/api/runs/{a}/results.json"),
+            None,
+            None,
+        )
+        .await
+        .refused(StatusCode::NOT_FOUND);
+        for action in ["pause", "resume", "abort"] {
+            ask(
+                &r,
+                "POST",
+                &format!("/api/runs/{a}/{action}"),
+                Some(TOKEN),
+                None,
+            )
+            .await
+            .refused(StatusCode::CONFLICT);
+        }
+
+        // The abort left the recording finished, marked aborted, with every shaker stopped.
+        let bytes = std::fs::read(dir.join("runs").join(&a).join("recording.mcap")).unwrap();
+        let messages = support::json_messages(&bytes);
+        assert!(
+            messages
+                .iter()
+                .any(|(t, v)| t == "/protocol/events" && v["event"] == "aborted")
+        );
+        let stops: Vec<_> = messages
+            .iter()
+            .filter(|(t, _)| t == "/shaker/status")
+            .collect();
+        assert!(!stops.is_empty());
+        assert!(
+            stops.iter().all(|(_, v)| v["running"] == false),
+            "{stops:?}"
+        );
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// Over a real socket: the status, a run started, and its progress seen on the event stream.
+#[test]
+fn the_api_and_its_event_stream_over_tcp() {
+    block_on(async {
+        let dir = scratch("api-tcp");
+        let daemon = start(&dir, None).await;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let server = tokio::spawn(axum::serve(listener, daemon.router()).into_future());
+
+        let status = support::get_json(addr, "/api/status").await;
+        assert_eq!(status["live"]["state"], "idle");
+        let (code, _) = support::call(addr, "POST", "/api/runs", Some("wrong"), Some("{}")).await;
+        assert_eq!(code, 401);
+
+        let res = support::send(addr, "GET", "/api/events", None, None).await;
+        assert_eq!(res.status(), 200);
+        assert!(
+            res.headers()["content-type"]
+                .to_str()
+                .unwrap()
+                .starts_with("text/event-stream")
+        );
+        let mut stream = support::EventStream::new(res.into_body());
+        let first = stream.next().await.unwrap();
+        assert_eq!(first.0, "live", "a new viewer gets the live state first");
+
+        let id = support::submit_toml(addr, TOKEN, SMOKE).await;
+        let mut names = std::collections::BTreeSet::new();
+        let finished = tokio::time::timeout(Duration::from_secs(60), async {
+            while let Some((name, data)) = stream.next().await {
+                let v: Value = serde_json::from_str(&data).unwrap();
+                names.insert(name.clone());
+                if name == "row" {
+                    assert_eq!(v["run_id"], id.as_str());
+                    assert!(v["h_min"].as_f64().unwrap() < 0.0);
+                }
+                if name == "run" && v["id"] == id.as_str() && v["status"] == "finished" {
+                    return true;
+                }
+            }
+            false
+        })
+        .await
+        .expect("the run finished within a minute");
+        assert!(finished);
+        for name in ["live", "run", "row", "curve"] {
+            assert!(names.contains(name), "no {name} event: {names:?}");
+        }
+        daemon.shutdown().await;
+        // Shutdown ends the event streams (after what was already sent), so the server can
+        // close.
+        tokio::time::timeout(Duration::from_secs(10), async {
+            while stream.next().await.is_some() {}
+        })
+        .await
+        .expect("the event stream ends at shutdown");
+        server.abort();
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}

@@ -1,0 +1,299 @@
+//! From what the camera delivers to the per-frame moments the analysis takes.
+//!
+//! Frames that carry moments (the kinetic scene) pass unchanged. Frames that carry sphere
+//! positions (the MD scene, or a tracker's output) become moments the way the lab makes them:
+//! each sphere's velocity is its displacement between consecutive frames over the frame
+//! interval, so T and K are those of velocities averaged over one interval. A clip of n
+//! position frames gives n - 1 moment frames, stamped at the middle of their interval.
+//! Where the source also knows the exact moments, they are kept beside, averaged over the
+//! interval's two ends, so that the bias of the frame-difference temperature can be measured.
+//! Frames that carry images go through the tracker (`kovacs_tracking`): spheres located in
+//! every frame, linked between consecutive frames, velocities from the linked displacements.
+
+use kovacs_drivers::{CameraImage, Clip, Frame, FrameData, Moments, Particles};
+use kovacs_tracking::{
+    Calibration, Image, LinkParams, LocateParams, Locator, displacements, frame_moments,
+    link_frames,
+};
+use serde::Serialize;
+
+/// The exact moments beside a frame-difference one, at the same instant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ExactBeside {
+    pub index: u64,
+    pub t: f64,
+    pub measured: f64,
+    pub exact: f64,
+}
+
+/// A clip as the analysis takes it, with the exact moments where there were any.
+#[derive(Debug, Clone, Default)]
+pub struct Measured {
+    pub clip: Clip,
+    pub exact: Vec<ExactBeside>,
+}
+
+/// The shorter way from `a` to `b` in a periodic box of side `l` (`l` = 0: no wrapping).
+fn unwrap(d: f64, l: f64) -> f64 {
+    if l > 0.0 { d - l * (d / l).round() } else { d }
+}
+
+/// Moments of the velocities between two position frames `dt` apart.
+pub fn displacement_moments(a: &Particles, b: &Particles, dt: f64) -> Option<Moments> {
+    let n = a.x.len().min(b.x.len());
+    if n == 0 || dt <= 0.0 {
+        return None;
+    }
+    let (mut s2, mut s4) = (0.0, 0.0);
+    for i in 0..n {
+        let vx = unwrap(f64::from(b.x[i]) - f64::from(a.x[i]), a.box_size) / dt;
+        let vy = unwrap(f64::from(b.y[i]) - f64::from(a.y[i]), a.box_size) / dt;
+        let v2 = vx * vx + vy * vy;
+        s2 += v2;
+        s4 += v2 * v2;
+    }
+    let m2 = s2 / n as f64;
+    let tz = match (a.exact, b.exact) {
+        (Some(ea), Some(eb)) => match (ea.tz, eb.tz) {
+            (Some(za), Some(zb)) => Some(0.5 * (za + zb)),
+            _ => None,
+        },
+        _ => None,
+    };
+    Some(Moments {
+        temperature: 0.5 * a.mass * m2,
+        // The camera sees no vertical motion: Tz is the source's own, where it has one.
+        tz,
+        kurtosis: (m2 > 0.0).then(|| (s4 / n as f64) / (m2 * m2)),
+    })
+}
+
+/// Why a clip's images could not be tracked.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("cannot track frame {index}: {message}")]
+pub struct TrackError {
+    pub index: u64,
+    pub message: String,
+}
+
+/// Positions of the spheres found in a camera image, px.
+fn locate(
+    locator: &mut Option<Locator>,
+    frame: &Frame,
+    img: &CameraImage,
+) -> Result<Vec<[f64; 2]>, TrackError> {
+    let fail = |message: String| TrackError {
+        index: frame.index,
+        message,
+    };
+    if locator.is_none() {
+        // An odd feature size a little above the apparent diameter, as for the lab's frames.
+        let d = img.sphere_diameter_px.ceil() as usize + 1;
+        let params = LocateParams {
+            diameter: d | 1,
+            // Spheres at different heights overlap in a top view: the merged, elongated blob
+            // is no sphere's position, and its jumps would pass for speed.
+            max_ecc: Some(0.15),
+            ..LocateParams::default()
+        };
+        *locator = Some(Locator::new(params).map_err(|e| fail(e.to_string()))?);
+    }
+    let image = Image::new(img.width, img.height, img.bit_depth, img.pixels.clone())
+        .map_err(|e| fail(e.to_string()))?;
+    let features = locator
+        .as_mut()
+        .expect("made above")
+        .locate(&image)
+        .map_err(|e| fail(e.to_string()))?;
+    Ok(features.iter().map(|f| [f.x, f.y]).collect())
+}
+
+/// Images become moments as in the lab: spheres located in every frame, linked frame to frame,
+/// velocities from the linked displacements.
+fn tracked(clip: Clip) -> Result<Measured, TrackError> {
+    let mut locator = None;
+    let mut previous: Option<(Vec<[f64; 2]>, &Frame, &CameraImage)> = None;
+    let mut frames = Vec::with_capacity(clip.frames.len().saturating_sub(1));
+    let mut exact = Vec::new();
+    for frame in &clip.frames {
+        let FrameData::Image(img) = &frame.data else {
+            continue;
+        };
+        let here = locate(&mut locator, frame, img)?;
+        if let Some((before, f0, img0)) = &previous {
+            let dt = frame.t - f0.t;
+            // Far more than a sphere moves in one frame, far less than the gap between spheres.
+            let link = LinkParams {
+                search_range: 0.5 * img.sphere_diameter_px,
+                ..LinkParams::default()
+            };
+            let links = link_frames(before, &here, &link);
+            let cal = Calibration {
+                pixel_size_m: img.pixel_size_m,
+                frame_interval_s: dt,
+                mass_kg: img.mass,
+            };
+            if let Some(m) = frame_moments(&displacements(before, &here, &links), &cal) {
+                let t = 0.5 * (f0.t + frame.t);
+                if let (Some(ea), Some(eb)) = (img0.exact, img.exact) {
+                    exact.push(ExactBeside {
+                        index: f0.index,
+                        t,
+                        measured: m.temperature,
+                        exact: 0.5 * (ea.temperature + eb.temperature),
+                    });
+                }
+                let tz = match (img0.exact.and_then(|e| e.tz), img.exact.and_then(|e| e.tz)) {
+                    (Some(a), Some(b)) => Some(0.5 * (a + b)),
+                    _ => None,
+                };
+                frames.push(Frame {
+                    index: f0.index,
+                    t,
+                    data: FrameData::Moments(Moments { tz, ..m }),
+                });
+            }
+        }
+        previous = Some((here, frame, img));
+    }
+    Ok(Measured {
+        clip: Clip {
+            fps: clip.fps,
+            frames,
+        },
+        exact,
+    })
+}
+
+/// The clip in moments.
+pub fn measured(clip: Clip) -> Result<Measured, TrackError> {
+    if clip
+        .frames
+        .iter()
+        .any(|f| matches!(f.data, FrameData::Image(_)))
+    {
+        return tracked(clip);
+    }
+    let has_particles = clip
+        .frames
+        .iter()
+        .any(|f| matches!(f.data, FrameData::Particles(_)));
+    if !has_particles {
+        return Ok(Measured {
+            clip,
+            exact: Vec::new(),
+        });
+    }
+    let mut frames = Vec::with_capacity(clip.frames.len().saturating_sub(1));
+    let mut exact = Vec::new();
+    for pair in clip.frames.windows(2) {
+        let (FrameData::Particles(a), FrameData::Particles(b)) = (&pair[0].data, &pair[1].data)
+        else {
+            continue;
+        };
+        let dt = pair[1].t - pair[0].t;
+        let Some(m) = displacement_moments(a, b, dt) else {
+            continue;
+        };
+        let t = 0.5 * (pair[0].t + pair[1].t);
+        if let (Some(ea), Some(eb)) = (a.exact, b.exact) {
+            exact.push(ExactBeside {
+                index: pair[0].index,
+                t,
+                measured: m.temperature,
+                exact: 0.5 * (ea.temperature + eb.temperature),
+            });
+        }
+        frames.push(Frame {
+            index: pair[0].index,
+            t,
+            data: FrameData::Moments(m),
+        });
+    }
+    Ok(Measured {
+        clip: Clip {
+            fps: clip.fps,
+            frames,
+        },
+        exact,
+    })
+}
+
+/// Mean relative bias of the frame-difference temperature, measured/exact - 1.
+pub fn temperature_bias(exact: &[ExactBeside]) -> Option<f64> {
+    let (mut m, mut e) = (0.0, 0.0);
+    for x in exact {
+        m += x.measured;
+        e += x.exact;
+    }
+    (e > 0.0).then(|| m / e - 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn particles(x: Vec<f32>, y: Vec<f32>, box_size: f64) -> Particles {
+        Particles {
+            x,
+            y,
+            box_size,
+            mass: 2.0,
+            exact: None,
+        }
+    }
+
+    #[test]
+    fn uniform_motion_gives_its_temperature_and_kurtosis() {
+        // Two spheres moving at (3, 4) and (0, -5) mm/ms: |v|^2 = 25 for both.
+        let a = particles(vec![0.0, 0.010], vec![0.0, 0.010], 0.0);
+        let b = particles(vec![0.003, 0.010], vec![0.004, 0.005], 0.0);
+        let m = displacement_moments(&a, &b, 1e-3).unwrap();
+        assert!((m.temperature - 0.5 * 2.0 * 25.0).abs() < 1e-3, "{m:?}");
+        assert!((m.kurtosis.unwrap() - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_sphere_crossing_the_periodic_edge_moves_a_little_not_a_box() {
+        let l = 0.05;
+        let a = particles(vec![0.0499], vec![0.02], l);
+        let b = particles(vec![0.0001], vec![0.02], l);
+        let m = displacement_moments(&a, &b, 1e-3).unwrap();
+        // 0.2 mm in 1 ms: 0.2 m/s.
+        let v2 = 0.2f64 * 0.2;
+        assert!((m.temperature / v2 - 1.0).abs() < 1e-4, "{m:?}");
+    }
+
+    #[test]
+    fn n_position_frames_give_n_minus_one_moments_at_mid_interval() {
+        let frames: Vec<Frame> = (0..4)
+            .map(|k| Frame {
+                index: k,
+                t: k as f64 * 1e-3,
+                data: FrameData::Particles(Particles {
+                    x: vec![k as f32 * 1e-4],
+                    y: vec![0.0],
+                    box_size: 0.0,
+                    mass: 1.0,
+                    exact: Some(Moments {
+                        temperature: 0.005,
+                        tz: Some(1.0),
+                        kurtosis: Some(1.0),
+                    }),
+                }),
+            })
+            .collect();
+        let m = measured(Clip {
+            fps: 1000.0,
+            frames,
+        })
+        .unwrap();
+        assert_eq!(m.clip.frames.len(), 3);
+        assert!((m.clip.frames[1].t - 1.5e-3).abs() < 1e-15);
+        let t = m.clip.frames[1].moments().unwrap().temperature;
+        // 0.1 m/s: T = 0.5 * 1 * 0.01.
+        assert!((t - 0.005).abs() < 1e-9, "{t}");
+        assert_eq!(m.exact.len(), 3);
+        assert!(temperature_bias(&m.exact).unwrap().abs() < 1e-6);
+    }
+}
