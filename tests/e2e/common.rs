@@ -2,10 +2,12 @@
 //! recording, so it runs once per test binary.
 
 use kovacs_drivers::{RigKind, RigPool};
+use kovacs_run::experiment::kovacs::run_kovacs;
+use kovacs_run::protocol::Protocol;
 use kovacs_run::protocol::config::PAPER_SIMULATION;
-use kovacs_run::protocol::{Ctx, Protocol, RunError, run_kovacs};
 use kovacs_run::recorder::{Recorder, RunInfo};
 use kovacs_run::results::Results;
+use kovacs_run::{Ctx, RunError};
 use kovacs_sim::{Scene, Sim, SimPool};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
@@ -65,14 +67,14 @@ pub async fn run_protocol<K: RigKind, P: RigPool<K> + 'static>(
 ) -> (Result<Results, RunError>, PathBuf) {
     let path = temp_path(name);
     let recorder = recorder(&path, protocol, scene);
-    let ctx = Ctx {
-        protocol: Arc::new(protocol.clone()),
-        recorder: recorder.clone(),
-        cancel: CancellationToken::new(),
-        rig_name: rig_name.to_string(),
-        progress: None,
-    };
-    let outcome = run_kovacs::<K, P>(pool, ctx).await;
+    let ctx = Ctx::new(
+        protocol.acquisition(),
+        protocol.seed,
+        recorder.clone(),
+        CancellationToken::new(),
+        rig_name.to_string(),
+    );
+    let outcome = run_kovacs::<K, P>(pool, ctx, protocol).await;
     recorder.finish().await.unwrap();
     (outcome, path)
 }

@@ -4,8 +4,8 @@
 
 use crate::common::{run_protocol, temp_path};
 use kovacs_drivers::lab::{Lab, RigConfig, SingleRig, connect};
-use kovacs_run::protocol::{Protocol, RunError};
 use kovacs_run::results::Results;
+use kovacs_run::{Protocol, RunError};
 use kovacs_sim::Scene;
 use kovacsd::emulate;
 use std::path::PathBuf;

@@ -2,6 +2,8 @@
 //! One binary, modules by purpose.
 
 mod common;
+mod family_kinetic;
+mod jobs;
 mod lab_emulated;
 mod mcap_file;
 mod md_protocol;

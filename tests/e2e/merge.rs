@@ -2,11 +2,12 @@
 //! of one machine with the same seeds, and the merges refuse parts that do not make a run.
 
 use crate::common::{block_on, recorder, temp_path};
-use kovacs_run::protocol::{Ctx, Protocol, run_kovacs};
+use kovacs_run::experiment::kovacs::run_kovacs;
 use kovacs_run::results::Results;
 use kovacs_run::scaleout::{
     self, KovacsPart, Origin, Plan, RelaxationPart, ScaleoutError, kovacs_phase, relaxation_phase,
 };
+use kovacs_run::{Ctx, Protocol};
 use kovacs_sim::{Scene, Sim, SimPool};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
@@ -60,7 +61,8 @@ fn scene() -> Scene {
 fn ctx(p: &Protocol, scene: &Scene, name: &str) -> (Ctx, kovacs_run::recorder::Recorder) {
     let rec = recorder(&temp_path(name), p, scene);
     let ctx = Ctx::new(
-        Arc::new(p.clone()),
+        p.acquisition(),
+        p.seed,
         rec.clone(),
         CancellationToken::new(),
         scene.name.clone(),
@@ -104,9 +106,10 @@ fn split_run(
         let mut parts: Vec<RelaxationPart> = Vec::new();
         for (i, &(a, b)) in slices_1.iter().enumerate() {
             let (c, rec) = ctx(p, scene, &format!("merge-{tag}-relax-{a}-{b}.mcap"));
-            let part = relaxation_phase::<Sim, _>(pool(scene, 1 + i % 3), c, origin.clone(), a..b)
-                .await
-                .unwrap();
+            let part =
+                relaxation_phase::<Sim, _>(pool(scene, 1 + i % 3), c, p, origin.clone(), a..b)
+                    .await
+                    .unwrap();
             rec.finish().await.unwrap();
             assert_eq!(
                 part.steady.is_some(),
@@ -120,7 +123,8 @@ fn split_run(
         let mut kovacs = Vec::new();
         for (i, &(a, b)) in slices_2.iter().enumerate() {
             let (c, rec) = ctx(p, scene, &format!("merge-{tag}-kovacs-{a}-{b}.mcap"));
-            let part = kovacs_phase::<Sim, _>(pool(scene, 1 + i % 2), c, &plan, a..b)
+            let (_, _, waiting) = plan.unpack().unwrap();
+            let part = kovacs_phase::<Sim, _>(pool(scene, 1 + i % 2), c, p, &plan, &waiting, a..b)
                 .await
                 .unwrap();
             rec.finish().await.unwrap();
@@ -135,7 +139,7 @@ fn merged_slices_equal_one_machine_bit_for_bit() {
     let (p, scene) = (protocol(), scene());
     let single = block_on(async {
         let (c, rec) = ctx(&p, &scene, "merge-single.mcap");
-        let r = run_kovacs::<Sim, _>(pool(&scene, 2), c).await.unwrap();
+        let r = run_kovacs::<Sim, _>(pool(&scene, 2), c, &p).await.unwrap();
         rec.finish().await.unwrap();
         r
     });

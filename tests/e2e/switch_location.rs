@@ -3,8 +3,8 @@
 
 use crate::common::{recorder, small_protocol, temp_path};
 use kovacs_drivers::Gamma;
-use kovacs_run::protocol::Ctx;
-use kovacs_run::protocol::measure::record_switches;
+use kovacs_run::Ctx;
+use kovacs_run::measure::record_switches;
 use kovacs_sim::{Scene, build_rig};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
@@ -25,13 +25,13 @@ async fn located_switches_are_within_a_frame_of_the_truth() {
     let frame = 1.0 / protocol.camera_fps.value();
     let path = temp_path("switches.mcap");
     let rec = recorder(&path, &protocol, &scene);
-    let ctx = Ctx {
-        protocol: Arc::new(protocol.clone()),
-        recorder: rec.clone(),
-        cancel: CancellationToken::new(),
-        rig_name: scene.name.clone(),
-        progress: None,
-    };
+    let ctx = Ctx::new(
+        protocol.acquisition(),
+        protocol.seed,
+        rec.clone(),
+        CancellationToken::new(),
+        scene.name.clone(),
+    );
     let gamma_w = Gamma::new(8.5).unwrap();
     let mut worst: f64 = 0.0;
     for seed in 1..=6u64 {
@@ -42,6 +42,7 @@ async fn located_switches_are_within_a_frame_of_the_truth() {
             &ctx,
             "test",
             seed as u32,
+            protocol.gamma_0,
             &[(0.0, protocol.gamma_s), (0.2, gamma_w)],
             protocol.relaxation.pre,
             0.3,

@@ -3,8 +3,10 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use kovacs_run::executor::{self, Experiment, Outcome, RunRequest};
+use kovacs_run::files;
 use kovacs_run::recorder::{self, Interruption, LogLayer};
-use kovacs_run::runner::{self, Outcome, RigSpec, RunRequest, Target};
+use kovacs_run::target::{self, RigSpec, Target};
 use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
 use kovacsd::serve::{self, ConfigFile, DaemonOptions, logs::LogHub};
@@ -266,44 +268,70 @@ fn default_jobs() -> usize {
 }
 
 fn run(args: RunArgs) -> Result<ExitCode> {
-    if let Some(phase) = args.phase {
-        return split_cli::run_phase(split_cli::PhaseArgs {
-            phase,
-            realizations: args.realizations,
-            plan: args.plan,
-            protocol: args.protocol,
-            scene: args.scene,
-            rig: args.rig,
-            out: args.out,
-            jobs: args.jobs.unwrap_or_else(default_jobs),
-            pace: args.pace,
-        });
-    }
-    if let Some(family) = family_protocol(&args.protocol)? {
-        return run_family(args, family);
-    }
     // Everything that can be wrong with the input is refused before anything is created.
-    let protocol = Arc::new(runner::load_protocol(&args.protocol)?);
     let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
-    if let Some(pace) = args.pace
-        && !(pace.is_finite() && pace > 0.0)
-    {
-        bail!("--pace must be a positive number of simulated seconds per second, got {pace}");
-    }
+    let pace = target::check_pace(args.pace)?;
     let jobs = args.jobs.unwrap_or_else(default_jobs);
+    let out = args.out.clone();
+    if let Some(phase) = &args.phase {
+        let experiment = split_cli::phase_run(
+            phase,
+            args.realizations.as_deref(),
+            args.plan.as_deref(),
+            &args.protocol,
+            &rig,
+        )?;
+        let id = format!(
+            "{}-{}-{}-{}",
+            files::run_id(experiment.name(), SystemTime::now()),
+            experiment.phase().as_str(),
+            experiment.range().start,
+            experiment.range().end
+        );
+        let output = out.join(experiment.phase().file_name());
+        return run_experiment(&experiment, &rig, jobs, pace, &out, id, output, |_| None);
+    }
+    let protocol = executor::load_protocol(&args.protocol)?;
+    let id = files::run_id(protocol.name(), SystemTime::now());
+    run_experiment(
+        &protocol,
+        &rig,
+        jobs,
+        pace,
+        &out,
+        id,
+        out.join("results.json"),
+        |results| Some(results.table()),
+    )
+}
+
+/// `kovacsd run` of any experiment through the one executor: the rig connected, what an
+/// earlier run left unfinished in `out` recovered, a fresh run id, Ctrl-C and SIGTERM turned
+/// into a safe abort, the summary printed, and the exit code (0 finished, 130 aborted, 1
+/// failed).
+#[allow(clippy::too_many_arguments)]
+fn run_experiment<E: Experiment>(
+    experiment: &E,
+    rig: &RigSpec,
+    jobs: usize,
+    pace: Option<f64>,
+    out: &Path,
+    base: String,
+    output: PathBuf,
+    table: impl Fn(&E::Output) -> Option<String>,
+) -> Result<ExitCode> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     runtime.block_on(async move {
-        let target = Target::connect(&rig, jobs, args.pace).await?;
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-        recover_out_dir(&args.out, &rig, &target).await;
+        let target = Target::connect(rig, jobs, pace).await?;
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("cannot create output directory {}", out.display()))?;
+        recover_out_dir(out, rig, &target).await;
         // Two runs started within a second get distinct names: neither file overwrites the other.
-        let base = runner::run_id(&protocol.name, SystemTime::now());
         let mut id = base.clone();
         for n in 2.. {
-            if !args.out.join(format!("{id}.mcap")).exists() {
+            if !out.join(format!("{id}.mcap")).exists() {
                 break;
             }
             id = format!("{base}-{n}");
@@ -317,15 +345,14 @@ fn run(args: RunArgs) -> Result<ExitCode> {
                 cancel.cancel();
             })
         };
-        let results_path = args.out.join("results.json");
-        let report = runner::execute(
+        let report = executor::execute(
             &target,
-            &rig,
+            rig,
+            experiment,
             RunRequest {
-                mcap: args.out.join(format!("{id}.mcap")),
-                results: results_path.clone(),
+                mcap: out.join(format!("{id}.mcap")),
+                output,
                 id,
-                protocol,
                 cancel,
                 progress: None,
                 log_layer: Some(&LOG_LAYER),
@@ -334,92 +361,14 @@ fn run(args: RunArgs) -> Result<ExitCode> {
         .await;
         watcher.abort();
         let report = report?;
-        if let Some(results) = &report.results {
-            println!("{}", results.table());
-            println!("results: {}", results_path.display());
-        }
-        println!(
-            "recording: {} ({} messages, {:.1} MB)",
-            report.recording.path.display(),
-            report.recording.messages,
-            report.recording.bytes as f64 / 1e6
-        );
-        Ok(match report.outcome {
-            Outcome::Finished => ExitCode::SUCCESS,
-            Outcome::Aborted => ExitCode::from(130),
-            Outcome::Failed => ExitCode::FAILURE,
-        })
-    })
-}
-
-/// The step-down or manifold protocol in the file `spec`; `None` for a Kovacs protocol (by
-/// file or embedded name).
-fn family_protocol(
-    spec: &str,
-) -> Result<Option<Arc<kovacs_run::protocol::family::FamilyProtocol>>> {
-    use kovacs_run::protocol::family::FamilyProtocol;
-    use kovacs_run::protocol::kinds::ProtocolKind;
-    let path = Path::new(spec);
-    if !path.is_file() {
-        return Ok(None);
-    }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read protocol file {spec}"))?;
-    Ok(match ProtocolKind::of_toml(&text, spec)? {
-        ProtocolKind::Kovacs => None,
-        _ => Some(Arc::new(FamilyProtocol::from_toml(&text, spec)?)),
-    })
-}
-
-/// `kovacsd run` of a step-down or manifold protocol.
-fn run_family(
-    args: RunArgs,
-    protocol: Arc<kovacs_run::protocol::family::FamilyProtocol>,
-) -> Result<ExitCode> {
-    let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
-    let pace = runner::check_pace(args.pace)?;
-    let jobs = args.jobs.unwrap_or_else(default_jobs);
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    runtime.block_on(async move {
-        let target = Target::connect(&rig, jobs, pace).await?;
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-        recover_out_dir(&args.out, &rig, &target).await;
-        let base = runner::run_id(&protocol.name, SystemTime::now());
-        let mut id = base.clone();
-        for n in 2.. {
-            if !args.out.join(format!("{id}.mcap")).exists() {
-                break;
+        if let (Some(output), Some(path)) = (&report.output, &report.output_path) {
+            match table(output) {
+                Some(table) => {
+                    println!("{table}");
+                    println!("results: {}", path.display());
+                }
+                None => println!("part: {}", path.display()),
             }
-            id = format!("{base}-{n}");
-        }
-        let cancel = CancellationToken::new();
-        let watcher = {
-            let cancel = cancel.clone();
-            tokio::spawn(async move {
-                shutdown_signal().await;
-                tracing::warn!("interrupted: stopping every shaker and closing the recording");
-                cancel.cancel();
-            })
-        };
-        let results_path = args.out.join("results.json");
-        let report = kovacs_run::family_run::execute_family(
-            &target,
-            &rig,
-            &id,
-            protocol,
-            args.out.join(format!("{id}.mcap")),
-            results_path.clone(),
-            cancel,
-        )
-        .await;
-        watcher.abort();
-        let report = report?;
-        if let Some(results) = &report.results {
-            println!("{}", results.table());
-            println!("results: {}", results_path.display());
         }
         println!(
             "recording: {} ({} messages, {:.1} MB)",
@@ -438,7 +387,7 @@ fn run_family(
 /// Recordings in `out` that an earlier `kovacsd run` left unfinished (killed, power cut):
 /// recovered, and the rig's shaker commanded to stop, before the new run starts.
 async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
-    let unfinished = runner::unfinished_recordings(out, 0);
+    let unfinished = files::unfinished_recordings(out, 0);
     if unfinished.is_empty() {
         return;
     }
@@ -452,7 +401,7 @@ async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
         stop.accepted,
         stop.running
     );
-    runner::recover_all(
+    files::recover_all(
         &unfinished,
         &Interruption {
             detail: "the run did not end (crash or kill); recovered by the next kovacsd run".into(),
@@ -515,7 +464,7 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
 
 fn recover(path: &Path, json: bool) -> Result<ExitCode> {
     let paths = if path.is_dir() {
-        runner::unfinished_recordings(path, 3)
+        files::unfinished_recordings(path, 3)
     } else {
         vec![path.to_path_buf()]
     };
@@ -523,7 +472,7 @@ fn recover(path: &Path, json: bool) -> Result<ExitCode> {
         detail: "the run did not end (crash or kill); recovered by kovacsd recover".into(),
         shaker_stop: None,
     };
-    let recovered = runner::recover_all(&paths, &note);
+    let recovered = files::recover_all(&paths, &note);
     let mut records = Vec::new();
     for r in recovered.iter().filter(|r| r.recovery.is_some()) {
         if let Some(record) =

@@ -1,16 +1,15 @@
 //! `kovacsd run --phase` and `kovacsd merge`: a run split over machines (docs/SLURM.md).
 
 use anyhow::{Context, Result, bail};
-use kovacs_run::runner::{self, RigSpec, Target};
-use kovacs_run::scaleout::run::{Phase, execute_phase};
+use kovacs_run::executor;
+use kovacs_run::files::write_atomically;
+use kovacs_run::scaleout::phase::{Phase, PhaseRun};
 use kovacs_run::scaleout::{
     self, KOVACS_FORMAT, KovacsPart, PLAN_FORMAT, Plan, RELAXATION_FORMAT, RelaxationPart,
 };
+use kovacs_run::target::RigSpec;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::time::SystemTime;
-use tokio_util::sync::CancellationToken;
 
 pub fn parse_phase(text: &str) -> Result<Phase> {
     match text {
@@ -20,98 +19,39 @@ pub fn parse_phase(text: &str) -> Result<Phase> {
     }
 }
 
-/// What `kovacsd run --phase` needs.
-pub struct PhaseArgs {
-    pub phase: String,
-    pub realizations: Option<String>,
-    pub plan: Option<PathBuf>,
-    pub protocol: String,
-    pub scene: Option<PathBuf>,
-    pub rig: Option<PathBuf>,
-    pub out: PathBuf,
-    pub jobs: usize,
-    pub pace: Option<f64>,
-}
-
-pub fn run_phase(args: PhaseArgs) -> Result<ExitCode> {
-    let phase = parse_phase(&args.phase)?;
-    let protocol = Arc::new(runner::load_protocol(&args.protocol)?);
-    let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
-    let range = match &args.realizations {
+/// The phase `kovacsd run --phase` asks for, checked against its protocol, range and plan
+/// before anything is created.
+pub fn phase_run(
+    phase: &str,
+    realizations: Option<&str>,
+    plan: Option<&Path>,
+    protocol: &str,
+    rig: &RigSpec,
+) -> Result<PhaseRun> {
+    let phase = parse_phase(phase)?;
+    let protocol = executor::load_protocol(protocol)?;
+    let Some(protocol) = protocol.as_kovacs().cloned() else {
+        bail!(
+            "--phase splits a Kovacs protocol; {} is a {} protocol",
+            protocol.name(),
+            protocol.kind().as_str()
+        );
+    };
+    let range = match realizations {
         Some(r) => scaleout::parse_range(r)?,
         None => 0..protocol.realizations,
     };
-    let plan: Option<Plan> = match (phase, &args.plan) {
-        (Phase::Kovacs, Some(path)) => Some(scaleout::read_file(path, PLAN_FORMAT)?),
+    Ok(match (phase, plan) {
+        (Phase::Kovacs, Some(path)) => {
+            let plan: Plan = scaleout::read_file(path, PLAN_FORMAT)?;
+            PhaseRun::kovacs(protocol, range, plan, rig.name(), rig.source())?
+        }
         (Phase::Kovacs, None) => {
             bail!("--phase kovacs needs --plan (from kovacsd merge --phase relaxation)")
         }
         (Phase::Relaxation, Some(_)) => bail!("--plan belongs to --phase kovacs"),
-        (Phase::Relaxation, None) => None,
-    };
-    if let Some(plan) = &plan
-        && (plan.origin.scene_toml != rig.source() || plan.origin.scene != rig.name())
-    {
-        bail!(
-            "the plan was made on {}, this run drives {}: give the same --scene or --rig",
-            plan.origin.scene,
-            rig.name()
-        );
-    }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    runtime.block_on(async move {
-        let target = Target::connect(&rig, args.jobs, args.pace).await?;
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-        let id = format!(
-            "{}-{}-{}",
-            runner::run_id(&protocol.name, SystemTime::now()),
-            match phase {
-                Phase::Relaxation => "relaxation",
-                Phase::Kovacs => "kovacs",
-            },
-            format_args!("{}-{}", range.start, range.end)
-        );
-        let cancel = CancellationToken::new();
-        let watcher = {
-            let cancel = cancel.clone();
-            tokio::spawn(async move {
-                let _ = tokio::signal::ctrl_c().await;
-                cancel.cancel();
-            })
-        };
-        let report = execute_phase(
-            &target,
-            &rig,
-            protocol,
-            phase,
-            plan.as_ref(),
-            range,
-            &args.out,
-            &id,
-            cancel,
-        )
-        .await;
-        watcher.abort();
-        let report = report?;
-        println!(
-            "recording: {} ({} messages, {:.1} MB)",
-            report.recording.path.display(),
-            report.recording.messages,
-            report.recording.bytes as f64 / 1e6
-        );
-        match (report.part, report.error) {
-            (Some(part), _) => {
-                println!("part: {}", part.display());
-                Ok(ExitCode::SUCCESS)
-            }
-            (None, Some(e)) => {
-                tracing::error!("{e}");
-                Ok(ExitCode::FAILURE)
-            }
-            (None, None) => Ok(ExitCode::FAILURE),
+        (Phase::Relaxation, None) => {
+            PhaseRun::relaxation(protocol, range, rig.name(), rig.source())?
         }
     })
 }
@@ -153,7 +93,7 @@ pub fn merge(phase: &str, parts: &[PathBuf], plan: Option<&Path>, out: &Path) ->
                 .collect::<Result<Vec<_>, _>>()?;
             let plan = scaleout::merge_relaxation(parts)?;
             let path = out.join("plan.json");
-            runner::write_atomically(&path, &serde_json::to_vec(&plan)?)?;
+            write_atomically(&path, &serde_json::to_vec(&plan)?)?;
             for w in &plan.waiting_times {
                 println!(
                     "Gamma_w = {:>6.2}: T_s* = {:.4e} J, t_w = {:.5} s",
@@ -181,7 +121,7 @@ pub fn merge(phase: &str, parts: &[PathBuf], plan: Option<&Path>, out: &Path) ->
             results.run_id = format!("{}-merged", plan.origin.protocol()?.name);
             results.mcap = mcaps.join(";");
             let path = out.join("results.json");
-            runner::write_atomically(&path, serde_json::to_string_pretty(&results)?.as_bytes())?;
+            write_atomically(&path, serde_json::to_string_pretty(&results)?.as_bytes())?;
             println!("{}", results.table());
             println!("results: {}", path.display());
         }

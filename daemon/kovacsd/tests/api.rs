@@ -8,7 +8,7 @@ use axum::body::{Body, Bytes};
 use axum::http::{HeaderMap, Request, StatusCode, header};
 use http_body_util::BodyExt;
 use kovacs_run::recorder::LogLayer;
-use kovacs_run::runner::RigSpec;
+use kovacs_run::target::RigSpec;
 use kovacs_sim::Scene;
 use kovacsd::serve::logs::LogHub;
 use kovacsd::serve::{Daemon, DaemonOptions, ServeError};

@@ -5,7 +5,7 @@
 mod support;
 
 use kovacs_run::recorder::LogLayer;
-use kovacs_run::runner::RigSpec;
+use kovacs_run::target::RigSpec;
 use kovacs_sim::Scene;
 use kovacsd::serve::logs::LogHub;
 use kovacsd::serve::{Daemon, DaemonOptions};

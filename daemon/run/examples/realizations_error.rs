@@ -10,9 +10,10 @@
 //! bootstrap standard error and 68 % interval (B from the protocol, 200), t_min with its
 //! bootstrap error, and the CPU seconds of the whole run (steps 1 to 5 and the bootstrap).
 
+use kovacs_run::experiment::kovacs::run_kovacs;
 use kovacs_run::protocol::config::PAPER_SIMULATION;
-use kovacs_run::protocol::{Ctx, Protocol, run_kovacs};
 use kovacs_run::recorder::{Recorder, RunInfo};
+use kovacs_run::{Ctx, Protocol};
 use kovacs_sim::{Scene, Sim, SimPool};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
@@ -83,12 +84,15 @@ fn main() {
             .expect("recorder");
             let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), jobs, None));
             let ctx = Ctx::new(
-                protocol.clone(),
+                protocol.acquisition(),
+                protocol.seed,
                 recorder.clone(),
                 CancellationToken::new(),
                 scene.name.clone(),
             );
-            let r = run_kovacs::<Sim, _>(pool, ctx).await.expect("run");
+            let r = run_kovacs::<Sim, _>(pool, ctx, &protocol)
+                .await
+                .expect("run");
             recorder.finish().await.expect("recording");
             r
         });

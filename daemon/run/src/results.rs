@@ -3,7 +3,7 @@
 
 use crate::analysis::AveragedCurve;
 use crate::analysis::bootstrap::Spread;
-use crate::protocol::measure::SteadyValue;
+use crate::series::SteadyValue;
 use serde::Serialize;
 use std::collections::BTreeMap;
 

@@ -15,7 +15,7 @@ use axum::extract::{DefaultBodyLimit, Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{MethodRouter, delete, get, post};
-use kovacs_run::protocol::Protocol;
+use kovacs_run::protocol::AnyProtocol;
 use serde::Deserialize;
 use std::sync::Arc;
 
@@ -158,7 +158,9 @@ async fn protocols(State(shared): State<AppState>) -> Json<serde_json::Value> {
         shared
             .protocols
             .iter()
-            .map(|p| serde_json::json!({"name": p.name, "description": p.description}))
+            .map(|p| {
+                serde_json::json!({"name": p.name, "kind": p.protocol.kind().as_str(), "description": p.description})
+            })
             .collect(),
     ))
 }
@@ -233,10 +235,8 @@ async fn submit(
                     known.join(", ")
                 ))
             })?,
-        (None, Some(text)) => Arc::new(
-            Protocol::from_toml(&text, "protocol_toml")
-                .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, e.to_string()))?,
-        ),
+        (None, Some(text)) => AnyProtocol::from_toml(&text, "protocol_toml")
+            .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, e.to_string()))?,
         _ => {
             return Err(ApiError::new(
                 StatusCode::BAD_REQUEST,
@@ -402,7 +402,7 @@ async fn run_curves(
 async fn table(
     State(shared): State<AppState>,
     Path(id): Path<String>,
-) -> ApiResult<Json<Vec<kovacs_run::protocol::progress::KovacsRow>>> {
+) -> ApiResult<Json<Vec<kovacs_run::progress::KovacsRow>>> {
     record_of(&shared, &id)?;
     let progress = shared.lock().progress_of(&id);
     if let Some(p) = progress {

@@ -4,8 +4,7 @@
 
 use super::decimate::{min_max_indices, pick};
 use kovacs_run::analysis::AveragedCurve;
-use kovacs_run::protocol::Progress;
-use kovacs_run::protocol::progress::KovacsRow;
+use kovacs_run::progress::{KovacsRow, Progress};
 use serde::Serialize;
 use serde_json::Value;
 

@@ -121,7 +121,7 @@ impl<S: Subscriber> Layer<S> for LogHub {
             level: meta.level().as_str().to_string(),
             target: meta.target().to_string(),
             message: text.message,
-            time: kovacs_run::runner::rfc3339(std::time::SystemTime::now()),
+            time: kovacs_run::files::rfc3339(std::time::SystemTime::now()),
         });
     }
 }

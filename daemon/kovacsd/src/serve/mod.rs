@@ -28,9 +28,11 @@ pub mod state;
 
 use api::ApiError;
 use axum::http::StatusCode;
-use kovacs_run::protocol::Protocol;
+use kovacs_run::executor::RunnerError;
+use kovacs_run::files;
+use kovacs_run::protocol::{AnyProtocol, kinds::NAMED_PROTOCOLS};
 use kovacs_run::recorder::{Interruption, LogLayer};
-use kovacs_run::runner::{self, RigSpec, RunnerError, Target};
+use kovacs_run::target::{RigSpec, Target};
 use logs::LogHub;
 use serde::{Deserialize, Serialize};
 use sse::{ServerEvent, publish};
@@ -137,7 +139,21 @@ pub struct DaemonOptions {
 pub struct NamedProtocol {
     pub name: String,
     pub description: String,
-    pub protocol: Arc<Protocol>,
+    pub protocol: AnyProtocol,
+}
+
+impl NamedProtocol {
+    fn of(protocol: AnyProtocol) -> NamedProtocol {
+        let description = match &protocol {
+            AnyProtocol::Kovacs(p) => p.description.clone(),
+            AnyProtocol::Family(f) => f.description.clone(),
+        };
+        NamedProtocol {
+            name: protocol.name().to_string(),
+            description,
+            protocol,
+        }
+    }
 }
 
 /// One instrument's health, as `GET /api/status` shows it.
@@ -219,13 +235,14 @@ impl Shared {
     }
 
     /// Queues a run of `protocol`.
-    pub(crate) fn enqueue(&self, protocol: Arc<Protocol>) -> Result<RunRecord, RunnerError> {
+    pub(crate) fn enqueue(&self, protocol: AnyProtocol) -> Result<RunRecord, RunnerError> {
         let record = {
             let mut runs = self.lock();
-            let id = runs.fresh_id(&protocol.name, &self.data);
+            let id = runs.fresh_id(protocol.name(), &self.data);
             let record = RunRecord {
                 id: id.clone(),
-                protocol: protocol.name.clone(),
+                protocol: protocol.name().to_string(),
+                kind: protocol.kind().as_str().to_string(),
                 status: RunStatus::Queued,
                 submitted: now(),
                 started: None,
@@ -238,7 +255,7 @@ impl Shared {
             };
             self.data.save(&record)?;
             let path = self.data.file(&id, PROTOCOL);
-            runner::write_atomically(&path, protocol.source.as_bytes())?;
+            files::write_atomically(&path, protocol.source().as_bytes())?;
             runs.insert(record.clone());
             runs.queue.push_back(id.clone());
             runs.protocols.insert(id, protocol);
@@ -440,14 +457,10 @@ impl Daemon {
 /// The embedded protocols, then those of `dir`; a file that does not load is logged and
 /// skipped, a name already taken too.
 fn named_protocols(dir: Option<&Path>) -> Vec<NamedProtocol> {
-    let mut out: Vec<NamedProtocol> = runner::NAMED_PROTOCOLS
+    let mut out: Vec<NamedProtocol> = NAMED_PROTOCOLS
         .iter()
-        .filter_map(|n| Protocol::named(n))
-        .map(|p| NamedProtocol {
-            name: p.name.clone(),
-            description: p.description.clone(),
-            protocol: Arc::new(p),
-        })
+        .filter_map(|n| AnyProtocol::named(n))
+        .map(NamedProtocol::of)
         .collect();
     let Some(dir) = dir else { return out };
     let mut files: Vec<PathBuf> = match std::fs::read_dir(dir) {
@@ -462,19 +475,15 @@ fn named_protocols(dir: Option<&Path>) -> Vec<NamedProtocol> {
     };
     files.sort();
     for path in files {
-        match Protocol::load(&path) {
-            Ok(p) if out.iter().any(|o| o.name == p.name) => {
+        match AnyProtocol::load(&path) {
+            Ok(p) if out.iter().any(|o| o.name == p.name()) => {
                 tracing::warn!(
                     "{}: a protocol named {} exists already; skipped",
                     path.display(),
-                    p.name
+                    p.name()
                 )
             }
-            Ok(p) => out.push(NamedProtocol {
-                name: p.name.clone(),
-                description: p.description.clone(),
-                protocol: Arc::new(p),
-            }),
+            Ok(p) => out.push(NamedProtocol::of(p)),
             Err(e) => tracing::warn!("skipping {}: {e}", path.display()),
         }
     }
@@ -486,7 +495,7 @@ fn named_protocols(dir: Option<&Path>) -> Vec<NamedProtocol> {
 /// still queued are cancelled, since nothing should start on a rig by itself after a restart.
 async fn recover_at_start(data: &DataDir, rig: &RigSpec, target: &Target) -> Vec<RunRecord> {
     let mut records = data.load_all();
-    let unfinished = runner::unfinished_recordings(&data.runs(), 1);
+    let unfinished = files::unfinished_recordings(&data.runs(), 1);
     let interrupted: Vec<usize> = (0..records.len())
         .filter(|&i| records[i].status.is_active())
         .collect();
@@ -511,7 +520,7 @@ async fn recover_at_start(data: &DataDir, rig: &RigSpec, target: &Target) -> Vec
                 .into(),
             shaker_stop: Some(stop.clone()),
         };
-        let recovered = runner::recover_all(&unfinished, &note);
+        let recovered = files::recover_all(&unfinished, &note);
         for &i in &interrupted {
             let path = data.file(&records[i].id, RECORDING);
             let recording = recovered.iter().find(|r| r.path == path);
@@ -596,7 +605,7 @@ pub async fn serve(
 
 /// The rig owner's view of the run it starts: what the owner needs from [`Shared`].
 impl Shared {
-    fn begin(&self, id: &str, active: Active) -> Option<(Arc<Protocol>, RunRecord)> {
+    fn begin(&self, id: &str, active: Active) -> Option<(AnyProtocol, RunRecord)> {
         let mut runs = self.lock();
         let protocol = runs.protocols.remove(id)?;
         let record = runs.records.get_mut(id)?;

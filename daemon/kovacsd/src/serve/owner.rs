@@ -1,11 +1,13 @@
-//! The one task that owns the rig: it takes queued runs in turn and carries each out through
-//! [`runner::execute`]; and the small tasks that turn progress and logs into events.
+//! The one task that owns the rig: it takes queued runs of any protocol kind in turn and
+//! carries each out through the one executor ([`executor::execute`]), as `kovacsd run` does;
+//! and the small tasks that turn progress and logs into events.
 
 use super::sse::{ServerEvent, publish};
 use super::state::{Active, RECORDING, RESULTS, RunStatus, now};
 use super::{InstrumentHealth, Shared, all_healthy, instrument_name};
-use kovacs_run::protocol::{Progress, ProgressEvent};
-use kovacs_run::runner::{self, Outcome, RunRequest};
+use kovacs_run::AnyResults;
+use kovacs_run::executor::{self, Outcome, RunReport, RunRequest};
+use kovacs_run::progress::{Progress, ProgressEvent};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Duration;
@@ -57,14 +59,14 @@ async fn run_one(shared: &Arc<Shared>, id: String) {
         events,
         done.clone(),
     ));
-    let report = runner::execute(
+    let report = executor::execute(
         &shared.target,
         &shared.rig,
+        &protocol,
         RunRequest {
             id: id.clone(),
-            protocol,
             mcap: shared.data.file(&id, RECORDING),
-            results: shared.data.file(&id, RESULTS),
+            output: shared.data.file(&id, RESULTS),
             cancel,
             progress: Some(progress),
             log_layer: Some(&shared.log_layer),
@@ -98,7 +100,7 @@ async fn run_one(shared: &Arc<Shared>, id: String) {
                     }
                     _ => r.error.clone(),
                 };
-                record.has_results = r.results_path.is_some();
+                record.has_results = r.output_path.is_some();
             }
             Err(e) => {
                 record.status = RunStatus::Failed;
@@ -134,7 +136,7 @@ async fn run_one(shared: &Arc<Shared>, id: String) {
     shared.publish_live();
 }
 
-fn update_health(shared: &Shared, report: &runner::RunReport) {
+fn update_health(shared: &Shared, report: &RunReport<AnyResults>) {
     if !shared.rig.is_lab() {
         return;
     }
@@ -163,7 +165,7 @@ fn update_health(shared: &Shared, report: &runner::RunReport) {
 struct RowEvent<'a> {
     run_id: &'a str,
     #[serde(flatten)]
-    row: &'a kovacs_run::protocol::progress::KovacsRow,
+    row: &'a kovacs_run::progress::KovacsRow,
 }
 
 /// Turns the run's progress events into status changes and `row` / `curve` events, until

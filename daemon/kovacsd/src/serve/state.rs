@@ -11,12 +11,13 @@
 //! <data>/runs/<id>/results.json    the results of a finished run
 //! ```
 
-use kovacs_run::protocol::{Progress, Protocol};
-use kovacs_run::runner::{self, RunnerError};
+use kovacs_run::executor::RunnerError;
+use kovacs_run::files;
+use kovacs_run::progress::Progress;
+use kovacs_run::protocol::AnyProtocol;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::SystemTime;
 use tokio_util::sync::CancellationToken;
 
@@ -52,6 +53,10 @@ pub struct RunRecord {
     pub id: String,
     /// The protocol's name.
     pub protocol: String,
+    /// The protocol's kind: kovacs, step-down or manifold (records written before kinds
+    /// were served are Kovacs runs).
+    #[serde(default = "kovacs_kind")]
+    pub kind: String,
     pub status: RunStatus,
     /// RFC 3339 times.
     pub submitted: String,
@@ -66,6 +71,10 @@ pub struct RunRecord {
     /// What the restart after a crash did: the recovery of the recording and the shaker stop.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recovery: Option<serde_json::Value>,
+}
+
+fn kovacs_kind() -> String {
+    "kovacs".into()
 }
 
 /// The data directory's layout.
@@ -94,7 +103,7 @@ impl DataDir {
             path: dir.clone(),
             source,
         })?;
-        runner::write_atomically(
+        files::write_atomically(
             &dir.join(RUN_RECORD),
             &serde_json::to_vec_pretty(record).map_err(RunnerError::Json)?,
         )
@@ -157,7 +166,7 @@ pub fn interrupt(record: &mut RunRecord, recovery: serde_json::Value) {
 }
 
 pub fn now() -> String {
-    runner::rfc3339(SystemTime::now())
+    files::rfc3339(SystemTime::now())
 }
 
 /// The run that holds the rig.
@@ -178,7 +187,7 @@ pub struct Runs {
     pub order: Vec<String>,
     pub queue: VecDeque<String>,
     /// The protocols of queued runs.
-    pub protocols: HashMap<String, Arc<Protocol>>,
+    pub protocols: HashMap<String, AnyProtocol>,
     pub active: Option<Active>,
     /// The progress of the latest run that ended, for its curves until the next one starts.
     pub recent: Option<(String, Progress)>,
@@ -203,7 +212,7 @@ impl Runs {
 
     /// A run id not taken yet, from the protocol's name and the time.
     pub fn fresh_id(&self, protocol: &str, data: &DataDir) -> String {
-        let base = runner::run_id(protocol, SystemTime::now());
+        let base = files::run_id(protocol, SystemTime::now());
         let mut id = base.clone();
         let mut n = 2;
         while self.records.contains_key(&id) || data.run_dir(&id).exists() {
@@ -293,6 +302,7 @@ mod tests {
         RunRecord {
             id: id.into(),
             protocol: "p".into(),
+            kind: kovacs_kind(),
             status,
             submitted: now(),
             started: None,

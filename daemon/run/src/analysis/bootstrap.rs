@@ -26,21 +26,6 @@ fn default_resamples() -> u32 {
     200
 }
 
-impl BootstrapSpec {
-    /// The `[bootstrap]` table of a protocol's text (validated when the protocol was read),
-    /// the defaults where it has none.
-    pub fn of_source(source: &str) -> BootstrapSpec {
-        #[derive(Deserialize)]
-        struct WithBootstrap {
-            #[serde(default)]
-            bootstrap: BootstrapSpec,
-        }
-        toml::from_str::<WithBootstrap>(source)
-            .map(|w| w.bootstrap)
-            .unwrap_or_default()
-    }
-}
-
 impl Default for BootstrapSpec {
     fn default() -> Self {
         BootstrapSpec {

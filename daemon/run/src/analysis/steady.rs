@@ -9,7 +9,29 @@
 //! detection can fire; the protocol then records a separate averaging window for the value.
 
 use super::stats::WindowStats;
-use crate::protocol::config::SteadyCriteria;
+use serde::{Deserialize, Serialize};
+
+/// When a steady state counts as reached, and how long it is then recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SteadyCriteria {
+    /// Seconds of frames in each test window.
+    pub window: f64,
+    /// Successive windows whose means differ by less than this, relatively, agree...
+    pub rel_tol: f64,
+    /// ...as do windows whose means differ by less than `z` standard errors of the difference.
+    pub z: f64,
+    /// How many successive windows must agree.
+    pub consecutive: u32,
+    /// Seconds of rig time before giving up.
+    pub max_wait: f64,
+    /// Seconds recorded after detection for the steady values of steps 1 and 2.
+    pub average: f64,
+    /// Drive cycles per accelerometer check of the delivered level.
+    pub level_cycles: u32,
+    /// Relative tolerance of that check.
+    pub level_tolerance: f64,
+}
 
 /// What the detector says after a window.
 #[derive(Debug, Clone, Copy, PartialEq)]

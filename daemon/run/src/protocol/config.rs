@@ -2,6 +2,10 @@
 //! validated into typed values, so that every refusal names the field that is wrong, before
 //! anything runs.
 
+pub use super::sections::RelaxationRecord;
+use super::sections::{Acquisition, Fields};
+use crate::analysis::bootstrap::BootstrapSpec;
+pub use crate::analysis::steady::SteadyCriteria;
 use kovacs_drivers::{Gamma, Hertz};
 use serde::Deserialize;
 use std::path::Path;
@@ -50,46 +54,12 @@ struct RawProtocol {
     kovacs: KovacsRecord,
     #[serde(default)]
     kurtosis: KurtosisCriterion,
-    /// Read where it is used, from the source (see `BootstrapSpec::of`); parsed here so that
-    /// its errors name the file like every other field's.
-    #[serde(default, rename = "bootstrap")]
-    _bootstrap: crate::analysis::bootstrap::BootstrapSpec,
+    #[serde(default)]
+    bootstrap: BootstrapSpec,
 }
 
 fn default_seed() -> u64 {
     1
-}
-
-/// When a steady state counts as reached, and how long it is then recorded.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct SteadyCriteria {
-    /// Seconds of frames in each test window.
-    pub window: f64,
-    /// Successive windows whose means differ by less than this, relatively, agree...
-    pub rel_tol: f64,
-    /// ...as do windows whose means differ by less than `z` standard errors of the difference.
-    pub z: f64,
-    /// How many successive windows must agree.
-    pub consecutive: u32,
-    /// Seconds of rig time before giving up.
-    pub max_wait: f64,
-    /// Seconds recorded after detection for the steady values of steps 1 and 2.
-    pub average: f64,
-    /// Drive cycles per accelerometer check of the delivered level.
-    pub level_cycles: u32,
-    /// Relative tolerance of that check.
-    pub level_tolerance: f64,
-}
-
-/// Record lengths of the averaged relaxation (step 3).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct RelaxationRecord {
-    /// Seconds recorded before the quench.
-    pub pre: f64,
-    /// Seconds recorded after the quench.
-    pub record: f64,
 }
 
 /// Record length of the Kovacs runs (step 5).
@@ -131,12 +101,22 @@ pub struct Protocol {
     pub relaxation: RelaxationRecord,
     pub kovacs: KovacsRecord,
     pub kurtosis: KurtosisCriterion,
+    pub bootstrap: BootstrapSpec,
     /// The file text, recorded with the run.
     #[serde(skip)]
     pub source: String,
 }
 
 impl Protocol {
+    /// What every realization of this protocol measures with.
+    pub fn acquisition(&self) -> Acquisition {
+        Acquisition {
+            frequency: self.frequency,
+            camera_fps: self.camera_fps,
+            steady: self.steady,
+        }
+    }
+
     pub fn paper_simulation() -> Protocol {
         Protocol::from_toml(PAPER_SIMULATION, "paper-simulation (embedded)")
             .expect("embedded protocol is valid")
@@ -173,47 +153,22 @@ impl Protocol {
 }
 
 fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
-    let bad = |field: &str, message: String| ProtocolError::Invalid {
-        origin: origin.to_string(),
-        field: field.to_string(),
-        message,
-    };
-    let gamma = |field: &str, v: f64| {
-        Gamma::new(v).map_err(|_| bad(field, format!("must be a finite Gamma >= 0, got {v}")))
-    };
-    let positive = |field: &str, v: f64| {
-        if v.is_finite() && v > 0.0 {
-            Ok(v)
-        } else {
-            Err(bad(field, format!("must be finite and > 0, got {v}")))
-        }
-    };
+    let f = Fields { origin };
     if let Some(kind) = raw.kind.as_deref()
         && kind != "kovacs"
     {
-        return Err(bad(
+        return Err(f.bad(
             "kind",
             format!(
                 "= \"{kind}\" is not a Kovacs protocol; run it with `kovacsd run`, which reads every kind"
             ),
         ));
     }
-    let frequency = Hertz::new(raw.frequency).map_err(|_| {
-        bad(
-            "frequency",
-            format!("must be finite and > 0 Hz, got {}", raw.frequency),
-        )
-    })?;
-    let camera_fps = Hertz::new(raw.camera_fps).map_err(|_| {
-        bad(
-            "camera_fps",
-            format!("must be finite and > 0, got {}", raw.camera_fps),
-        )
-    })?;
-    let gamma_0 = gamma("gamma_0", raw.gamma_0)?;
-    let gamma_s = gamma("gamma_s", raw.gamma_s)?;
+    let acquisition = f.acquisition(raw.frequency, raw.camera_fps, raw.steady)?;
+    let gamma_0 = f.gamma("gamma_0", raw.gamma_0)?;
+    let gamma_s = f.gamma("gamma_s", raw.gamma_s)?;
     if gamma_s >= gamma_0 {
-        return Err(bad(
+        return Err(f.bad(
             "gamma_s",
             format!(
                 "({}) must be below gamma_0 ({}): the Kovacs protocol quenches downwards",
@@ -222,14 +177,14 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
         ));
     }
     if raw.gamma_w.is_empty() {
-        return Err(bad("gamma_w", "must list at least one Gamma_w".into()));
+        return Err(f.bad("gamma_w", "must list at least one Gamma_w".into()));
     }
     let mut gamma_w = Vec::with_capacity(raw.gamma_w.len());
     for (i, &g) in raw.gamma_w.iter().enumerate() {
         let field = format!("gamma_w[{i}]");
-        let g = gamma(&field, g)?;
+        let g = f.gamma(&field, g)?;
         if !(g > gamma_s && g < gamma_0) {
-            return Err(bad(
+            return Err(f.bad(
                 &field,
                 format!(
                     "= {} is outside (gamma_s, gamma_0) = ({}, {})",
@@ -240,51 +195,29 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
             ));
         }
         if gamma_w.contains(&g) {
-            return Err(bad(&field, format!("= {} is listed twice", g.value())));
+            return Err(f.bad(&field, format!("= {} is listed twice", g.value())));
         }
         gamma_w.push(g);
     }
-    if raw.realizations == 0 {
-        return Err(bad("realizations", "must be at least 1".into()));
-    }
-    let s = raw.steady;
-    positive("steady.window", s.window)?;
-    positive("steady.rel_tol", s.rel_tol)?;
-    positive("steady.z", s.z)?;
-    positive("steady.max_wait", s.max_wait)?;
-    positive("steady.average", s.average)?;
-    positive("steady.level_tolerance", s.level_tolerance)?;
-    if s.consecutive == 0 {
-        return Err(bad("steady.consecutive", "must be at least 1".into()));
-    }
-    if s.level_cycles == 0 {
-        return Err(bad("steady.level_cycles", "must be at least 1".into()));
-    }
-    let min_window = 10.0 / raw.camera_fps;
-    if s.window < min_window {
-        return Err(bad(
-            "steady.window",
-            format!("= {} s holds fewer than 10 frames at camera_fps", s.window),
-        ));
-    }
-    positive("relaxation.pre", raw.relaxation.pre)?;
-    positive("relaxation.record", raw.relaxation.record)?;
-    positive("kovacs.record", raw.kovacs.record)?;
-    positive("kurtosis.band", raw.kurtosis.band)?;
+    f.at_least_one("realizations", raw.realizations)?;
+    let relaxation = f.relaxation(raw.relaxation)?;
+    f.positive("kovacs.record", raw.kovacs.record)?;
+    f.positive("kurtosis.band", raw.kurtosis.band)?;
     Ok(Protocol {
         name: raw.name,
         description: raw.description,
-        frequency,
+        frequency: acquisition.frequency,
         gamma_0,
         gamma_s,
         gamma_w,
         realizations: raw.realizations,
-        camera_fps,
+        camera_fps: acquisition.camera_fps,
         seed: raw.seed,
-        steady: s,
-        relaxation: raw.relaxation,
+        steady: acquisition.steady,
+        relaxation,
         kovacs: raw.kovacs,
         kurtosis: raw.kurtosis,
+        bootstrap: raw.bootstrap,
         source: String::new(),
     })
 }

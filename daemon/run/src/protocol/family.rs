@@ -1,27 +1,19 @@
-//! A family of relaxations: for each of several Gamma_0, N_r realizations of a quench from a
-//! freshly prepared steady state at Gamma_0 to one Gamma_s, averaged on a common time axis
-//! zeroed at each realization's located quench; and the steady state at Gamma_s they relax to.
-//!
-//! It is the experiment behind both Fig. 4 panels: [`super::stepdown`] collapses the T curves
-//! by time shifts (Fig. 4a), [`super::manifold`] plots Tz against T (Fig. 4b). Each
-//! realization is [`measure::record_switches`] with one switch, as step 3 of the Kovacs
-//! protocol, on a fresh rig from the pool.
+//! The protocol file of a family of relaxations: for each of several Gamma_0, N_r realizations
+//! of a quench from a freshly prepared steady state at Gamma_0 to one Gamma_s; and the steady
+//! state at Gamma_s they relax to. What the family measured ([`FamilyData`]) is analysed by
+//! [`super::stepdown`] (the time-shift collapse of Fig. 4a) or [`super::manifold`] (Tz against
+//! T, Fig. 4b); `crate::experiment::family` runs it.
 
-use super::config::{
-    KovacsRecord, KurtosisCriterion, Protocol, ProtocolError, RelaxationRecord, SteadyCriteria,
-};
+use super::config::ProtocolError;
 use super::kinds::ProtocolKind;
-use super::measure::{self, Series, SteadyValue};
-use super::sequencer::{self, Ctx, RunError, average};
+use super::sections::{Acquisition, Fields, RelaxationRecord};
 use crate::analysis::AveragedCurve;
-use crate::recorder::{Recorder, Topic};
-use kovacs_drivers::{Clock, Gamma, Hertz, Rig, RigKind, RigPool, RigTime, Shaker};
+use crate::analysis::steady::SteadyCriteria;
+use crate::series::SteadyValue;
+use kovacs_drivers::{Gamma, Hertz};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::Arc;
-use tokio::sync::Semaphore;
-use tokio_util::sync::CancellationToken;
 
 /// What the step-down collapse fits (see [`super::stepdown::collapse`]).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
@@ -132,79 +124,33 @@ impl FamilyProtocol {
         Ok(p)
     }
 
-    /// The Kovacs-protocol view that [`measure`] reads: the same steady criteria, camera and
-    /// records, with `gamma_0` the level this realization starts from.
-    pub fn as_protocol(&self, gamma_0: Gamma) -> Protocol {
-        Protocol {
-            name: self.name.clone(),
-            description: self.description.clone(),
+    /// What every realization of this family measures with.
+    pub fn acquisition(&self) -> Acquisition {
+        Acquisition {
             frequency: self.frequency,
-            gamma_0,
-            gamma_s: self.gamma_s,
-            gamma_w: Vec::new(),
-            realizations: self.realizations,
             camera_fps: self.camera_fps,
-            seed: self.seed,
             steady: self.steady,
-            relaxation: self.relaxation,
-            kovacs: KovacsRecord {
-                record: self.relaxation.record,
-            },
-            kurtosis: KurtosisCriterion::default(),
-            source: self.source.clone(),
         }
     }
 }
 
 fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolError> {
-    let bad = |field: &str, message: String| ProtocolError::Invalid {
-        origin: origin.to_string(),
-        field: field.to_string(),
-        message,
-    };
+    let f = Fields { origin };
     let kind = match raw.kind.as_str() {
         "step-down" => ProtocolKind::StepDown,
         "manifold" => ProtocolKind::Manifold,
         other => {
-            return Err(bad(
+            return Err(f.bad(
                 "kind",
                 format!("= \"{other}\": this file format is for step-down and manifold"),
             ));
         }
     };
-    let gamma = |field: &str, v: f64| {
-        Gamma::new(v).map_err(|_| bad(field, format!("must be a finite Gamma >= 0, got {v}")))
-    };
-    let positive = |field: &str, v: f64| {
-        if v.is_finite() && v > 0.0 {
-            Ok(v)
-        } else {
-            Err(bad(field, format!("must be finite and > 0, got {v}")))
-        }
-    };
-    let non_negative = |field: &str, v: f64| {
-        if v.is_finite() && v >= 0.0 {
-            Ok(v)
-        } else {
-            Err(bad(field, format!("must be finite and >= 0, got {v}")))
-        }
-    };
-    let frequency = Hertz::new(raw.frequency).map_err(|_| {
-        bad(
-            "frequency",
-            format!("must be finite and > 0 Hz, got {}", raw.frequency),
-        )
-    })?;
-    let camera_fps = Hertz::new(raw.camera_fps).map_err(|_| {
-        bad(
-            "camera_fps",
-            format!("must be finite and > 0, got {}", raw.camera_fps),
-        )
-    })?;
-    let gamma_s = gamma("gamma_s", raw.gamma_s)?;
+    let acquisition = f.acquisition(raw.frequency, raw.camera_fps, raw.steady)?;
+    let gamma_s = f.gamma("gamma_s", raw.gamma_s)?;
     let min_curves = if kind == ProtocolKind::StepDown { 2 } else { 1 };
     if raw.gamma_0.len() < min_curves {
-        return Err(bad(
+        return Err(f.bad(
             "gamma_0",
             format!("must list at least {min_curves} levels to compare"),
         ));
@@ -212,12 +158,12 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
     let mut gamma_0 = Vec::with_capacity(raw.gamma_0.len());
     for (i, &g) in raw.gamma_0.iter().enumerate() {
         let field = format!("gamma_0[{i}]");
-        let g = gamma(&field, g)?;
+        let g = f.gamma(&field, g)?;
         if g == gamma_s {
-            return Err(bad(&field, format!("= {} equals gamma_s", g.value())));
+            return Err(f.bad(&field, format!("= {} equals gamma_s", g.value())));
         }
         if kind == ProtocolKind::StepDown && g < gamma_s {
-            return Err(bad(
+            return Err(f.bad(
                 &field,
                 format!(
                     "= {} is below gamma_s = {}: a step-down quenches downwards",
@@ -227,37 +173,15 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
             ));
         }
         if gamma_0.contains(&g) {
-            return Err(bad(&field, format!("= {} is listed twice", g.value())));
+            return Err(f.bad(&field, format!("= {} is listed twice", g.value())));
         }
         gamma_0.push(g);
     }
-    if raw.realizations == 0 {
-        return Err(bad("realizations", "must be at least 1".into()));
-    }
-    let s = raw.steady;
-    positive("steady.window", s.window)?;
-    positive("steady.rel_tol", s.rel_tol)?;
-    positive("steady.z", s.z)?;
-    positive("steady.max_wait", s.max_wait)?;
-    positive("steady.average", s.average)?;
-    positive("steady.level_tolerance", s.level_tolerance)?;
-    if s.consecutive == 0 {
-        return Err(bad("steady.consecutive", "must be at least 1".into()));
-    }
-    if s.level_cycles == 0 {
-        return Err(bad("steady.level_cycles", "must be at least 1".into()));
-    }
-    if s.window < 10.0 / raw.camera_fps {
-        return Err(bad(
-            "steady.window",
-            format!("= {} s holds fewer than 10 frames at camera_fps", s.window),
-        ));
-    }
-    positive("relaxation.pre", raw.relaxation.pre)?;
-    positive("relaxation.record", raw.relaxation.record)?;
+    f.at_least_one("realizations", raw.realizations)?;
+    let relaxation = f.relaxation(raw.relaxation)?;
     let collapse = match (kind, raw.collapse) {
         (ProtocolKind::Manifold, Some(_)) => {
-            return Err(bad(
+            return Err(f.bad(
                 "collapse",
                 "belongs to step-down protocols; a manifold protocol has [transient]".into(),
             ));
@@ -266,50 +190,46 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
     };
     let transient = match (kind, raw.transient) {
         (ProtocolKind::StepDown, Some(_)) => {
-            return Err(bad(
+            return Err(f.bad(
                 "transient",
                 "belongs to manifold protocols; a step-down protocol has [collapse]".into(),
             ));
         }
         (_, t) => t.unwrap_or_default(),
     };
-    non_negative("collapse.skip", collapse.skip)?;
-    positive("collapse.floor", collapse.floor)?;
-    non_negative("collapse.noise_z", collapse.noise_z)?;
-    if collapse.skip >= raw.relaxation.record {
-        return Err(bad(
-            "collapse.skip",
-            format!(
-                "= {} s leaves nothing of relaxation.record = {} s",
-                collapse.skip, raw.relaxation.record
-            ),
-        ));
+    f.non_negative("collapse.skip", collapse.skip)?;
+    f.positive("collapse.floor", collapse.floor)?;
+    f.non_negative("collapse.noise_z", collapse.noise_z)?;
+    for (field, skip) in [
+        ("collapse.skip", collapse.skip),
+        ("transient.skip", transient.skip),
+    ] {
+        if skip >= relaxation.record {
+            return Err(f.bad(
+                field,
+                format!(
+                    "= {} s leaves nothing of relaxation.record = {} s",
+                    skip, relaxation.record
+                ),
+            ));
+        }
     }
-    non_negative("transient.skip", transient.skip)?;
-    if transient.skip >= raw.relaxation.record {
-        return Err(bad(
-            "transient.skip",
-            format!(
-                "= {} s leaves nothing of relaxation.record = {} s",
-                transient.skip, raw.relaxation.record
-            ),
-        ));
-    }
+    f.non_negative("transient.skip", transient.skip)?;
     if transient.bins < 2 {
-        return Err(bad("transient.bins", "must be at least 2".into()));
+        return Err(f.bad("transient.bins", "must be at least 2".into()));
     }
     Ok(FamilyProtocol {
         kind,
         name: raw.name,
         description: raw.description,
-        frequency,
+        frequency: acquisition.frequency,
         gamma_0,
         gamma_s,
         realizations: raw.realizations,
-        camera_fps,
+        camera_fps: acquisition.camera_fps,
         seed: raw.seed,
-        steady: s,
-        relaxation: raw.relaxation,
+        steady: acquisition.steady,
+        relaxation,
         collapse,
         transient,
         source: String::new(),
@@ -340,200 +260,10 @@ pub struct FamilyData {
     pub curves: Vec<FamilyCurve>,
 }
 
-#[derive(Debug)]
-enum Output {
-    Steady(SteadyValue),
-    Series(Series),
-}
-
-/// The seed of realization `realization` of curve `group`: the Kovacs sequencer's mixer, on a
-/// step number of its own so the streams never meet the Kovacs protocol's.
-fn seed_of(base: u64, group: u64, realization: u64) -> u64 {
-    sequencer::seed_of(base, 0xF00D, group, realization)
-}
-
-/// One realization on a rig from the pool; the shaker is stopped whatever happened.
-async fn job<K, P>(
-    pool: Arc<P>,
-    ctx: Ctx,
-    gamma: Option<Gamma>,
-    seed: u64,
-    index: u32,
-) -> Result<Output, RunError>
-where
-    K: RigKind,
-    P: RigPool<K> + 'static,
-{
-    let mut rig: Rig<K> = tokio::select! {
-        r = pool.acquire(seed) => r?,
-        _ = ctx.cancel.cancelled() => return Err(RunError::Cancelled),
-    };
-    let p = ctx.protocol.clone();
-    let work = async {
-        match gamma {
-            Some(g) => Ok(Output::Steady(
-                measure::measure_steady(&mut rig, &ctx, "1-steady", index, g).await?,
-            )),
-            None => Ok(Output::Series(
-                measure::record_switches(
-                    &mut rig,
-                    &ctx,
-                    "3-relaxation",
-                    index,
-                    &[(0.0, p.gamma_s)],
-                    p.relaxation.pre,
-                    p.relaxation.record,
-                )
-                .await?,
-            )),
-        }
-    };
-    let result = tokio::select! {
-        r = work => r,
-        _ = ctx.cancel.cancelled() => Err(RunError::Cancelled),
-    };
-    let stopped = rig.shaker.stop().await;
-    let now = rig.clock.now();
-    ctx.recorder
-        .json(
-            Topic::ShakerStatus,
-            now,
-            &serde_json::json!({ "realization": index, "stopped": stopped.is_ok() }),
-        )
-        .await;
-    pool.release(rig).await;
-    let out = result?;
-    stopped?;
-    Ok(out)
-}
-
-fn mean_before_zero(curve: Option<&AveragedCurve>) -> Option<f64> {
-    let c = curve?;
-    let v: Vec<f64> =
-        c.t.iter()
-            .zip(&c.mean)
-            .filter(|(t, _)| **t < 0.0)
-            .map(|(_, m)| *m)
-            .collect();
-    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-}
-
-/// Runs the family on rigs from `pool`: the steady state at Gamma_s and every realization of
-/// every curve, in parallel up to the pool's capacity. The first failure cancels the rest.
-pub async fn run_family<K, P>(
-    pool: Arc<P>,
-    family: Arc<FamilyProtocol>,
-    recorder: Recorder,
-    cancel: CancellationToken,
-    rig_name: String,
-) -> Result<FamilyData, RunError>
-where
-    K: RigKind,
-    P: RigPool<K> + 'static,
-{
-    let n = family.realizations;
-    let child = cancel.child_token();
-    let permits = Arc::new(Semaphore::new(pool.capacity().max(1)));
-    let ctx_for = |gamma_0: Gamma| {
-        Ctx::new(
-            Arc::new(family.as_protocol(gamma_0)),
-            recorder.clone(),
-            child.clone(),
-            rig_name.clone(),
-        )
-    };
-    tracing::info!(
-        "{}: steady state at Gamma_s = {} and {} curves of {n} realizations",
-        family.kind.as_str(),
-        family.gamma_s.value(),
-        family.gamma_0.len()
-    );
-    // (curve index or usize::MAX for the steady state, output)
-    let mut set = tokio::task::JoinSet::new();
-    let mut spawn = |group: usize, ctx: Ctx, gamma: Option<Gamma>, r: u32| {
-        let (pool, permits) = (pool.clone(), permits.clone());
-        let seed = seed_of(family.seed, group as u64, u64::from(r));
-        set.spawn(async move {
-            let _permit = permits.acquire_owned().await;
-            (group, job::<K, P>(pool, ctx, gamma, seed, r).await)
-        });
-    };
-    spawn(
-        usize::MAX,
-        ctx_for(family.gamma_0[0]),
-        Some(family.gamma_s),
-        0,
-    );
-    for (g, &gamma_0) in family.gamma_0.iter().enumerate() {
-        for r in 0..n {
-            spawn(g, ctx_for(gamma_0), None, r);
-        }
-    }
-    let total = family.gamma_0.len() * n as usize;
-    let mut steady_s = None;
-    let mut series: Vec<Vec<Series>> = vec![Vec::new(); family.gamma_0.len()];
-    let mut first_error: Option<RunError> = None;
-    let mut done = 0usize;
-    while let Some(joined) = set.join_next().await {
-        match joined {
-            Ok((_, Ok(Output::Steady(s)))) => steady_s = Some(s),
-            Ok((g, Ok(Output::Series(s)))) => {
-                series[g].push(s);
-                done += 1;
-                if total >= 10 && done.is_multiple_of(total / 10) {
-                    tracing::info!("{done}/{total} realizations");
-                }
-            }
-            Ok((_, Err(e))) => {
-                child.cancel();
-                if first_error.is_none() || matches!(first_error, Some(RunError::Cancelled)) {
-                    first_error = Some(e);
-                }
-            }
-            Err(e) => {
-                child.cancel();
-                first_error.get_or_insert(RunError::Task(e.to_string()));
-            }
-        }
-    }
-    if let Some(e) = first_error {
-        return Err(e);
-    }
-    let steady_s = steady_s.ok_or(RunError::Internal("no steady state at Gamma_s"))?;
-    let fps = family.camera_fps.value();
-    let mut curves = Vec::with_capacity(series.len());
-    for (g, group) in series.iter().enumerate() {
-        let named = average(group, fps, -family.relaxation.pre, family.relaxation.record);
-        for (name, curve) in &named {
-            recorder
-                .json(
-                    Topic::AnalysisCurve,
-                    RigTime::EPOCH,
-                    &serde_json::json!({
-                        "name": format!("relaxation/{}/{name}", family.gamma_0[g].value()),
-                        "curve": curve,
-                    }),
-                )
-                .await;
-        }
-        curves.push(FamilyCurve {
-            gamma_0: family.gamma_0[g].value(),
-            t_0: mean_before_zero(named.get("T")).unwrap_or(f64::NAN),
-            tz_0: mean_before_zero(named.get("Tz")),
-            realizations: group.len() as u32,
-            curves: named,
-        });
-    }
-    recorder
-        .flush()
-        .await
-        .map_err(|e| RunError::Task(format!("recorder: {e}")))?;
-    Ok(FamilyData { steady_s, curves })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::protocol::Protocol;
 
     pub(crate) const STEP_DOWN: &str = r#"
 kind = "step-down"
@@ -597,9 +327,7 @@ noise_z = 3.0
         assert_eq!(p.kind, ProtocolKind::StepDown);
         assert_eq!(p.gamma_0.len(), 2);
         assert_eq!(p.collapse.skip, 0.05);
-        let q = p.as_protocol(p.gamma_0[1]);
-        assert_eq!(q.gamma_0.value(), 11.5);
-        assert_eq!(q.steady, p.steady);
+        assert_eq!(p.acquisition().steady, p.steady);
     }
 
     #[test]

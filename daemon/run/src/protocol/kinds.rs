@@ -2,8 +2,11 @@
 //! `kind = "kovacs" | "step-down" | "manifold"`; a file without one is a Kovacs protocol, so
 //! that files written before the other kinds existed keep their meaning.
 
-use super::config::ProtocolError;
+use super::config::{Protocol, ProtocolError};
+use super::family::FamilyProtocol;
 use serde::Deserialize;
+use std::path::Path;
+use std::sync::Arc;
 
 /// The experiments `kovacsd run` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
@@ -52,6 +55,80 @@ impl ProtocolKind {
                 field: "kind".into(),
                 message: format!("must be a string (kovacs, step-down, manifold), got {v}"),
             }),
+        }
+    }
+}
+
+/// The protocols embedded in the binary, by name.
+pub const NAMED_PROTOCOLS: [&str; 2] = ["paper-simulation", "paper-experiment"];
+
+/// A validated protocol of any kind: what the executor, the CLI and the service take.
+#[derive(Debug, Clone)]
+pub enum AnyProtocol {
+    Kovacs(Arc<Protocol>),
+    /// Step-down or manifold (see [`FamilyProtocol::kind`]).
+    Family(Arc<FamilyProtocol>),
+}
+
+impl AnyProtocol {
+    /// The protocol text of any kind, read by its kind's own parser.
+    pub fn from_toml(text: &str, origin: &str) -> Result<AnyProtocol, ProtocolError> {
+        Ok(match ProtocolKind::of_toml(text, origin)? {
+            ProtocolKind::Kovacs => {
+                AnyProtocol::Kovacs(Arc::new(Protocol::from_toml(text, origin)?))
+            }
+            _ => AnyProtocol::Family(Arc::new(FamilyProtocol::from_toml(text, origin)?)),
+        })
+    }
+
+    pub fn load(path: &Path) -> Result<AnyProtocol, ProtocolError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ProtocolError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        AnyProtocol::from_toml(&text, &path.display().to_string())
+    }
+
+    /// An embedded protocol by name (see [`NAMED_PROTOCOLS`]).
+    pub fn named(name: &str) -> Option<AnyProtocol> {
+        Protocol::named(name).map(|p| AnyProtocol::Kovacs(Arc::new(p)))
+    }
+
+    pub fn kind(&self) -> ProtocolKind {
+        match self {
+            AnyProtocol::Kovacs(_) => ProtocolKind::Kovacs,
+            AnyProtocol::Family(f) => f.kind,
+        }
+    }
+
+    pub fn name(&self) -> &str {
+        match self {
+            AnyProtocol::Kovacs(p) => &p.name,
+            AnyProtocol::Family(f) => &f.name,
+        }
+    }
+
+    /// The file text, recorded with the run.
+    pub fn source(&self) -> &str {
+        match self {
+            AnyProtocol::Kovacs(p) => &p.source,
+            AnyProtocol::Family(f) => &f.source,
+        }
+    }
+
+    /// Realizations per curve.
+    pub fn realizations(&self) -> u32 {
+        match self {
+            AnyProtocol::Kovacs(p) => p.realizations,
+            AnyProtocol::Family(f) => f.realizations,
+        }
+    }
+
+    /// The Kovacs protocol, for what only it has (a split run's phases).
+    pub fn as_kovacs(&self) -> Option<&Arc<Protocol>> {
+        match self {
+            AnyProtocol::Kovacs(p) => Some(p),
+            AnyProtocol::Family(_) => None,
         }
     }
 }

@@ -19,8 +19,8 @@
 //! universal curve to that slope.
 
 use super::family::{FamilyCurve, FamilyData, FamilyProtocol, TransientCriteria};
-use super::measure::SteadyValue;
 use crate::analysis::AveragedCurve;
+use crate::series::SteadyValue;
 use serde::Serialize;
 
 /// The universal curve and the curves' spread about it.

@@ -1,26 +1,21 @@
-//! The Kovacs protocol of Appendix C, generic over the rig.
+//! Protocol files: what a run does, for every kind of experiment, read and validated before
+//! anything runs.
 //!
-//! - [`config`]: the protocol file.
-//! - [`measure`]: what one realization does on one rig (prepare a steady state, record a run
-//!   with its switches, locate them in the scope trace).
-//! - [`sequencer`]: the five steps, realizations in parallel on independent rigs where the
-//!   rig pool allows, averaged and analysed.
-//! - [`kinds`]: which experiment a protocol file describes (`kind = ...`).
+//! - [`config`]: the Kovacs protocol of Appendix C.
 //! - [`family`]: a family of relaxations from several Gamma_0 to one Gamma_s, the experiment
 //!   behind [`stepdown`] (the time-shift collapse of Fig. 4a) and [`manifold`] (the universal
-//!   Tz(T) of Fig. 4b).
+//!   Tz(T) of Fig. 4b), with those two analyses.
+//! - [`sections`]: what every kind has in common, and the checks of its numbers.
+//! - [`kinds`]: which experiment a file describes (`kind = ...`), and a protocol of any kind.
 
 pub mod config;
 pub mod family;
-pub mod frames;
 pub mod kinds;
 pub mod manifold;
-pub mod measure;
-pub mod progress;
-pub mod sequencer;
+pub mod sections;
 pub mod stepdown;
 
 pub use config::{Protocol, ProtocolError};
-pub use progress::{LiveState, Progress, ProgressEvent};
-pub use sequencer::SteadyStates;
-pub use sequencer::{Ctx, RunError, run_kovacs};
+pub use family::FamilyProtocol;
+pub use kinds::{AnyProtocol, ProtocolKind};
+pub use sections::Acquisition;

@@ -19,8 +19,8 @@
 //! hold the fit to that.
 
 use super::family::{CollapseCriteria, FamilyCurve, FamilyData, FamilyProtocol};
-use super::measure::SteadyValue;
 use crate::analysis::AveragedCurve;
+use crate::series::SteadyValue;
 use serde::Serialize;
 
 /// The shift of one curve.

@@ -37,17 +37,44 @@ pub struct Interruption {
     pub shaker_stop: Option<ShakerStop>,
 }
 
-/// A shaker stop commanded to make a rig safe after a crash.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// A shaker stop, as `/shaker/status` records it: after every realization (event
+/// [`ShakerStop::STOPPED`]) and after a crash (step `recovery`, event
+/// [`ShakerStop::COMMANDED`]), in one shape.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct ShakerStop {
     /// The rig the stop went to.
     pub rig: String,
+    /// The step of the realization that ended, or `recovery`.
+    pub step: String,
+    pub event: String,
+    /// The realization that ended, if the stop ended one.
+    pub realization: Option<u32>,
     /// Whether the controller accepted the stop.
     pub accepted: bool,
-    /// Whether the controller then reported itself driven (`None`: no report).
+    /// Whether the controller then reported itself driven (`None`: no report, so the state
+    /// of the shaker is unknown).
     pub running: Option<bool>,
     /// What went wrong, if anything did.
     pub error: Option<String>,
+}
+
+impl ShakerStop {
+    pub const STOPPED: &'static str = "stopped";
+    pub const COMMANDED: &'static str = "stop-commanded";
+    pub const RECOVERY: &'static str = "recovery";
+
+    /// A stop commanded to make a rig safe after a crash, before anything was sent.
+    pub fn recovery(rig: &str) -> ShakerStop {
+        ShakerStop {
+            rig: rig.to_string(),
+            step: ShakerStop::RECOVERY.into(),
+            event: ShakerStop::COMMANDED.into(),
+            realization: None,
+            accepted: false,
+            running: None,
+            error: None,
+        }
+    }
 }
 
 /// What [`recover`] did.
@@ -341,14 +368,7 @@ impl Copy {
             self.json(
                 out,
                 Topic::ShakerStatus,
-                &serde_json::json!({
-                    "step": "recovery",
-                    "event": "stop-commanded",
-                    "rig": stop.rig,
-                    "accepted": stop.accepted,
-                    "running": stop.running,
-                    "error": stop.error,
-                }),
+                &serde_json::to_value(stop).expect("plain data"),
             )?;
         }
         let mut metadata = BTreeMap::from([
@@ -458,10 +478,9 @@ mod tests {
         let note = Interruption {
             detail: "killed".into(),
             shaker_stop: Some(ShakerStop {
-                rig: "kinetic".into(),
                 accepted: true,
                 running: Some(false),
-                error: None,
+                ..ShakerStop::recovery("kinetic")
             }),
         };
         let r = recover(&path, &note).unwrap().expect("recovered");

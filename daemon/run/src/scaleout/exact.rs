@@ -2,8 +2,8 @@
 //! a series read back from a partial file is the series that was measured, NaN included.
 //! Decimal text would round-trip too with the right parser, but bits leave nothing to trust.
 
-use crate::protocol::SteadyStates;
-use crate::protocol::measure::{Series, SteadyValue};
+use crate::experiment::kovacs::SteadyStates;
+use crate::series::{Series, SteadyValue};
 use serde::{Deserialize, Serialize};
 
 fn bits(v: &[f64]) -> Vec<u64> {

@@ -19,15 +19,17 @@
 //! `results.json` is the same bits.
 
 pub mod exact;
-pub mod run;
+pub mod phase;
 
-use crate::protocol::measure::Series;
-use crate::protocol::sequencer::{
-    Assembly, analyse_kovacs, assemble, kovacs_curves, kovacs_runs, relaxation_band,
+use crate::context::Ctx;
+use crate::error::RunError;
+use crate::experiment::kovacs::{
+    Assembly, SteadyStates, analyse_kovacs, assemble, kovacs_curves, kovacs_runs, relaxation_band,
     relaxation_curves, relaxation_runs, steady_steps, waiting_times,
 };
-use crate::protocol::{Ctx, Protocol, ProtocolError, RunError, SteadyStates};
+use crate::protocol::{Protocol, ProtocolError};
 use crate::results::{Results, WaitingTime};
+use crate::series::Series;
 use exact::{ExactSeries, ExactSteadyStates};
 use kovacs_drivers::{RigKind, RigPool};
 use serde::{Deserialize, Serialize};
@@ -85,7 +87,7 @@ pub fn parse_range(text: &str) -> Result<Range<u32>, ScaleoutError> {
     Ok(a..b)
 }
 
-fn check_range(range: &Range<u32>, p: &Protocol) -> Result<(), ScaleoutError> {
+pub fn check_range(range: &Range<u32>, p: &Protocol) -> Result<(), ScaleoutError> {
     if range.end > p.realizations {
         return Err(ScaleoutError::RangeBeyond {
             start: range.start,
@@ -227,17 +229,17 @@ pub fn read_file<T: serde::de::DeserializeOwned>(
 pub async fn relaxation_phase<K, P>(
     pool: Arc<P>,
     ctx: Ctx,
+    protocol: &Protocol,
     origin: Origin,
     range: Range<u32>,
-) -> Result<RelaxationPart, ScaleoutError>
+) -> Result<RelaxationPart, RunError>
 where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    check_range(&range, &ctx.protocol)?;
     let steady = if range.start == 0 {
         Some(ExactSteadyStates::from(
-            &steady_steps::<K, P>(&pool, &ctx).await?,
+            &steady_steps::<K, P>(&pool, &ctx, protocol).await?,
         ))
     } else {
         None
@@ -246,9 +248,9 @@ where
         "step 3/5: relaxations {}..{} of {}",
         range.start,
         range.end,
-        ctx.protocol.realizations
+        protocol.realizations
     );
-    let series = relaxation_runs::<K, P>(&pool, &ctx, range.clone()).await?;
+    let series = relaxation_runs::<K, P>(&pool, &ctx, protocol, range.clone()).await?;
     Ok(RelaxationPart {
         format: RELAXATION_FORMAT.into(),
         origin,
@@ -360,29 +362,22 @@ impl Plan {
 pub async fn kovacs_phase<K, P>(
     pool: Arc<P>,
     ctx: Ctx,
+    protocol: &Protocol,
     plan: &Plan,
+    waiting: &[WaitingTime],
     range: Range<u32>,
-) -> Result<KovacsPart, ScaleoutError>
+) -> Result<KovacsPart, RunError>
 where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let (protocol, _, waiting) = plan.unpack()?;
-    if protocol.source != ctx.protocol.source {
-        return Err(ScaleoutError::Mismatch {
-            what: "the protocol of the plan and of the run",
-            first: protocol.name,
-            other: ctx.protocol.name.clone(),
-        });
-    }
-    check_range(&range, &protocol)?;
     tracing::info!(
         "step 5/5: Kovacs runs {}..{} for {} Gamma_w",
         range.start,
         range.end,
         waiting.len()
     );
-    let groups = kovacs_runs::<K, P>(&pool, &ctx, &waiting, range.clone()).await?;
+    let groups = kovacs_runs::<K, P>(&pool, &ctx, protocol, waiting, range.clone()).await?;
     Ok(KovacsPart {
         format: KOVACS_FORMAT.into(),
         origin: plan.origin.clone(),

@@ -7,8 +7,8 @@
 //! table so far are kept in a [`RunData`] behind a mutex that is only held for a copy. So no
 //! number of watchers can slow a run down or change what it computes.
 
-use super::sequencer::RunError;
 use crate::analysis::AveragedCurve;
+use crate::error::RunError;
 use crate::results::{KovacsEntry, WaitingTime};
 use kovacs_drivers::{Frame, RigTime};
 use serde::Serialize;

@@ -17,342 +17,37 @@
 //! frames, curves, rows) without ever waiting on whoever watches, and waits at the boundary
 //! after steps 1 to 4 while a pause is asked for; cancellation ends that wait like any other.
 
-use super::config::Protocol;
-use super::measure::{self, Series, SteadyValue};
-use super::progress::Progress;
 use crate::analysis::bootstrap::{Spread, resample};
 use crate::analysis::{AveragedCurve, Ensemble, crossing_time, hump, kurtosis_time};
-use crate::recorder::{Recorder, Topic};
+use crate::context::Ctx;
+use crate::error::RunError;
+use crate::protocol::Protocol;
+use crate::recorder::Topic;
 use crate::results::{
     CurveBand, Curves, KovacsBootstrap, KovacsCurves, KovacsEntry, Results, SteadyEntry,
     WaitingTime,
 };
-use kovacs_drivers::edges::EdgeError;
-use kovacs_drivers::{Clock, DriverError, Gamma, Rig, RigKind, RigPool, RigTime, Shaker};
+use crate::scheduler::{Job, Realization, run_jobs, seed_of};
+use crate::series::{Series, SteadyValue};
+use kovacs_drivers::{Gamma, RigKind, RigPool, RigTime};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::ops::Range;
 use std::sync::Arc;
-use tokio::sync::Semaphore;
-use tokio_util::sync::CancellationToken;
 
-#[derive(Debug, thiserror::Error)]
-pub enum RunError {
-    #[error(transparent)]
-    Driver(#[from] DriverError),
-    #[error("cannot locate {what} in the scope trace: {source}")]
-    Locate { what: String, source: EdgeError },
-    #[error(
-        "no steady state at Gamma = {gamma} after {waited:.2} s (last relative drift between windows {relative_drift:.2e})"
-    )]
-    NotSteady {
-        gamma: f64,
-        waited: f64,
-        relative_drift: f64,
-    },
-    #[error("level check failed at Gamma = {commanded}: {message}")]
-    Level {
-        commanded: f64,
-        measured: f64,
-        message: String,
-    },
-    #[error(
-        "T_s*(Gamma_w = {gamma_w}) = {t_star:.4e} J is not crossed by the averaged relaxation \
-         (T from {t_first:.4e} to {t_last:.4e} J): Gamma_w must give a steady temperature \
-         between T_s and T_0, and relaxation.record must be long enough"
-    )]
-    NoCrossing {
-        gamma_w: f64,
-        t_star: f64,
-        t_first: f64,
-        t_last: f64,
-    },
-    #[error("the run was cancelled")]
-    Cancelled,
-    #[error("a realization task failed: {0}")]
-    Task(String),
-    #[error("internal error: {0}")]
-    Internal(&'static str),
-}
+/// The seed streams of the five steps (step 4 measures nothing).
+const STEADY_STREAM: u64 = 1;
+const STEADY_W_STREAM: u64 = 2;
+const RELAXATION_STREAM: u64 = 3;
+const KOVACS_STREAM: u64 = 5;
 
-/// What every job of a run shares.
-#[derive(Clone)]
-pub struct Ctx {
-    pub protocol: Arc<Protocol>,
-    pub recorder: Recorder,
-    pub cancel: CancellationToken,
-    /// Scene or rig name, for the results.
-    pub rig_name: String,
-    /// Where watchers follow the run and pause it; `None` runs unobserved.
-    pub progress: Option<Progress>,
-}
-
-impl Ctx {
-    /// A context with no watcher.
-    pub fn new(
-        protocol: Arc<Protocol>,
-        recorder: Recorder,
-        cancel: CancellationToken,
-        rig_name: String,
-    ) -> Ctx {
-        Ctx {
-            protocol,
-            recorder,
-            cancel,
-            rig_name,
-            progress: None,
-        }
-    }
-
-    fn step_started(&self, step: &str, index: u32, realizations: usize) {
-        if let Some(p) = &self.progress {
-            p.step_started(step, index, realizations as u32);
-        }
-    }
-
-    /// A step boundary where a pause asked for takes effect.
-    async fn pause_point(&self, after: &str) -> Result<(), RunError> {
-        match &self.progress {
-            Some(p) => p.gate(after, &self.cancel).await,
-            None => Ok(()),
-        }
-    }
-}
-
-/// One realization's work.
-#[derive(Debug, Clone, Copy)]
-enum Job {
-    Steady { role: &'static str, gamma: Gamma },
-    Relaxation,
-    Kovacs { gamma_w: Gamma, t_w: f64 },
-}
-
-#[derive(Debug)]
-enum Output {
-    Steady(SteadyValue),
-    Series(Series),
-}
-
-impl Job {
-    fn step(&self) -> &'static str {
-        match self {
-            Job::Steady {
-                role: "gamma_w", ..
-            } => "2-steady-gamma_w",
-            Job::Steady { .. } => "1-steady",
-            Job::Relaxation => "3-relaxation",
-            Job::Kovacs { .. } => "5-kovacs",
-        }
-    }
-
-    async fn run<K: RigKind>(
-        self,
-        rig: &mut Rig<K>,
-        ctx: &Ctx,
-        realization: u32,
-    ) -> Result<Output, RunError> {
-        let p = &ctx.protocol;
-        let step = self.step();
-        match self {
-            Job::Steady { gamma, .. } => Ok(Output::Steady(
-                measure::measure_steady(rig, ctx, step, realization, gamma).await?,
-            )),
-            Job::Relaxation => Ok(Output::Series(
-                measure::record_switches(
-                    rig,
-                    ctx,
-                    step,
-                    realization,
-                    &[(0.0, p.gamma_s)],
-                    p.relaxation.pre,
-                    p.relaxation.record,
-                )
-                .await?,
-            )),
-            Job::Kovacs { gamma_w, t_w } => Ok(Output::Series(
-                measure::record_switches(
-                    rig,
-                    ctx,
-                    step,
-                    realization,
-                    &[(0.0, p.gamma_s), (t_w, gamma_w)],
-                    p.relaxation.pre,
-                    p.kovacs.record,
-                )
-                .await?,
-            )),
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct StepEvent<'a> {
-    step: &'a str,
-    event: &'a str,
-    detail: String,
-}
-
-#[derive(Serialize)]
-struct StopRecord {
-    realization: u32,
-    step: &'static str,
-    running: bool,
-}
-
-/// A deterministic, well-mixed seed for every (step, group, realization), so a rerun with the
-/// same protocol seed reproduces every realization, whatever the order jobs ran in.
-pub(crate) fn seed_of(base: u64, step: u64, group: u64, realization: u64) -> u64 {
-    let mut z = base
-        ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ group.rotate_left(21)
-        ^ realization.rotate_left(42);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// Runs one job on a rig from the pool and always stops the shaker afterwards.
-async fn realization<K, P>(
-    pool: Arc<P>,
-    ctx: Ctx,
-    job: Job,
-    seed: u64,
-    index: u32,
-) -> Result<Output, RunError>
-where
-    K: RigKind,
-    P: RigPool<K> + 'static,
-{
-    let mut rig = tokio::select! {
-        r = pool.acquire(seed) => r?,
-        _ = ctx.cancel.cancelled() => return Err(RunError::Cancelled),
-    };
-    let result = tokio::select! {
-        r = job.run(&mut rig, &ctx, index) => r,
-        _ = ctx.cancel.cancelled() => Err(RunError::Cancelled),
-    };
-    let stopped = rig.shaker.stop().await;
-    let now = rig.clock.now();
-    let running = match rig.shaker.status().await {
-        Ok(s) => s.running,
-        Err(_) => true,
-    };
-    ctx.recorder
-        .json(
-            Topic::ShakerStatus,
-            now,
-            &StopRecord {
-                realization: index,
-                step: job.step(),
-                running,
-            },
-        )
-        .await;
-    pool.release(rig).await;
-    let out = result?;
-    stopped?;
-    Ok(out)
-}
-
-/// Runs `jobs` (with their group numbers) as realizations, in parallel up to the pool's
-/// capacity. The first failure cancels the others and is returned.
-async fn run_jobs<K, P>(
-    pool: &Arc<P>,
-    ctx: &Ctx,
-    step_no: u64,
-    jobs: Vec<(u64, Job)>,
-) -> Result<Vec<Output>, RunError>
-where
-    K: RigKind,
-    P: RigPool<K> + 'static,
-{
-    let jobs = jobs
-        .into_iter()
-        .enumerate()
-        .map(|(i, (group, job))| (group, i as u32, job))
-        .collect();
-    run_indexed_jobs::<K, P>(pool, ctx, step_no, jobs).await
-}
-
-/// Like [`run_jobs`], with every job's index in its step given: (group, index, job). The
-/// index, not the job's place in `jobs`, fixes its seed and its realization number, so that a
-/// slice of a step run on another machine repeats exactly those realizations of the whole.
-async fn run_indexed_jobs<K, P>(
-    pool: &Arc<P>,
-    ctx: &Ctx,
-    step_no: u64,
-    jobs: Vec<(u64, u32, Job)>,
-) -> Result<Vec<Output>, RunError>
-where
-    K: RigKind,
-    P: RigPool<K> + 'static,
-{
-    let permits = Arc::new(Semaphore::new(pool.capacity()));
-    let cancel = ctx.cancel.child_token();
-    let total = jobs.len();
-    let mut set = tokio::task::JoinSet::new();
-    for (i, (group, index, job)) in jobs.into_iter().enumerate() {
-        let (pool, permits) = (pool.clone(), permits.clone());
-        let mut job_ctx = ctx.clone();
-        job_ctx.cancel = cancel.clone();
-        let seed = seed_of(ctx.protocol.seed, step_no, group, u64::from(index));
-        set.spawn(async move {
-            let _permit = permits.acquire_owned().await;
-            let progress = job_ctx.progress.clone();
-            if let Some(p) = &progress {
-                p.realization_started(index);
-            }
-            let r = realization::<K, P>(pool, job_ctx, job, seed, index).await;
-            if let Some(p) = &progress {
-                p.realization_done(job.step(), index);
-            }
-            (i, r)
-        });
-    }
-    let mut outputs: Vec<Option<Output>> = (0..total).map(|_| None).collect();
-    let mut first_error = None;
-    let mut done = 0usize;
-    while let Some(joined) = set.join_next().await {
-        match joined {
-            Ok((i, Ok(out))) => {
-                outputs[i] = Some(out);
-                done += 1;
-                if total >= 10 && done.is_multiple_of(total / 10) {
-                    tracing::info!("step {step_no}: {done}/{total} realizations");
-                }
-            }
-            Ok((_, Err(e))) => {
-                cancel.cancel();
-                if first_error.is_none() || matches!(first_error, Some(RunError::Cancelled)) {
-                    first_error = Some(e);
-                }
-            }
-            Err(e) => {
-                cancel.cancel();
-                first_error.get_or_insert(RunError::Task(e.to_string()));
-            }
-        }
-    }
-    if let Some(e) = first_error {
-        return Err(e);
-    }
-    Ok(outputs
-        .into_iter()
-        .map(|o| o.expect("every job done"))
-        .collect())
-}
-
-fn steady_of(o: &Output) -> &SteadyValue {
-    match o {
-        Output::Steady(s) => s,
-        Output::Series(_) => unreachable!("steady jobs give steady values"),
-    }
-}
-
-fn series_of(o: Output) -> Series {
-    match o {
-        Output::Series(s) => s,
-        Output::Steady(_) => unreachable!("recording jobs give series"),
+fn steady_job(step: &'static str, stream: u64, group: u64, gamma: Gamma) -> Job<Realization> {
+    Job {
+        step,
+        stream,
+        group,
+        index: group as u32,
+        work: Realization::Steady { gamma },
     }
 }
 
@@ -397,28 +92,6 @@ struct CurveRecord<'a> {
     curve: &'a AveragedCurve,
 }
 
-async fn boundary(ctx: &Ctx, at: RigTime, step: &str, detail: String) -> Result<(), RunError> {
-    tracing::info!("{step}: {detail}");
-    if let Some(p) = &ctx.progress {
-        p.step_done(step, &detail);
-    }
-    ctx.recorder
-        .json(
-            Topic::ProtocolEvents,
-            at,
-            &StepEvent {
-                step,
-                event: "step-done",
-                detail,
-            },
-        )
-        .await;
-    ctx.recorder
-        .flush()
-        .await
-        .map_err(|e| RunError::Task(format!("recorder: {e}")))
-}
-
 /// Steps 1 and 2: the steady values at Gamma_0, Gamma_s and every Gamma_w.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SteadyStates {
@@ -428,14 +101,15 @@ pub struct SteadyStates {
 }
 
 /// Steps 1 and 2 on rigs from `pool`, with their step boundaries.
-pub async fn steady_steps<K, P>(pool: &Arc<P>, ctx: &Ctx) -> Result<SteadyStates, RunError>
+pub async fn steady_steps<K, P>(
+    pool: &Arc<P>,
+    ctx: &Ctx,
+    p: &Protocol,
+) -> Result<SteadyStates, RunError>
 where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let p = ctx.protocol.clone();
-    let t0 = RigTime::EPOCH;
-
     // Step 1.
     tracing::info!(
         "step 1/5: steady states at Gamma_0 = {} and Gamma_s = {}",
@@ -443,32 +117,18 @@ where
         p.gamma_s.value()
     );
     ctx.step_started("1-steady", 1, 2);
-    let outs = run_jobs::<K, P>(
-        pool,
-        ctx,
-        1,
-        vec![
-            (
-                0,
-                Job::Steady {
-                    role: "gamma_0",
-                    gamma: p.gamma_0,
-                },
-            ),
-            (
-                1,
-                Job::Steady {
-                    role: "gamma_s",
-                    gamma: p.gamma_s,
-                },
-            ),
-        ],
-    )
-    .await?;
-    let (steady_0, steady_s) = (*steady_of(&outs[0]), *steady_of(&outs[1]));
-    boundary(
-        ctx,
-        t0,
+    let jobs = vec![
+        steady_job("1-steady", STEADY_STREAM, 0, p.gamma_0),
+        steady_job("1-steady", STEADY_STREAM, 1, p.gamma_s),
+    ];
+    let mut outs = run_jobs::<K, P, _>(pool, ctx, jobs).await?.into_iter();
+    let mut next = || -> Result<SteadyValue, RunError> {
+        outs.next()
+            .ok_or(RunError::Internal("a steady job gave no output"))?
+            .steady()
+    };
+    let (steady_0, steady_s) = (next()?, next()?);
+    ctx.boundary(
         "1-steady",
         format!(
             "T_0 = {:.4e} J, T_s = {:.4e} J",
@@ -487,22 +147,15 @@ where
         .gamma_w
         .iter()
         .enumerate()
-        .map(|(g, &gamma)| {
-            (
-                g as u64,
-                Job::Steady {
-                    role: "gamma_w",
-                    gamma,
-                },
-            )
-        })
+        .map(|(g, &gamma)| steady_job("2-steady-gamma_w", STEADY_W_STREAM, g as u64, gamma))
         .collect();
     ctx.step_started("2-steady-gamma_w", 2, p.gamma_w.len());
-    let outs = run_jobs::<K, P>(pool, ctx, 2, jobs).await?;
-    let steady_w: Vec<SteadyValue> = outs.iter().map(|o| *steady_of(o)).collect();
-    boundary(
-        ctx,
-        t0,
+    let steady_w = run_jobs::<K, P, _>(pool, ctx, jobs)
+        .await?
+        .into_iter()
+        .map(|o| o.steady())
+        .collect::<Result<Vec<SteadyValue>, RunError>>()?;
+    ctx.boundary(
         "2-steady-gamma_w",
         format!("{} steady states", steady_w.len()),
     )
@@ -520,18 +173,32 @@ where
 pub async fn relaxation_runs<K, P>(
     pool: &Arc<P>,
     ctx: &Ctx,
+    p: &Protocol,
     range: Range<u32>,
 ) -> Result<Vec<Series>, RunError>
 where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let jobs = range.map(|i| (0, i, Job::Relaxation)).collect();
-    Ok(run_indexed_jobs::<K, P>(pool, ctx, 3, jobs)
+    let jobs = range
+        .map(|index| Job {
+            step: "3-relaxation",
+            stream: RELAXATION_STREAM,
+            group: 0,
+            index,
+            work: Realization::Record {
+                from: p.gamma_0,
+                switches: vec![(0.0, p.gamma_s)],
+                pre: p.relaxation.pre,
+                post: p.relaxation.record,
+            },
+        })
+        .collect();
+    run_jobs::<K, P, _>(pool, ctx, jobs)
         .await?
         .into_iter()
-        .map(series_of)
-        .collect())
+        .map(|o| o.series())
+        .collect()
 }
 
 /// The averaged relaxation of step 3, from every realization's series in index order.
@@ -573,6 +240,7 @@ pub fn waiting_times(
 pub async fn kovacs_runs<K, P>(
     pool: &Arc<P>,
     ctx: &Ctx,
+    p: &Protocol,
     waiting: &[WaitingTime],
     range: Range<u32>,
 ) -> Result<Vec<Vec<Series>>, RunError>
@@ -580,31 +248,33 @@ where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let p = &ctx.protocol;
     let n = p.realizations;
     let mut jobs = Vec::new();
     for (g, w) in waiting.iter().enumerate() {
-        let gamma_w = p.gamma_w[g];
         for r in range.clone() {
-            jobs.push((
-                g as u64,
-                g as u32 * n + r,
-                Job::Kovacs {
-                    gamma_w,
-                    t_w: w.t_w,
+            jobs.push(Job {
+                step: "5-kovacs",
+                stream: KOVACS_STREAM,
+                group: g as u64,
+                index: g as u32 * n + r,
+                work: Realization::Record {
+                    from: p.gamma_0,
+                    switches: vec![(0.0, p.gamma_s), (w.t_w, p.gamma_w[g])],
+                    pre: p.relaxation.pre,
+                    post: p.kovacs.record,
                 },
-            ));
+            });
         }
     }
-    let mut series = run_indexed_jobs::<K, P>(pool, ctx, 5, jobs)
+    let mut series = run_jobs::<K, P, _>(pool, ctx, jobs)
         .await?
         .into_iter()
-        .map(series_of);
+        .map(|o| o.series());
     let per_group = range.len();
-    Ok(waiting
+    waiting
         .iter()
         .map(|_| series.by_ref().take(per_group).collect())
-        .collect())
+        .collect()
 }
 
 /// One Gamma_w's analysis of step 5.
@@ -748,7 +418,7 @@ fn band_of(reference: &AveragedCurve, resampled: &[AveragedCurve], resamples: u3
 
 /// B, from the protocol's `[bootstrap]` table.
 fn resamples_of(p: &Protocol) -> u32 {
-    crate::analysis::bootstrap::BootstrapSpec::of_source(&p.source).resamples
+    p.bootstrap.resamples
 }
 
 fn bootstrap_on(p: &Protocol, series: &[Series]) -> bool {
@@ -928,23 +598,22 @@ pub fn assemble(a: Assembly<'_>) -> Results {
 }
 
 /// The whole Kovacs protocol on rigs from `pool`.
-pub async fn run_kovacs<K, P>(pool: Arc<P>, ctx: Ctx) -> Result<Results, RunError>
+pub async fn run_kovacs<K, P>(pool: Arc<P>, ctx: Ctx, p: &Protocol) -> Result<Results, RunError>
 where
     K: RigKind,
     P: RigPool<K> + 'static,
 {
-    let p = ctx.protocol.clone();
     let n = p.realizations;
     let t0 = RigTime::EPOCH;
 
     // Steps 1 and 2.
-    let steady = steady_steps::<K, P>(&pool, &ctx).await?;
+    let steady = steady_steps::<K, P>(&pool, &ctx, p).await?;
 
     // Step 3.
     tracing::info!("step 3/5: {n} relaxations Gamma_0 -> Gamma_s");
     ctx.step_started("3-relaxation", 3, n as usize);
-    let relax = relaxation_runs::<K, P>(&pool, &ctx, 0..n).await?;
-    let relaxation = relaxation_curves(&p, &relax);
+    let relax = relaxation_runs::<K, P>(&pool, &ctx, p, 0..n).await?;
+    let relaxation = relaxation_curves(p, &relax);
     for (name, curve) in &relaxation {
         ctx.recorder
             .json(
@@ -960,15 +629,10 @@ where
     if let (Some(progress), Some(t)) = (&ctx.progress, relaxation.get("T")) {
         progress.relaxation(t);
     }
-    let relaxation_band = relaxation_band(&p, &relax, &relaxation);
+    let relaxation_band = relaxation_band(p, &relax, &relaxation);
     drop(relax);
-    boundary(
-        &ctx,
-        t0,
-        "3-relaxation",
-        format!("{n} realizations averaged"),
-    )
-    .await?;
+    ctx.boundary("3-relaxation", format!("{n} realizations averaged"))
+        .await?;
     ctx.pause_point("3-relaxation").await?;
 
     // Step 4.
@@ -983,9 +647,7 @@ where
     if let Some(progress) = &ctx.progress {
         progress.waiting_times(&waiting);
     }
-    boundary(
-        &ctx,
-        t0,
+    ctx.boundary(
         "4-waiting-times",
         format!("{} waiting times", waiting.len()),
     )
@@ -998,12 +660,12 @@ where
         waiting.len()
     );
     ctx.step_started("5-kovacs", 5, waiting.len() * n as usize);
-    let mut groups = kovacs_runs::<K, P>(&pool, &ctx, &waiting, 0..n).await?;
+    let mut groups = kovacs_runs::<K, P>(&pool, &ctx, p, &waiting, 0..n).await?;
     let mut kovacs = Vec::with_capacity(waiting.len());
     let mut curves = Vec::with_capacity(waiting.len());
     for (g, w) in waiting.iter().enumerate().rev() {
         let group = groups.pop().ok_or(RunError::Internal("no Kovacs group"))?;
-        let a = analyse_kovacs(&p, g, w, &steady.gamma_w[g], &group)?;
+        let a = analyse_kovacs(p, g, w, &steady.gamma_w[g], &group)?;
         drop(group);
         ctx.recorder
             .json(Topic::AnalysisResults, t0, &a.entry)
@@ -1028,16 +690,11 @@ where
     }
     kovacs.reverse();
     curves.reverse();
-    boundary(
-        &ctx,
-        t0,
-        "5-kovacs",
-        format!("{} Kovacs curves", kovacs.len()),
-    )
-    .await?;
+    ctx.boundary("5-kovacs", format!("{} Kovacs curves", kovacs.len()))
+        .await?;
 
     Ok(assemble(Assembly {
-        protocol: &p,
+        protocol: p,
         rig_name: &ctx.rig_name,
         steady: &steady,
         waiting,

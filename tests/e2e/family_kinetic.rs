@@ -4,7 +4,9 @@
 //! ln(c_ref/c_i)/(|lambda_1| ds/dt), and Tz/Tz_s - 1 = k (T/T_s - 1) along the slow
 //! eigenvector, k = (lambda_1 + a)/(b r).
 
-use kovacs_run::protocol::family::{FamilyData, FamilyProtocol, run_family};
+use kovacs_run::Ctx;
+use kovacs_run::experiment::family::run_family;
+use kovacs_run::protocol::family::{FamilyData, FamilyProtocol};
 use kovacs_run::protocol::manifold::ManifoldResults;
 use kovacs_run::protocol::stepdown::StepDownResults;
 use kovacs_run::recorder::{Recorder, RunInfo};
@@ -75,14 +77,14 @@ fn run(scene: &Scene, p: FamilyProtocol, name: &str) -> (FamilyProtocol, FamilyD
         .unwrap();
     let data = rt
         .block_on(async {
-            let d = run_family::<Sim, _>(
-                pool,
-                p.clone(),
+            let ctx = Ctx::new(
+                p.acquisition(),
+                p.seed,
                 recorder.clone(),
                 CancellationToken::new(),
                 scene.name.clone(),
-            )
-            .await;
+            );
+            let d = run_family::<Sim, _>(pool, &ctx, &p).await;
             recorder.finish().await.unwrap();
             d
         })

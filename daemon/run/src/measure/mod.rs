@@ -1,10 +1,15 @@
-//! What one realization does on one rig. Every function here leaves the shaker driven as the
-//! protocol needs it; stopping it on every way out is the sequencer's job.
+//! What one realization does on one rig, with what it measures with ([`Acquisition`]), never
+//! a whole protocol. Every function here leaves the shaker driven as the protocol needs it;
+//! stopping it on every way out is the scheduler's job.
 
-use super::config::Protocol;
-use super::sequencer::{Ctx, RunError};
+pub mod frames;
+
 use crate::analysis::{SteadyDetector, SteadyVerdict, WindowStats};
+use crate::context::Ctx;
+use crate::error::RunError;
+use crate::protocol::sections::Acquisition;
 use crate::recorder::Topic;
+pub use crate::series::{Series, SteadyValue};
 use kovacs_drivers::edges::{locate_rising_edge, locate_transition};
 use kovacs_drivers::{
     Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, Gamma, Oscilloscope, Rig, RigKind,
@@ -21,49 +26,7 @@ pub const SCOPE_AFTER_SWITCH: f64 = 0.1;
 /// low level before it to be located against.
 pub const SCOPE_BEFORE_TRIGGER: f64 = 2e-3;
 
-/// A steady state as measured on one rig.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct SteadyValue {
-    pub gamma: f64,
-    /// Horizontal temperature T, J, and its standard error.
-    pub temperature: f64,
-    pub temperature_err: f64,
-    /// Vertical temperature Tz, J, where frames carry it.
-    pub tz: Option<f64>,
-    /// Kurtosis K, where frames carry it.
-    pub kurtosis: Option<f64>,
-    /// Rig seconds from the drive command to detection.
-    pub detected_after: f64,
-    /// Test windows it took.
-    pub windows: u32,
-}
-
-/// The per-frame series of one realization, the time axis zeroed at its last switch as
-/// located in the scope trace.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct Series {
-    pub t: Vec<f64>,
-    pub temperature: Vec<f64>,
-    /// Empty when the frames lack Tz (or K).
-    pub tz: Vec<f64>,
-    pub kurtosis: Vec<f64>,
-    /// The located switch instants, seconds after the located trigger edge.
-    pub switches: Vec<f64>,
-    /// Durations of the located changes, s.
-    pub ramps: Vec<f64>,
-}
-
-impl Series {
-    /// Seconds between the first and the last located switch (the realized t_w).
-    pub fn span_between_switches(&self) -> Option<f64> {
-        match self.switches.as_slice() {
-            [first, .., last] => Some(last - first),
-            _ => None,
-        }
-    }
-}
-
-fn drive(p: &Protocol, gamma: Gamma) -> Drive {
+fn drive(p: &Acquisition, gamma: Gamma) -> Drive {
     Drive {
         frequency: p.frequency,
         gamma,
@@ -87,7 +50,7 @@ pub async fn set_level<K: RigKind>(
     realization: u32,
     gamma: Gamma,
 ) -> Result<RigTime, RunError> {
-    let at = rig.shaker.set_drive(drive(&ctx.protocol, gamma)).await?;
+    let at = rig.shaker.set_drive(drive(&ctx.acquisition, gamma)).await?;
     if let Some(p) = &ctx.progress {
         p.setpoint(step, realization, at, gamma.value());
     }
@@ -99,7 +62,7 @@ pub async fn set_level<K: RigKind>(
                 step,
                 realization,
                 gamma: gamma.value(),
-                frequency: ctx.protocol.frequency.value(),
+                frequency: ctx.acquisition.frequency.value(),
                 accepted_at: at.secs(),
             },
         )
@@ -125,7 +88,7 @@ pub async fn confirm_level<K: RigKind>(
     realization: u32,
     gamma: Gamma,
 ) -> Result<(), RunError> {
-    let p = &ctx.protocol;
+    let p = &ctx.acquisition;
     let poll = Duration::from_secs_f64(p.frequency.period() * 8.0);
     let give_up = rig.clock.now() + p.steady.max_wait;
     while rig.shaker.status().await?.ramping {
@@ -183,7 +146,7 @@ async fn stop_camera<K: RigKind>(
     realization: u32,
     fired: RigTime,
 ) -> Result<Clip, RunError> {
-    let measured = super::frames::measured(rig.camera.stop().await?)
+    let measured = frames::measured(rig.camera.stop().await?)
         .map_err(|e| RunError::Task(format!("realization {realization} of {step}: {e}")))?;
     if !measured.exact.is_empty() {
         let exact = &measured.exact;
@@ -194,7 +157,7 @@ async fn stop_camera<K: RigKind>(
                 &serde_json::json!({
                     "realization": realization,
                     "step": step,
-                    "bias": super::frames::temperature_bias(exact),
+                    "bias": frames::temperature_bias(exact),
                     "t": exact.iter().map(|e| e.t).collect::<Vec<_>>(),
                     "measured": exact.iter().map(|e| e.measured).collect::<Vec<_>>(),
                     "exact": exact.iter().map(|e| e.exact).collect::<Vec<_>>(),
@@ -213,7 +176,7 @@ async fn record_clip<K: RigKind>(
     realization: u32,
     duration: f64,
 ) -> Result<Clip, RunError> {
-    rig.camera.start(ctx.protocol.camera_fps).await?;
+    rig.camera.start(ctx.acquisition.camera_fps).await?;
     let fired = rig.trigger.fire().await?;
     rig.clock.sleep(Duration::from_secs_f64(duration)).await?;
     let clip = stop_camera(rig, ctx, step, realization, fired).await?;
@@ -253,7 +216,7 @@ pub async fn prepare_steady<K: RigKind>(
     realization: u32,
     gamma: Gamma,
 ) -> Result<(f64, u32), RunError> {
-    let p = ctx.protocol.clone();
+    let p = ctx.acquisition;
     let start = set_level(rig, ctx, step, realization, gamma).await?;
     confirm_level(rig, ctx, step, realization, gamma).await?;
     let mut detector = SteadyDetector::new(p.steady);
@@ -303,7 +266,7 @@ pub async fn measure_steady<K: RigKind>(
     gamma: Gamma,
 ) -> Result<SteadyValue, RunError> {
     let (detected_after, windows) = prepare_steady(rig, ctx, step, realization, gamma).await?;
-    let clip = record_clip(rig, ctx, step, realization, ctx.protocol.steady.average).await?;
+    let clip = record_clip(rig, ctx, step, realization, ctx.acquisition.steady.average).await?;
     let stats = WindowStats::of(&temperatures(&clip));
     let mean_of = |f: &dyn Fn(&kovacs_drivers::Moments) -> Option<f64>| {
         let v: Vec<f64> = clip
@@ -324,21 +287,23 @@ pub async fn measure_steady<K: RigKind>(
     })
 }
 
-/// Steps 3 and 5: from a freshly prepared steady state at Gamma_0, records `pre` seconds,
+/// Steps 3 and 5: from a freshly prepared steady state at `from` (Gamma_0), records `pre` seconds,
 /// then applies each `(delay, gamma)` switch `delay` seconds after the previous one, and
 /// records `post` seconds after the last. The instants of the trigger and of every switch are
 /// located in the scope trace, and the frames' time axis is zeroed at the last switch.
+#[allow(clippy::too_many_arguments)]
 pub async fn record_switches<K: RigKind>(
     rig: &mut Rig<K>,
     ctx: &Ctx,
     step: &str,
     realization: u32,
+    from: Gamma,
     switches: &[(f64, Gamma)],
     pre: f64,
     post: f64,
 ) -> Result<Series, RunError> {
-    let p = ctx.protocol.clone();
-    prepare_steady(rig, ctx, step, realization, p.gamma_0).await?;
+    let p = ctx.acquisition;
+    prepare_steady(rig, ctx, step, realization, from).await?;
     let total_delay: f64 = switches.iter().map(|s| s.0).sum();
     rig.scope
         .arm(Duration::from_secs_f64(

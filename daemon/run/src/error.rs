@@ -1,0 +1,63 @@
+//! How a run goes wrong. One type for every protocol kind, so that an abort is told from a
+//! failure by its variant ([`RunError::Cancelled`]), never by its message.
+
+use kovacs_drivers::DriverError;
+use kovacs_drivers::edges::EdgeError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Driver(#[from] DriverError),
+    #[error("cannot locate {what} in the scope trace: {source}")]
+    Locate { what: String, source: EdgeError },
+    #[error(
+        "no steady state at Gamma = {gamma} after {waited:.2} s (last relative drift between windows {relative_drift:.2e})"
+    )]
+    NotSteady {
+        gamma: f64,
+        waited: f64,
+        relative_drift: f64,
+    },
+    #[error("level check failed at Gamma = {commanded}: {message}")]
+    Level {
+        commanded: f64,
+        measured: f64,
+        message: String,
+    },
+    #[error(
+        "T_s*(Gamma_w = {gamma_w}) = {t_star:.4e} J is not crossed by the averaged relaxation \
+         (T from {t_first:.4e} to {t_last:.4e} J): Gamma_w must give a steady temperature \
+         between T_s and T_0, and relaxation.record must be long enough"
+    )]
+    NoCrossing {
+        gamma_w: f64,
+        t_star: f64,
+        t_first: f64,
+        t_last: f64,
+    },
+    /// The measurements are in, but their analysis found nothing to report (a step-down
+    /// collapse with no curve above the noise, a manifold with no overlap, a plan that does
+    /// not fit the protocol).
+    #[error("{0}")]
+    Analysis(String),
+    /// The recording could not be written; what it holds so far is kept.
+    #[error("recorder: {0}")]
+    Recorder(String),
+    /// The run's cancellation token fired: the operator, a signal or a shutdown asked for it.
+    #[error("the run was cancelled")]
+    Cancelled,
+    #[error("a realization task failed: {0}")]
+    Task(String),
+    #[error("internal error: {0}")]
+    Internal(&'static str),
+}
+
+impl RunError {
+    /// The instrument a driver failure came from.
+    pub fn instrument(&self) -> Option<kovacs_drivers::Instrument> {
+        match self {
+            RunError::Driver(e) => Some(e.instrument),
+            _ => None,
+        }
+    }
+}

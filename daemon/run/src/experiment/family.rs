@@ -1,0 +1,120 @@
+//! A family of relaxations on the rig: the steady state at Gamma_s and N_r quenches from each
+//! Gamma_0, each from a freshly prepared steady state on a fresh rig from the pool, averaged on
+//! a common time axis zeroed at each realization's located quench. The same realizations as
+//! step 3 of the Kovacs protocol ([`Realization::Record`] with one switch).
+
+use crate::analysis::AveragedCurve;
+use crate::context::Ctx;
+use crate::error::RunError;
+use crate::experiment::kovacs::average;
+use crate::protocol::family::{FamilyCurve, FamilyData, FamilyProtocol};
+use crate::recorder::Topic;
+use crate::scheduler::{Job, Realization, run_jobs};
+use crate::series::Series;
+use kovacs_drivers::{RigKind, RigPool, RigTime};
+use std::sync::Arc;
+
+/// The seed stream of every family realization: apart from the Kovacs protocol's steps.
+const FAMILY_STREAM: u64 = 0xF00D;
+/// The group of the steady state at Gamma_s, apart from every curve's.
+const STEADY_GROUP: u64 = usize::MAX as u64;
+
+fn mean_before_zero(curve: Option<&AveragedCurve>) -> Option<f64> {
+    let c = curve?;
+    let v: Vec<f64> =
+        c.t.iter()
+            .zip(&c.mean)
+            .filter(|(t, _)| **t < 0.0)
+            .map(|(_, m)| *m)
+            .collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Runs the family on rigs from `pool`: the steady state at Gamma_s and every realization of
+/// every curve, in parallel up to the pool's capacity, each curve averaged in index order.
+pub async fn run_family<K, P>(
+    pool: Arc<P>,
+    ctx: &Ctx,
+    family: &FamilyProtocol,
+) -> Result<FamilyData, RunError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+{
+    let n = family.realizations;
+    tracing::info!(
+        "{}: steady state at Gamma_s = {} and {} curves of {n} realizations",
+        family.kind.as_str(),
+        family.gamma_s.value(),
+        family.gamma_0.len()
+    );
+    let mut jobs = vec![Job {
+        step: "1-steady",
+        stream: FAMILY_STREAM,
+        group: STEADY_GROUP,
+        index: 0,
+        work: Realization::Steady {
+            gamma: family.gamma_s,
+        },
+    }];
+    for (g, &gamma_0) in family.gamma_0.iter().enumerate() {
+        jobs.extend((0..n).map(|index| Job {
+            step: "3-relaxation",
+            stream: FAMILY_STREAM,
+            group: g as u64,
+            index,
+            work: Realization::Record {
+                from: gamma_0,
+                switches: vec![(0.0, family.gamma_s)],
+                pre: family.relaxation.pre,
+                post: family.relaxation.record,
+            },
+        }));
+    }
+    ctx.step_started("3-relaxation", 3, jobs.len());
+    let mut outputs = run_jobs::<K, P, _>(&pool, ctx, jobs).await?.into_iter();
+    let steady_s = outputs
+        .next()
+        .ok_or(RunError::Internal("no steady state at Gamma_s"))?
+        .steady()?;
+    let fps = family.camera_fps.value();
+    let mut curves = Vec::with_capacity(family.gamma_0.len());
+    for gamma_0 in &family.gamma_0 {
+        let group: Vec<Series> = outputs
+            .by_ref()
+            .take(n as usize)
+            .map(|o| o.series())
+            .collect::<Result<_, _>>()?;
+        let named = average(
+            &group,
+            fps,
+            -family.relaxation.pre,
+            family.relaxation.record,
+        );
+        for (name, curve) in &named {
+            ctx.recorder
+                .json(
+                    Topic::AnalysisCurve,
+                    RigTime::EPOCH,
+                    &serde_json::json!({
+                        "name": format!("relaxation/{}/{name}", gamma_0.value()),
+                        "curve": curve,
+                    }),
+                )
+                .await;
+        }
+        curves.push(FamilyCurve {
+            gamma_0: gamma_0.value(),
+            t_0: mean_before_zero(named.get("T")).unwrap_or(f64::NAN),
+            tz_0: mean_before_zero(named.get("Tz")),
+            realizations: group.len() as u32,
+            curves: named,
+        });
+    }
+    ctx.boundary(
+        "3-relaxation",
+        format!("{} curves of {n} realizations averaged", curves.len()),
+    )
+    .await?;
+    Ok(FamilyData { steady_s, curves })
+}

@@ -1,0 +1,142 @@
+//! What a run drives: a scene of simulated rigs or the lab's rig config, as configured, and
+//! the rig pool built from it; and the stop that makes a rig safe after a crash.
+
+use crate::executor::RunnerError;
+use crate::recorder::ShakerStop;
+use kovacs_drivers::lab::{Lab, RigConfig, SingleRig};
+use kovacs_drivers::{RigKind, RigPool, Shaker};
+use kovacs_sim::{Scene, Sim, SimPool};
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// How long a stop may take to reach a shaker after a crash before giving up on it.
+const STOP_TIMEOUT: Duration = Duration::from_secs(15);
+
+/// `None` for as fast as possible; refuses what is not a positive, finite pace.
+pub fn check_pace(pace: Option<f64>) -> Result<Option<f64>, RunnerError> {
+    match pace {
+        Some(p) if !(p.is_finite() && p > 0.0) => Err(RunnerError::Pace(p)),
+        p => Ok(p),
+    }
+}
+
+/// What a run drives, as configured: a scene of simulated rigs or the lab's rig config.
+#[derive(Debug, Clone)]
+pub enum RigSpec {
+    Scene(Box<Scene>),
+    Lab(Box<RigConfig>),
+}
+
+impl RigSpec {
+    /// From the `--rig` / `--scene` options; the embedded kinetic scene when neither is given.
+    pub fn from_paths(rig: Option<&Path>, scene: Option<&Path>) -> Result<RigSpec, RunnerError> {
+        match (rig, scene) {
+            (Some(_), Some(_)) => Err(RunnerError::RigAndScene),
+            (Some(rig), None) => Ok(RigSpec::Lab(Box::new(RigConfig::load(rig)?))),
+            (None, Some(scene)) => Ok(RigSpec::Scene(Box::new(Scene::load(scene)?))),
+            (None, None) => Ok(RigSpec::Scene(Box::new(Scene::default_kinetic()))),
+        }
+    }
+
+    pub fn name(&self) -> &str {
+        match self {
+            RigSpec::Scene(s) => &s.name,
+            RigSpec::Lab(c) => &c.name,
+        }
+    }
+
+    /// The configuration text, recorded with every run.
+    pub fn source(&self) -> &str {
+        match self {
+            RigSpec::Scene(s) => &s.source,
+            RigSpec::Lab(c) => &c.source,
+        }
+    }
+
+    pub fn is_lab(&self) -> bool {
+        matches!(self, RigSpec::Lab(_))
+    }
+}
+
+/// The rig a run drives: fresh simulated rigs, or the lab's one rig through its drivers.
+#[derive(Debug, Clone)]
+pub enum Target {
+    Sim(Arc<SimPool>),
+    Lab(Arc<SingleRig<Lab>>),
+}
+
+impl Target {
+    /// Builds the simulated pool (`jobs` rigs at once, at `pace`), or connects the lab rig,
+    /// which stops its shaker first.
+    pub async fn connect(
+        spec: &RigSpec,
+        jobs: usize,
+        pace: Option<f64>,
+    ) -> Result<Target, RunnerError> {
+        Ok(match spec {
+            RigSpec::Lab(config) => {
+                let rig = kovacs_drivers::lab::connect(config)
+                    .await
+                    .map_err(|source| RunnerError::Connect {
+                        rig: config.name.clone(),
+                        source,
+                    })?;
+                Target::Lab(Arc::new(SingleRig::new(rig)))
+            }
+            RigSpec::Scene(scene) => Target::Sim(Arc::new(SimPool::new(
+                Arc::new((**scene).clone()),
+                jobs,
+                pace,
+            ))),
+        })
+    }
+
+    /// Commands the shaker to stop and asks whether it is still driven: what makes the rig
+    /// safe after a crash. A simulated rig has nothing left running once its process died, but
+    /// is stopped all the same, so that the twin goes down the lab's path.
+    pub async fn stop_shaker(&self, rig_name: &str) -> ShakerStop {
+        match self {
+            Target::Sim(pool) => stop_on::<Sim, _>(pool.as_ref(), rig_name).await,
+            Target::Lab(pool) => stop_on::<Lab, _>(pool.as_ref(), rig_name).await,
+        }
+    }
+}
+
+async fn stop_on<K: RigKind, P: RigPool<K>>(pool: &P, rig_name: &str) -> ShakerStop {
+    let mut stop = ShakerStop::recovery(rig_name);
+    let mut rig = match tokio::time::timeout(STOP_TIMEOUT, pool.acquire(0)).await {
+        Ok(Ok(rig)) => rig,
+        Ok(Err(e)) => {
+            stop.error = Some(e.to_string());
+            return stop;
+        }
+        Err(_) => {
+            stop.error = Some("the rig was not available in time".into());
+            return stop;
+        }
+    };
+    match tokio::time::timeout(STOP_TIMEOUT, rig.shaker.stop()).await {
+        Ok(Ok(())) => stop.accepted = true,
+        Ok(Err(e)) => stop.error = Some(e.to_string()),
+        Err(_) => stop.error = Some("the stop command timed out".into()),
+    }
+    if let Ok(Ok(status)) = tokio::time::timeout(STOP_TIMEOUT, rig.shaker.status()).await {
+        stop.running = Some(status.running);
+    }
+    pool.release(rig).await;
+    stop
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pace_must_be_positive() {
+        assert!(check_pace(Some(0.0)).is_err());
+        assert!(check_pace(Some(f64::NAN)).is_err());
+        assert_eq!(check_pace(Some(2.0)).unwrap(), Some(2.0));
+        assert_eq!(check_pace(None).unwrap(), None);
+    }
+}

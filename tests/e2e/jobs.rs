@@ -1,0 +1,129 @@
+//! Every protocol kind gives the same bits for any number of rigs at once: a step-down and a
+//! manifold protocol through the one executor with `--jobs` 1, 2 and 4, on the kinetic scene
+//! with the frame noise of tracking (so that every realization differs and an average in
+//! another order would round differently).
+
+use super::common::{block_on, temp_path};
+use kovacs_run::executor::{Outcome, RunRequest, execute};
+use kovacs_run::{AnyProtocol, RigSpec, Target};
+use kovacs_sim::Scene;
+use std::path::{Path, PathBuf};
+use tokio_util::sync::CancellationToken;
+
+const STEP_DOWN: &str = r#"
+kind = "step-down"
+name = "jobs-stepdown"
+frequency = 643.217
+gamma_0 = [12.5, 10.5]
+gamma_s = 5.0
+realizations = 3
+camera_fps = 1000.0
+seed = 5
+[steady]
+window = 0.05
+rel_tol = 0.02
+z = 3.0
+consecutive = 3
+max_wait = 10.0
+average = 0.3
+level_cycles = 64
+level_tolerance = 0.05
+[relaxation]
+pre = 0.02
+record = 0.3
+[collapse]
+skip = 0.02
+floor = 0.05
+noise_z = 3.0
+"#;
+
+fn manifold() -> String {
+    STEP_DOWN
+        .replace("\"step-down\"", "\"manifold\"")
+        .replace("jobs-stepdown", "jobs-manifold")
+        .replace(
+            "[collapse]\nskip = 0.02\nfloor = 0.05\nnoise_z = 3.0",
+            "[transient]\nskip = 0.02\nbins = 20",
+        )
+}
+
+fn scene() -> Scene {
+    Scene::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-backend/scenes/kinetic-tracked.toml"),
+    )
+    .unwrap()
+}
+
+/// `results.json` with the recording's path left out (it names the run's folder), and every
+/// message of the recording as (topic, log time, payload), in a fixed order: parallel rigs
+/// interleave their messages in the file, but must not change one of them.
+fn run(text: &str, jobs: usize) -> (serde_json::Value, Vec<(String, u64, Vec<u8>)>) {
+    let protocol = AnyProtocol::from_toml(text, "jobs-test").unwrap();
+    let rig = RigSpec::Scene(Box::new(scene()));
+    let dir: PathBuf = temp_path(&format!("jobs-{}-{jobs}", protocol.name()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = block_on(async {
+        let target = Target::connect(&rig, jobs, None).await.unwrap();
+        execute(
+            &target,
+            &rig,
+            &protocol,
+            RunRequest {
+                id: "jobs".into(),
+                mcap: dir.join("run.mcap"),
+                output: dir.join("results.json"),
+                cancel: CancellationToken::new(),
+                progress: None,
+                log_layer: None,
+            },
+        )
+        .await
+        .unwrap()
+    });
+    assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.error);
+    let mut results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results.json")).unwrap()).unwrap();
+    results["mcap"] = serde_json::Value::Null;
+    let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
+    let mut messages: Vec<(String, u64, Vec<u8>)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| {
+            let m = m.unwrap();
+            let mut data = m.data.into_owned();
+            if m.channel.topic == "/analysis/results" {
+                // The results name their recording, as results.json does.
+                let mut v: serde_json::Value = serde_json::from_slice(&data).unwrap();
+                v["mcap"] = serde_json::Value::Null;
+                data = serde_json::to_vec(&v).unwrap();
+            }
+            (m.channel.topic.clone(), m.log_time, data)
+        })
+        .collect();
+    messages.sort();
+    let _ = std::fs::remove_dir_all(&dir);
+    (results, messages)
+}
+
+fn same_bits_for_any_jobs(text: &str, kind: &str) {
+    let (one, one_messages) = run(text, 1);
+    assert_eq!(one["kind"], kind, "{one}");
+    for jobs in [2, 4] {
+        let (other, other_messages) = run(text, jobs);
+        assert!(one == other, "results.json differs between --jobs 1 and {jobs}");
+        assert_eq!(one_messages.len(), other_messages.len());
+        assert!(
+            one_messages == other_messages,
+            "the recordings' messages differ between --jobs 1 and {jobs}"
+        );
+    }
+}
+
+#[test]
+fn a_step_down_gives_the_same_bits_for_any_jobs() {
+    same_bits_for_any_jobs(STEP_DOWN, "step-down");
+}
+
+#[test]
+fn a_manifold_gives_the_same_bits_for_any_jobs() {
+    same_bits_for_any_jobs(&manifold(), "manifold");
+}
