@@ -15,11 +15,6 @@ use tokio_util::sync::CancellationToken;
 
 pub const REALIZATIONS: u32 = 3;
 
-/// Held by the test that runs on the wall clock (the emulated lab rig) and by the CPU-heavy
-/// ones (the MD scene), so that the emulated rig's timing is never starved by a sibling test
-/// on a 2-core machine.
-pub static WALL_CLOCK: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-
 /// The paper's simulation protocol cut to the cheapest run that still exercises every step:
 /// three Gamma_w spanning the range and a few realizations.
 pub fn small_protocol() -> Protocol {

@@ -109,7 +109,10 @@ fn same_bits_for_any_jobs(text: &str, kind: &str) {
     assert_eq!(one["kind"], kind, "{one}");
     for jobs in [2, 4] {
         let (other, other_messages) = run(text, jobs);
-        assert!(one == other, "results.json differs between --jobs 1 and {jobs}");
+        assert!(
+            one == other,
+            "results.json differs between --jobs 1 and {jobs}"
+        );
         assert_eq!(one_messages.len(), other_messages.len());
         assert!(
             one_messages == other_messages,

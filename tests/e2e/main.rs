@@ -4,7 +4,6 @@
 mod common;
 mod family_kinetic;
 mod jobs;
-mod lab_emulated;
 mod mcap_file;
 mod md_protocol;
 mod merge;

@@ -40,7 +40,6 @@ record = 0.3
 /// Runs MD_SMOKE on `scene`; returns the results and the mean bias of the measured T against
 /// the exact one over the recorded clips.
 fn run_on(scene: Scene, file: &str) -> (kovacs_run::results::Results, f64) {
-    let _alone = crate::common::WALL_CLOCK.blocking_lock();
     let protocol = Protocol::from_toml(MD_SMOKE, "md-smoke").unwrap();
     let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
     let (outcome, mcap) = block_on(run_protocol::<Sim, _>(

@@ -697,3 +697,88 @@ fn the_api_and_its_event_stream_over_tcp() {
         let _ = std::fs::remove_dir_all(&dir);
     });
 }
+
+/// A step-down protocol on the kinetic scene: the cheapest family run (two curves of two
+/// realizations, short records).
+const STEP_DOWN: &str = r#"
+kind = "step-down"
+name = "api-stepdown"
+frequency = 643.217
+gamma_0 = [12.5, 10.5]
+gamma_s = 5.0
+realizations = 2
+camera_fps = 1000.0
+[steady]
+window = 0.05
+rel_tol = 0.02
+z = 3.0
+consecutive = 3
+max_wait = 10.0
+average = 0.2
+level_cycles = 64
+level_tolerance = 0.05
+[relaxation]
+pre = 0.02
+record = 0.3
+[collapse]
+skip = 0.02
+floor = 0.05
+noise_z = 3.0
+"#;
+
+#[test]
+fn a_step_down_protocol_is_queued_run_and_downloaded_like_a_kovacs_run() {
+    block_on(async {
+        let dir = scratch("api-stepdown");
+        let daemon = start(&dir, None).await;
+        let r = daemon.router();
+        // The protocol directory's step-down and manifold files are served by name.
+        let protocols = get(&r, "/api/protocols").await;
+        let kind_of = |name: &str| {
+            protocols
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|p| p["name"] == name)
+                .map(|p| p["kind"].clone())
+        };
+        assert_eq!(kind_of("md-stepdown"), Some("step-down".into()));
+        assert_eq!(kind_of("md-manifold"), Some("manifold".into()));
+        assert_eq!(kind_of("paper-simulation"), Some("kovacs".into()));
+
+        let run = submit(&r, STEP_DOWN).await;
+        let id = run["id"].as_str().unwrap().to_string();
+        assert_eq!(run["kind"], "step-down");
+        let run = wait_run(&r, &id, "finished").await;
+        assert_eq!(run["has_results"], true, "{run}");
+        assert_eq!(run["has_recording"], true);
+        let results = get(&r, &format!("/api/runs/{id}/results.json")).await;
+        assert_eq!(results["kind"], "step-down");
+        assert_eq!(results["run_id"], id.as_str());
+        let shifts = results["collapse"]["shifts"].as_array().unwrap();
+        assert_eq!(shifts.len(), 2);
+        // Relaxing from lower down takes less time: the curve from 10.5 is shifted later.
+        assert!(shifts[1]["t_gamma"].as_f64().unwrap() > 0.0, "{shifts:?}");
+        let mcap = ask(
+            &r,
+            "GET",
+            &format!("/api/runs/{id}/recording.mcap"),
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(mcap.status, StatusCode::OK);
+        let messages = support::json_messages(&mcap.body);
+        assert!(messages.iter().any(|(t, v)| t == "/protocol/events"
+            && v["step"] == "run"
+            && v["event"] == "finished"));
+        assert!(
+            messages
+                .iter()
+                .filter(|(t, _)| t == "/shaker/status")
+                .all(|(_, v)| v["running"] == false)
+        );
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}

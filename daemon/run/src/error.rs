@@ -1,8 +1,14 @@
-//! How a run goes wrong. One type for every protocol kind, so that an abort is told from a
-//! failure by its variant ([`RunError::Cancelled`]), never by its message.
+//! How a run goes wrong: during it ([`RunError`], one type for every protocol kind, so that an
+//! abort is told from a failure by its variant, [`RunError::Cancelled`], never by its
+//! message), and around it ([`RunnerError`]: its inputs, its files).
 
+use crate::protocol::ProtocolError;
+use crate::recorder::RecorderError;
 use kovacs_drivers::DriverError;
 use kovacs_drivers::edges::EdgeError;
+use kovacs_drivers::lab::RigConfigError;
+use kovacs_sim::scene::SceneError;
+use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -60,4 +66,33 @@ impl RunError {
             _ => None,
         }
     }
+}
+
+/// What goes wrong around a run: its inputs before it starts, its files after it ends. What
+/// goes wrong during it is a [`RunError`] in the report.
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    #[error("no protocol file {spec}, and no embedded protocol of that name ({})", crate::protocol::kinds::NAMED_PROTOCOLS.join(", "))]
+    NoProtocol { spec: String },
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error(transparent)]
+    RigConfig(#[from] RigConfigError),
+    #[error("--rig and --scene exclude each other: a run drives the lab rig or a simulated one")]
+    RigAndScene,
+    #[error("pace must be a positive number of simulated seconds per second, got {0}")]
+    Pace(f64),
+    #[error("cannot connect the rig {rig}: {source}")]
+    Connect { rig: String, source: DriverError },
+    #[error(transparent)]
+    Recorder(#[from] RecorderError),
+    #[error("cannot write {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot serialize the results: {0}")]
+    Json(#[from] serde_json::Error),
 }

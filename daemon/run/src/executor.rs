@@ -10,48 +10,19 @@
 
 use crate::context::Ctx;
 use crate::error::RunError;
+pub use crate::error::RunnerError;
 use crate::progress::Progress;
-use crate::protocol::{Acquisition, ProtocolError};
-use crate::recorder::{LogLayer, Recorder, RecorderError, RecordingSummary, RunInfo, Topic};
+use crate::protocol::Acquisition;
+use crate::recorder::{LogLayer, Recorder, RecordingSummary, RunInfo, Topic};
 use crate::target::{RigSpec, Target};
-use kovacs_drivers::lab::{Lab, RigConfigError};
-use kovacs_drivers::{DriverError, Instrument, RigKind, RigPool, RigTime};
+use kovacs_drivers::lab::Lab;
+use kovacs_drivers::{Instrument, RigKind, RigPool, RigTime};
 use kovacs_sim::Sim;
-use kovacs_sim::scene::SceneError;
 use serde::Serialize;
 use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
-
-/// What goes wrong around a run: its inputs before it starts, its files after it ends. What
-/// goes wrong during it is a [`RunError`] in the report.
-#[derive(Debug, thiserror::Error)]
-pub enum RunnerError {
-    #[error(transparent)]
-    Protocol(#[from] ProtocolError),
-    #[error("no protocol file {spec}, and no embedded protocol of that name ({})", crate::protocol::kinds::NAMED_PROTOCOLS.join(", "))]
-    NoProtocol { spec: String },
-    #[error(transparent)]
-    Scene(#[from] SceneError),
-    #[error(transparent)]
-    RigConfig(#[from] RigConfigError),
-    #[error("--rig and --scene exclude each other: a run drives the lab rig or a simulated one")]
-    RigAndScene,
-    #[error("pace must be a positive number of simulated seconds per second, got {0}")]
-    Pace(f64),
-    #[error("cannot connect the rig {rig}: {source}")]
-    Connect { rig: String, source: DriverError },
-    #[error(transparent)]
-    Recorder(#[from] RecorderError),
-    #[error("cannot write {}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("cannot serialize the results: {0}")]
-    Json(#[from] serde_json::Error),
-}
 
 /// A protocol of any kind by embedded name or by file path.
 pub fn load_protocol(spec: &str) -> Result<crate::protocol::AnyProtocol, RunnerError> {

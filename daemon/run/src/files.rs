@@ -1,7 +1,7 @@
 //! The files around runs: atomic writes, run names and times, and the recovery of the
 //! recordings a crash left unfinished.
 
-use crate::executor::RunnerError;
+use crate::error::RunnerError;
 use crate::recorder::{self, Interruption, RecorderError, Recovery};
 use serde::Serialize;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! What a run drives: a scene of simulated rigs or the lab's rig config, as configured, and
 //! the rig pool built from it; and the stop that makes a rig safe after a crash.
 
-use crate::executor::RunnerError;
+use crate::error::RunnerError;
 use crate::recorder::ShakerStop;
 use kovacs_drivers::lab::{Lab, RigConfig, SingleRig};
 use kovacs_drivers::{RigKind, RigPool, Shaker};

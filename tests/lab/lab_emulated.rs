@@ -21,8 +21,6 @@ async fn run_emulated(
     scene: &Scene,
     name: &str,
 ) -> (Result<Results, RunError>, PathBuf) {
-    // The emulated rig runs on the wall clock: no CPU-heavy sibling test runs meanwhile.
-    let _alone = crate::common::WALL_CLOCK.lock().await;
     let config = RigConfig::from_toml(&emulation.rig_toml, "emulated").unwrap();
     let rig = connect(&config).await.unwrap();
     tokio::time::timeout(
