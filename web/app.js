@@ -354,6 +354,12 @@ function renderHistory(runs) {
     const tr = document.createElement("tr");
     const id = document.createElement("td");
     id.textContent = r.id;
+    if (r.kind && r.kind !== "kovacs") {
+      const k = document.createElement("span");
+      k.className = "kind";
+      k.textContent = ` ${r.kind}`;
+      id.appendChild(k);
+    }
     const st = document.createElement("td");
     st.textContent = r.status + (r.error ? ` (${r.error})` : "");
     st.className = "status-" + r.status;
@@ -499,7 +505,7 @@ async function init() {
     for (const p of state.protocols) {
       const o = document.createElement("option");
       o.value = p.name;
-      o.textContent = p.name;
+      o.textContent = p.kind && p.kind !== "kovacs" ? `${p.name} (${p.kind})` : p.name;
       o.title = p.description || "";
       sel.appendChild(o);
     }

@@ -78,7 +78,9 @@ pub fn document() -> Value {
                         "instruments": {"type": "array", "items": schema_ref("Instrument")}}},
                     "live": schema_ref("Live")}},
                 "Protocol": {"type": "object", "properties": {
-                    "name": {"type": "string"}, "description": {"type": "string"}}},
+                    "name": {"type": "string"},
+                    "kind": {"enum": ["kovacs", "step-down", "manifold"]},
+                    "description": {"type": "string"}}},
                 "Submit": {"type": "object", "description": "exactly one of the two",
                     "properties": {
                         "protocol": {"type": "string", "description": "a name from /api/protocols"},
@@ -86,6 +88,7 @@ pub fn document() -> Value {
                 "Run": {"type": "object", "properties": {
                     "id": {"type": "string"},
                     "protocol": {"type": "string"},
+                    "kind": {"enum": ["kovacs", "step-down", "manifold"]},
                     "status": {"enum": ["queued", "running", "paused", "finished", "aborted", "failed", "interrupted"]},
                     "submitted": {"type": "string", "format": "date-time"},
                     "started": {"type": ["string", "null"], "format": "date-time"},
