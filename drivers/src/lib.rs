@@ -1,27 +1,17 @@
 //! The lab's instrument drivers behind the traits of `kovacs-rig`: the Keysight scope over
-//! SCPI, the Modbus shaker controller and DAQ, the serial trigger box, the Phantom's .cine
-//! files, the lab rig built from them, and protocol-level emulators of each instrument.
+//! SCPI, the Modbus shaker controller and DAQ, the serial trigger box, the lab rig built from
+//! them, and protocol-level emulators of each instrument.
 //!
-//! The traits, units and errors are re-exported here under their old paths, so that a driver
-//! reads `crate::units::Gamma` as it always has.
+//! The traits, units and errors of `kovacs-rig` and the .cine files of `kovacs-cine` are
+//! re-exported here under their old paths, so that a driver reads `crate::units::Gamma` as it
+//! always has.
 
-pub use kovacs_rig::{
-    accelerometer, camera, clock, edges, error, oscilloscope, rig, shaker, units,
-};
+pub use kovacs_cine as cine;
+pub use kovacs_rig::*;
 
-pub mod cine;
 pub mod keysight;
 pub mod lab;
 pub mod modbus;
 pub mod retry;
 mod secs;
 pub mod trigger_box;
-
-pub use accelerometer::{AccelReading, Accelerometer};
-pub use camera::{Camera, CameraImage, CameraTrigger, Clip, Frame, FrameData, Moments, Particles};
-pub use clock::Clock;
-pub use error::{DriverError, ErrorKind, Instrument};
-pub use oscilloscope::{Oscilloscope, ScopeSignal, Trace};
-pub use rig::{Rig, RigKind, RigPool};
-pub use shaker::{Drive, Shaker, ShakerLimits, ShakerStatus};
-pub use units::{G0, Gamma, Hertz, RigTime};

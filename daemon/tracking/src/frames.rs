@@ -2,7 +2,7 @@
 //! already in memory (the renderer's).
 
 use super::image::{Image, ImageError};
-use kovacs_drivers::cine::{CineError, CineFile};
+use kovacs_cine::{CineError, CineFile};
 use std::path::{Path, PathBuf};
 
 /// Why a frame cannot be had, naming the file.
@@ -173,7 +173,7 @@ pub fn write_image(path: &Path, img: &Image) -> Result<(), FrameError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use kovacs_drivers::cine::{CineSpec, CineWriter};
+    use kovacs_cine::{CineSpec, CineWriter};
 
     fn tmp(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("kovacs-frames-{}", std::process::id()));
@@ -225,7 +225,7 @@ mod tests {
         let spec = CineSpec::new(4, 3, 16, 2);
         let mut w = CineWriter::create(&p, spec.clone()).unwrap();
         for k in 0..2u16 {
-            let img = kovacs_drivers::cine::Image {
+            let img = kovacs_cine::Image {
                 width: 4,
                 height: 3,
                 bits: 16,

@@ -1,6 +1,6 @@
 //! The gray image the tracker reads: owned samples, rows top-down, with their bit depth.
 
-use kovacs_drivers::cine;
+use kovacs_cine as cine;
 
 /// A gray image: `width * height` samples, row after row from the top, each below
 /// `2^bit_depth`.

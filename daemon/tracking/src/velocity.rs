@@ -7,7 +7,7 @@
 //! the 2D mean squared position error.
 
 use super::link::Links;
-use kovacs_drivers::Moments;
+use kovacs_rig::Moments;
 
 /// Pixels to metres, frames to seconds, and the sphere's mass.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

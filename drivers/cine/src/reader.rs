@@ -3,7 +3,7 @@
 use super::config::PhantomConfig;
 use super::layout::{annotation, bitmap, header, i32_at, setup, tagged, u16_at, u32_at};
 use super::{CineError, CineTime, Image, RowOrder};
-use crate::units::Hertz;
+use kovacs_rig::Hertz;
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::Path;

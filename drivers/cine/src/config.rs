@@ -7,7 +7,7 @@
 //! fps = 1000.0
 //! ```
 
-use crate::units::Hertz;
+use kovacs_rig::Hertz;
 use serde::{Deserialize, Serialize};
 
 /// What the camera keeps around a trigger. A Phantom records into a ring buffer continuously;

@@ -11,7 +11,7 @@
 use super::config::{PhantomConfig, PhantomConfigError};
 use super::layout::{bitmap, header, put_i32, put_u16, put_u32, setup, tagged};
 use super::{CineTime, Image, RowOrder};
-use crate::units::Hertz;
+use kovacs_rig::Hertz;
 use std::fs::File;
 use std::io::{self, BufWriter, Seek, SeekFrom, Write};
 use std::path::Path;
