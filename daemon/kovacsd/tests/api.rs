@@ -782,3 +782,91 @@ fn a_step_down_protocol_is_queued_run_and_downloaded_like_a_kovacs_run() {
         let _ = std::fs::remove_dir_all(&dir);
     });
 }
+
+#[test]
+fn a_step_down_run_pauses_between_curves_resumes_and_aborts() {
+    block_on(async {
+        let dir = scratch("api-stepdown-control");
+        // Paced: the run takes long enough to be paused and aborted on the way.
+        let daemon = start(&dir, Some(1.0)).await;
+        let r = daemon.router();
+        let id = submit(&r, STEP_DOWN).await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        wait_run(&r, &id, "running").await;
+        let paused = ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{id}/pause"),
+            Some(TOKEN),
+            None,
+        )
+        .await;
+        assert_eq!(paused.status, StatusCode::OK);
+        // The pause takes effect at the boundary after the first curve.
+        wait_run(&r, &id, "paused").await;
+        let resumed = ask(
+            &r,
+            "POST",
+            &format!("/api/runs/{id}/resume"),
+            Some(TOKEN),
+            None,
+        )
+        .await;
+        assert_eq!(resumed.status, StatusCode::OK);
+        let run = wait_run(&r, &id, "finished").await;
+        assert_eq!(run["has_results"], true);
+        let events = support::json_messages(
+            &ask(
+                &r,
+                "GET",
+                &format!("/api/runs/{id}/recording.mcap"),
+                None,
+                None,
+            )
+            .await
+            .body,
+        );
+        assert!(
+            events
+                .iter()
+                .any(|(t, v)| t == "/protocol/events" && v["event"] == "paused"),
+            "the pause is recorded"
+        );
+
+        // Aborted mid-run: the abort is told by the run's state, every shaker ends stopped.
+        let id = submit(&r, STEP_DOWN).await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        wait_run(&r, &id, "running").await;
+        let aborted = ask(&r, "DELETE", &format!("/api/runs/{id}"), Some(TOKEN), None).await;
+        assert_eq!(aborted.status, StatusCode::OK);
+        let run = wait_run(&r, &id, "aborted").await;
+        assert_eq!(run["error"], "aborted by the operator");
+        assert_eq!(run["has_results"], false);
+        let messages = support::json_messages(
+            &ask(
+                &r,
+                "GET",
+                &format!("/api/runs/{id}/recording.mcap"),
+                None,
+                None,
+            )
+            .await
+            .body,
+        );
+        assert!(messages.iter().any(|(t, v)| t == "/protocol/events"
+            && v["step"] == "run"
+            && v["event"] == "aborted"));
+        assert!(
+            messages
+                .iter()
+                .filter(|(t, _)| t == "/shaker/status")
+                .all(|(_, v)| v["running"] == false)
+        );
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}

@@ -45,26 +45,36 @@ impl Ctx {
         }
     }
 
-    /// A step boundary where a pause asked for takes effect.
+    /// A step boundary where a pause asked for takes effect; the pause and the resumption
+    /// are recorded, so that the recording says why the rig stood still.
     pub(crate) async fn pause_point(&self, after: &str) -> Result<(), RunError> {
-        match &self.progress {
-            Some(p) => p.gate(after, &self.cancel).await,
-            None => Ok(()),
+        let Some(p) = &self.progress else {
+            return Ok(());
+        };
+        if !p.pause_requested() {
+            return Ok(());
         }
+        self.event(after, "paused", String::new()).await;
+        let gate = p.gate(after, &self.cancel).await;
+        self.event(
+            after,
+            if gate.is_ok() {
+                "resumed"
+            } else {
+                "aborted-while-paused"
+            },
+            String::new(),
+        )
+        .await;
+        gate
     }
 
-    /// Records the end of a step, tells the watchers, and flushes the recording so that a
-    /// crash later loses nothing of it.
-    pub(crate) async fn boundary(&self, step: &str, detail: String) -> Result<(), RunError> {
+    async fn event(&self, step: &str, event: &str, detail: String) {
         #[derive(serde::Serialize)]
         struct StepEvent<'a> {
             step: &'a str,
             event: &'a str,
             detail: String,
-        }
-        tracing::info!("{step}: {detail}");
-        if let Some(p) = &self.progress {
-            p.step_done(step, &detail);
         }
         self.recorder
             .json(
@@ -72,11 +82,21 @@ impl Ctx {
                 kovacs_drivers::RigTime::EPOCH,
                 &StepEvent {
                     step,
-                    event: "step-done",
+                    event,
                     detail,
                 },
             )
             .await;
+    }
+
+    /// Records the end of a step, tells the watchers, and flushes the recording so that a
+    /// crash later loses nothing of it.
+    pub(crate) async fn boundary(&self, step: &str, detail: String) -> Result<(), RunError> {
+        tracing::info!("{step}: {detail}");
+        if let Some(p) = &self.progress {
+            p.step_done(step, &detail);
+        }
+        self.event(step, "step-done", detail).await;
         self.recorder
             .flush()
             .await

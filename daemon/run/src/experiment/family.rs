@@ -31,7 +31,9 @@ fn mean_before_zero(curve: Option<&AveragedCurve>) -> Option<f64> {
 }
 
 /// Runs the family on rigs from `pool`: the steady state at Gamma_s and every realization of
-/// every curve, in parallel up to the pool's capacity, each curve averaged in index order.
+/// every curve, a curve at a time (its realizations in parallel up to the pool's capacity,
+/// averaged in index order), with a step boundary after each curve where a pause asked for
+/// takes effect.
 pub async fn run_family<K, P>(
     pool: Arc<P>,
     ctx: &Ctx,
@@ -48,7 +50,9 @@ where
         family.gamma_s.value(),
         family.gamma_0.len()
     );
-    let mut jobs = vec![Job {
+    // The steady state at Gamma_s goes with the first curve; each curve is a batch of its own,
+    // with a step boundary after it where a pause takes effect.
+    let steady_job = Job {
         step: "1-steady",
         stream: FAMILY_STREAM,
         group: STEADY_GROUP,
@@ -56,8 +60,15 @@ where
         work: Realization::Steady {
             gamma: family.gamma_s,
         },
-    }];
+    };
+    let fps = family.camera_fps.value();
+    let mut steady_s = None;
+    let mut curves = Vec::with_capacity(family.gamma_0.len());
     for (g, &gamma_0) in family.gamma_0.iter().enumerate() {
+        let mut jobs: Vec<Job<Realization>> = Vec::with_capacity(n as usize + 1);
+        if g == 0 {
+            jobs.push(steady_job.clone());
+        }
         jobs.extend((0..n).map(|index| Job {
             step: "3-relaxation",
             stream: FAMILY_STREAM,
@@ -70,21 +81,16 @@ where
                 post: family.relaxation.record,
             },
         }));
-    }
-    ctx.step_started("3-relaxation", 3, jobs.len());
-    let mut outputs = run_jobs::<K, P, _>(&pool, ctx, jobs).await?.into_iter();
-    let steady_s = outputs
-        .next()
-        .ok_or(RunError::Internal("no steady state at Gamma_s"))?
-        .steady()?;
-    let fps = family.camera_fps.value();
-    let mut curves = Vec::with_capacity(family.gamma_0.len());
-    for gamma_0 in &family.gamma_0 {
-        let group: Vec<Series> = outputs
-            .by_ref()
-            .take(n as usize)
-            .map(|o| o.series())
-            .collect::<Result<_, _>>()?;
+        ctx.step_started("3-relaxation", 3, jobs.len());
+        let mut outputs = run_jobs::<K, P, _>(&pool, ctx, jobs).await?.into_iter();
+        if g == 0 {
+            let s = outputs
+                .next()
+                .ok_or(RunError::Internal("no steady state at Gamma_s"))?
+                .steady()?;
+            steady_s = Some(s);
+        }
+        let group: Vec<Series> = outputs.map(|o| o.series()).collect::<Result<_, _>>()?;
         let named = average(
             &group,
             fps,
@@ -103,6 +109,9 @@ where
                 )
                 .await;
         }
+        if let (Some(progress), Some(t)) = (&ctx.progress, named.get("T")) {
+            progress.relaxation(t);
+        }
         curves.push(FamilyCurve {
             gamma_0: gamma_0.value(),
             t_0: mean_before_zero(named.get("T")).unwrap_or(f64::NAN),
@@ -110,7 +119,17 @@ where
             realizations: group.len() as u32,
             curves: named,
         });
+        if g + 1 < family.gamma_0.len() {
+            let step = format!("3-relaxation-{}", gamma_0.value());
+            ctx.boundary(
+                &step,
+                format!("Gamma_0 = {}: {n} realizations averaged", gamma_0.value()),
+            )
+            .await?;
+            ctx.pause_point(&step).await?;
+        }
     }
+    let steady_s = steady_s.ok_or(RunError::Internal("no steady state at Gamma_s"))?;
     ctx.boundary(
         "3-relaxation",
         format!("{} curves of {n} realizations averaged", curves.len()),
