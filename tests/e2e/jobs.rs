@@ -5,7 +5,7 @@
 
 use super::common::{block_on, temp_path};
 use kovacs_run::executor::{Outcome, RunRequest, execute};
-use kovacs_run::{AnyProtocol, RigSpec, Target};
+use kovacs_run::{AnyProtocol, AnyResults, RigSpec, Target};
 use kovacs_sim::Scene;
 use std::path::{Path, PathBuf};
 use tokio_util::sync::CancellationToken;
@@ -81,8 +81,22 @@ fn run(text: &str, jobs: usize) -> (serde_json::Value, Vec<(String, u64, Vec<u8>
         .unwrap()
     });
     assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.error);
-    let mut results: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("results.json")).unwrap()).unwrap();
+    let text = std::fs::read_to_string(dir.join("results.json")).unwrap();
+    // Typed results read back to the same file.
+    let typed = AnyResults::from_json(&text).unwrap();
+    assert_eq!(typed.kind(), protocol.kind());
+    let again = serde_json::to_string_pretty(&typed).unwrap();
+    if again != text {
+        let (a, b): (serde_json::Value, serde_json::Value) = (
+            serde_json::from_str(&again).unwrap(),
+            serde_json::from_str(&text).unwrap(),
+        );
+        panic!(
+            "typed results differ from the file: {}",
+            first_difference(&a, &b, "")
+        );
+    }
+    let mut results: serde_json::Value = serde_json::from_str(&text).unwrap();
     results["mcap"] = serde_json::Value::Null;
     let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
     let mut messages: Vec<(String, u64, Vec<u8>)> = mcap::MessageStream::new(&bytes)
@@ -129,4 +143,32 @@ fn a_step_down_gives_the_same_bits_for_any_jobs() {
 #[test]
 fn a_manifold_gives_the_same_bits_for_any_jobs() {
     same_bits_for_any_jobs(&manifold(), "manifold");
+}
+
+/// Where two JSON documents first differ, as a path.
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: &str) -> String {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            for k in x.keys().chain(y.keys()) {
+                match (x.get(k), y.get(k)) {
+                    (Some(p), Some(q)) if p != q => {
+                        return first_difference(p, q, &format!("{at}.{k}"));
+                    }
+                    (Some(_), Some(_)) => {}
+                    _ => return format!("{at}.{k} is only on one side"),
+                }
+            }
+            format!("{at}: key order")
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            let i = x.iter().zip(y).position(|(p, q)| p != q).unwrap_or(0);
+            first_difference(&x[i], &y[i], &format!("{at}[{i}]"))
+        }
+        _ => format!(
+            "{at}: {} against {}",
+            a.to_string().chars().take(80).collect::<String>(),
+            b.to_string().chars().take(80).collect::<String>()
+        ),
+    }
 }

@@ -171,3 +171,20 @@ fn the_protocol_runs_on_one_rig_in_turn_as_in_the_lab() {
         );
     }
 }
+
+#[test]
+fn kovacs_results_read_back_typed_to_the_same_bits() {
+    let text = serde_json::to_string_pretty(&small_run().results).unwrap();
+    let typed = kovacs_run::AnyResults::from_json(&text).unwrap();
+    assert_eq!(typed.kind(), kovacs_run::ProtocolKind::Kovacs);
+    assert_eq!(serde_json::to_string_pretty(&typed).unwrap(), text);
+    // A field of the wrong type is refused, with where it stands.
+    let e = kovacs_run::AnyResults::from_json(&text.replacen(
+        "\"realizations\": 3",
+        "\"realizations\": \"3\"",
+        1,
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("invalid type") && e.contains("line"), "{e}");
+}

@@ -7,12 +7,12 @@ use crate::series::SteadyValue;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Results {
     /// The run's name; its MCAP file is `mcap`.
     pub run_id: String,
     pub mcap: String,
-    pub units: BTreeMap<&'static str, &'static str>,
+    pub units: BTreeMap<String, String>,
     pub protocol: String,
     pub scene: String,
     pub software_version: String,
@@ -27,7 +27,7 @@ pub struct Results {
     pub curves: Curves,
 }
 
-pub fn units() -> BTreeMap<&'static str, &'static str> {
+pub fn units() -> BTreeMap<String, String> {
     BTreeMap::from([
         ("gamma", "peak plate acceleration / g (dimensionless)"),
         (
@@ -48,12 +48,15 @@ pub fn units() -> BTreeMap<&'static str, &'static str> {
         ("t_min", "s from the located switch to Gamma_w"),
         ("t_m", "s from the located switch to Gamma_w"),
     ])
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .collect()
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct SteadyEntry {
     /// "gamma_0", "gamma_s" or "gamma_w".
-    pub role: &'static str,
+    pub role: String,
     pub gamma: f64,
     #[serde(rename = "T")]
     pub temperature: f64,
@@ -70,7 +73,7 @@ pub struct SteadyEntry {
 impl SteadyEntry {
     pub fn new(role: &'static str, v: &SteadyValue) -> Self {
         SteadyEntry {
-            role,
+            role: role.to_string(),
             gamma: v.gamma,
             temperature: v.temperature,
             temperature_err: v.temperature_err,
@@ -90,7 +93,7 @@ pub struct WaitingTime {
     pub t_s_star: f64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct KovacsEntry {
     pub gamma_w: f64,
     /// The waiting time the protocol aimed at (step 4).
@@ -124,7 +127,7 @@ pub struct KovacsEntry {
 }
 
 /// Bootstrap spreads of the hump's estimates (method in `docs/BOOTSTRAP.md`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct KovacsBootstrap {
     pub resamples: u32,
     #[serde(rename = "H_min")]
@@ -137,7 +140,7 @@ pub struct KovacsBootstrap {
 /// A pointwise bootstrap band of an averaged curve: on the curve's own grid, the standard
 /// error and the 68 % percentile interval of the resampled means (NaN, written null, where
 /// fewer than two resamples cover a point).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct CurveBand {
     pub resamples: u32,
     pub t: Vec<f64>,
@@ -146,7 +149,7 @@ pub struct CurveBand {
     pub hi68: Vec<f64>,
 }
 
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
 pub struct Curves {
     /// Step 3: T and, where measured, Tz and K against t from the quench.
     pub relaxation: BTreeMap<String, AveragedCurve>,
@@ -160,7 +163,7 @@ pub struct Curves {
     pub kovacs: Vec<KovacsCurves>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct KovacsCurves {
     pub gamma_w: f64,
     pub curves: BTreeMap<String, AveragedCurve>,

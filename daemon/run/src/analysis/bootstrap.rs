@@ -35,7 +35,7 @@ impl Default for BootstrapSpec {
 }
 
 /// The bootstrap spread of one estimate.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct Spread {
     /// Standard deviation of the resampled estimates.
     pub stderr: f64,

@@ -23,7 +23,7 @@ pub struct Ensemble {
 }
 
 /// The averaged curve of one channel.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct AveragedCurve {
     pub t: Vec<f64>,
     pub mean: Vec<f64>,

@@ -25,7 +25,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 /// The results of a protocol of any kind, as `results.json` holds them (the step-down and
-/// manifold files say their `kind`; a Kovacs file has none, as it always had).
+/// manifold files say their `kind`; a Kovacs file has none, as it always had). Read back
+/// typed with [`AnyResults::from_json`].
 #[derive(Debug, Clone, Serialize)]
 #[serde(untagged)]
 pub enum AnyResults {
@@ -35,6 +36,17 @@ pub enum AnyResults {
 }
 
 impl AnyResults {
+    /// A `results.json` of any kind, read by its `kind`; a missing field is named in the
+    /// error, a value of the wrong type placed by line and column.
+    pub fn from_json(text: &str) -> Result<AnyResults, serde_json::Error> {
+        let v: serde_json::Value = serde_json::from_str(text)?;
+        Ok(match v.get("kind").and_then(serde_json::Value::as_str) {
+            Some("step-down") => AnyResults::StepDown(Box::new(serde_json::from_value(v)?)),
+            Some("manifold") => AnyResults::Manifold(Box::new(serde_json::from_value(v)?)),
+            _ => AnyResults::Kovacs(Box::new(serde_json::from_value(v)?)),
+        })
+    }
+
     /// The table `kovacsd run` prints.
     pub fn table(&self) -> String {
         match self {

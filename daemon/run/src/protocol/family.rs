@@ -237,7 +237,7 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
 }
 
 /// The averaged relaxation from one Gamma_0.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct FamilyCurve {
     pub gamma_0: f64,
     /// The mean T over the `pre` seconds before the quench: the steady T at Gamma_0.

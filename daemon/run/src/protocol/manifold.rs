@@ -24,7 +24,7 @@ use crate::series::SteadyValue;
 use serde::Serialize;
 
 /// The universal curve and the curves' spread about it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct Manifold {
     /// x = T/T_s at the bin centres (geometric) that two curves or more share.
     pub x: Vec<f64>,
@@ -233,10 +233,10 @@ pub fn manifold(
 }
 
 /// `results.json` of a manifold run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct ManifoldResults {
     /// Always "manifold".
-    pub kind: &'static str,
+    pub kind: String,
     pub run_id: String,
     pub mcap: String,
     pub protocol: String,
@@ -275,7 +275,7 @@ impl ManifoldResults {
         }
         let manifold = manifold(&pairs, data.steady_s.temperature, tz_s, &p.transient)?;
         Ok(ManifoldResults {
-            kind: "manifold",
+            kind: "manifold".into(),
             run_id: String::new(),
             mcap: String::new(),
             protocol: p.name.clone(),

@@ -24,7 +24,7 @@ use crate::series::SteadyValue;
 use serde::Serialize;
 
 /// The shift of one curve.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct CurveShift {
     pub gamma_0: f64,
     /// Seconds added to the curve's time to put it on the master.
@@ -37,7 +37,7 @@ pub struct CurveShift {
 }
 
 /// The whole collapse.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct Collapse {
     pub reference_gamma_0: f64,
     /// In the order of the curves given, the master's own (t_gamma = 0) included.
@@ -221,10 +221,10 @@ pub fn collapse(
 }
 
 /// `results.json` of a step-down run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct StepDownResults {
     /// Always "step-down".
-    pub kind: &'static str,
+    pub kind: String,
     pub run_id: String,
     pub mcap: String,
     pub protocol: String,
@@ -257,7 +257,7 @@ impl StepDownResults {
             &p.collapse,
         )?;
         Ok(StepDownResults {
-            kind: "step-down",
+            kind: "step-down".into(),
             run_id: String::new(),
             mcap: String::new(),
             protocol: p.name.clone(),
