@@ -39,11 +39,14 @@ impl AnyResults {
     /// A `results.json` of any kind, read by its `kind`; a missing field is named in the
     /// error, a value of the wrong type placed by line and column.
     pub fn from_json(text: &str) -> Result<AnyResults, serde_json::Error> {
-        let v: serde_json::Value = serde_json::from_str(text)?;
-        Ok(match v.get("kind").and_then(serde_json::Value::as_str) {
-            Some("step-down") => AnyResults::StepDown(Box::new(serde_json::from_value(v)?)),
-            Some("manifold") => AnyResults::Manifold(Box::new(serde_json::from_value(v)?)),
-            _ => AnyResults::Kovacs(Box::new(serde_json::from_value(v)?)),
+        #[derive(serde::Deserialize)]
+        struct Kind {
+            kind: Option<String>,
+        }
+        Ok(match serde_json::from_str::<Kind>(text)?.kind.as_deref() {
+            Some("step-down") => AnyResults::StepDown(Box::new(serde_json::from_str(text)?)),
+            Some("manifold") => AnyResults::Manifold(Box::new(serde_json::from_str(text)?)),
+            _ => AnyResults::Kovacs(Box::new(serde_json::from_str(text)?)),
         })
     }
 
