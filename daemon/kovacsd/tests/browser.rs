@@ -1,7 +1,7 @@
 //! The operator's panel in a real headless Chromium, driven over WebDriver: `kovacsd serve` on
 //! the kinetic scene in real time, a run started from the panel with an uploaded protocol file,
-//! the plot and the table seen to update, the run aborted through the confirmation dialog, and a
-//! screenshot saved.
+//! the plot and the table seen to update, the run aborted through the confirmation dialog, a
+//! step-down run started and listed with its kind and results, and a screenshot saved.
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`scripts/test` installs them). Without them
 //! the test says so and passes, unless `KOVACS_REQUIRE_BROWSER=1` (set by `scripts/test`, so CI
@@ -16,6 +16,33 @@ use std::time::{Duration, Instant};
 
 const KOVACSD: &str = env!("CARGO_BIN_EXE_kovacsd");
 const TOKEN: &str = "browser-test-token";
+
+/// The cheapest step-down protocol: two curves of two realizations on the kinetic scene.
+const STEP_DOWN: &str = r#"
+kind = "step-down"
+name = "panel-stepdown"
+frequency = 643.217
+gamma_0 = [12.5, 10.5]
+gamma_s = 5.0
+realizations = 2
+camera_fps = 1000.0
+[steady]
+window = 0.05
+rel_tol = 0.02
+z = 3.0
+consecutive = 3
+max_wait = 10.0
+average = 0.2
+level_cycles = 64
+level_tolerance = 0.05
+[relaxation]
+pre = 0.02
+record = 0.3
+[collapse]
+skip = 0.02
+floor = 0.05
+noise_z = 3.0
+"#;
 
 /// Kills a child process when the test ends, however it ends.
 struct Reaped(Child);
@@ -309,6 +336,42 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     )
     .await;
 
+    // A step-down protocol is started, followed and listed like a Kovacs run.
+    let step_down = dir.join("step-down.toml");
+    std::fs::write(&step_down, STEP_DOWN).unwrap();
+    c.execute(
+        "document.getElementById('protocol-file').value = '';",
+        vec![],
+    )
+    .await
+    .unwrap();
+    c.find(Locator::Id("protocol-file"))
+        .await
+        .unwrap()
+        .send_keys(&step_down.canonicalize().unwrap().display().to_string())
+        .await
+        .unwrap();
+    c.find(Locator::Id("start"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let listed = until(
+        &c,
+        "the step-down run finished in the history, with its kind and its results",
+        "(() => { const tr = document.querySelector('#history tbody tr'); if (!tr) return ''; \
+          const [id, st, , links] = tr.querySelectorAll('td'); \
+          return id.textContent.includes('step-down') && st.textContent.startsWith('finished') \
+            && links.textContent.includes('results') && id.textContent; })()",
+        Duration::from_secs(60),
+    )
+    .await;
+    assert!(
+        listed.as_str().unwrap().starts_with("panel-stepdown"),
+        "{listed}"
+    );
+
     let shot = c.screenshot().await.unwrap();
     assert!(shot.starts_with(b"\x89PNG"), "a PNG screenshot");
     let path = dir.join("panel.png");
@@ -320,8 +383,10 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     // finished and downloadable.
     let runs: Value =
         serde_json::from_str(&http_get(&url, "/api/runs").expect("the run list")).unwrap();
-    assert_eq!(runs[0]["status"], json!("aborted"), "{runs}");
-    assert_eq!(runs[0]["has_recording"], json!(true), "{runs}");
+    assert_eq!(runs[1]["status"], json!("aborted"), "{runs}");
+    assert_eq!(runs[1]["has_recording"], json!(true), "{runs}");
+    assert_eq!(runs[0]["kind"], json!("step-down"), "{runs}");
+    assert_eq!(runs[0]["has_results"], json!(true), "{runs}");
 }
 
 /// A plain HTTP/1.1 GET on loopback, enough for the daemon's JSON.
