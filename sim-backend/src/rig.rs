@@ -370,7 +370,7 @@ impl Oscilloscope for SimScope {
         for i in 0..n {
             let t = start + i as f64 * dt;
             let v = match signal {
-                ScopeSignal::Drive => w.drive_volts(t) + s.noise * w.gaussian(),
+                ScopeSignal::Drive => w.drive_volts(t, dt) + s.noise * w.gaussian(),
                 ScopeSignal::Trigger => w.trigger_volts(t),
             };
             volts.push(v as f32);

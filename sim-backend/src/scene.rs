@@ -95,6 +95,11 @@ pub struct ShakerFidelity {
     pub ramp_rate: f64,
     /// Seconds from an accepted command to the start of the change.
     pub latency: f64,
+    /// Drive cycles between the controller's amplitude refreshes: a change starts at the
+    /// first refresh instant (a whole number of these periods from t = 0, where the drive's
+    /// phase starts) after the latency, as a lab controller changes the amplitude only at its
+    /// refresh time. 0: at once. At most 1000.
+    pub refresh_cycles: u32,
     pub max_gamma: f64,
     pub min_frequency: f64,
     pub max_frequency: f64,
@@ -105,6 +110,7 @@ impl Default for ShakerFidelity {
         ShakerFidelity {
             ramp_rate: 0.0,
             latency: 0.0,
+            refresh_cycles: 0,
             max_gamma: 25.0,
             min_frequency: 5.0,
             max_frequency: 5000.0,
@@ -267,6 +273,15 @@ impl Scene {
             ("camera.trigger_latency", self.camera.trigger_latency),
             ("camera.temperature_noise", self.camera.temperature_noise),
         ];
+        if self.shaker.refresh_cycles > 1000 {
+            return Err(bad(
+                "shaker.refresh_cycles",
+                &format!(
+                    "must be at most 1000 drive cycles, got {}",
+                    self.shaker.refresh_cycles
+                ),
+            ));
+        }
         for (field, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(field, &format!("must be finite and >= 0, got {v}")));

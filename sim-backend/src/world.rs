@@ -160,20 +160,37 @@ impl World {
         self.frequencies[i.saturating_sub(1)].1
     }
 
-    /// Mean level over [a, b], for the accelerometer.
+    /// Mean level over [a, b] (for the accelerometer, and each scope sample), exact: the
+    /// level is linear between knots, so the integral is a sum of trapezoids between them.
     pub fn mean_level(&self, a: f64, b: f64) -> f64 {
-        const N: usize = 256;
-        (0..N)
-            .map(|i| self.level_at(a + (b - a) * (i as f64 + 0.5) / N as f64))
-            .sum::<f64>()
-            / N as f64
+        if b <= a {
+            return self.level_at(a);
+        }
+        let k = &self.knots;
+        let mut i = k.partition_point(|&(tk, _)| tk <= a);
+        let (mut x, mut sum) = (a, 0.0);
+        while x < b {
+            let next = if i < k.len() && k[i].0 < b { k[i].0 } else { b };
+            sum += (next - x) * (self.level_at(x) + self.level_before(next)) / 2.0;
+            x = next;
+            while i < k.len() && k[i].0 <= x {
+                i += 1;
+            }
+        }
+        sum / (b - a)
     }
 
-    /// Commands a new level at the current time: after the controller latency the level moves
-    /// from wherever it is to `gamma`, at once or at the ramp rate.
+    /// Commands a new level at the current time: after the controller latency, at its next
+    /// amplitude refresh if it refreshes per cycle, the level moves from wherever it is to
+    /// `gamma`, at once or at the ramp rate.
     pub fn command_level(&mut self, gamma: f64, frequency: Option<f64>) {
         let fidelity = self.scene.shaker;
-        let onset = self.t + fidelity.latency;
+        let mut onset = self.t + fidelity.latency;
+        let f = frequency.unwrap_or_else(|| self.frequency_at(onset));
+        if fidelity.refresh_cycles > 0 && f > 0.0 {
+            let period = f64::from(fidelity.refresh_cycles) / f;
+            onset = (onset / period).ceil() * period;
+        }
         let from = self.level_at(onset);
         // The commanded future after the onset is replaced by the new command.
         self.knots.retain(|&(tk, _)| tk <= onset);
@@ -358,9 +375,13 @@ impl World {
         debug_assert!((trigger + latency + index as f64 / rec.fps - t).abs() < 1e-9);
     }
 
-    /// Drive signal volts at `t`, noise excluded.
-    pub fn drive_volts(&self, t: f64) -> f64 {
-        self.scene.scope.volts_per_gamma * self.level_at(t)
+    /// The drive signal's sample at `t`, noise excluded: the mean over the sample's interval
+    /// [t - dt/2, t + dt/2], as an integrating converter (or a front end whose bandwidth
+    /// matches the sample rate) reports it. A level change between samples then leaves its
+    /// sub-sample position in the samples, as the trigger line's one-sample rise does, and
+    /// the scope trace locates it exactly (`kovacs_rig::edges`), not to within a sample.
+    pub fn drive_volts(&self, t: f64, dt: f64) -> f64 {
+        self.scene.scope.volts_per_gamma * self.mean_level(t - dt / 2.0, t + dt / 2.0)
     }
 
     /// Trigger line volts at `t`: a pulse per edge, with a rise of one scope sample so that
@@ -426,6 +447,33 @@ mod tests {
         scene.shaker.ramp_rate = ramp_rate;
         scene.shaker.latency = latency;
         World::new(Arc::new(scene), 7).unwrap()
+    }
+
+    #[test]
+    fn a_controller_that_refreshes_per_cycle_changes_the_level_at_its_next_refresh() {
+        let mut scene = Scene::default_kinetic();
+        scene.shaker.latency = 1e-3;
+        scene.shaker.refresh_cycles = 2;
+        let mut w = World::new(Arc::new(scene), 7).unwrap();
+        w.advance_to(0.0123).unwrap();
+        // At 100 Hz a refresh every 20 ms: the command at 12.3 ms, plus 1 ms, waits for 20 ms.
+        w.command_level(5.0, Some(100.0));
+        let onset = w.truth.drive_changes[0].onset;
+        assert!((onset - 0.02).abs() < 1e-12, "{onset}");
+        assert_eq!(w.level_before(onset), 0.0);
+        assert_eq!(w.level_at(onset), 5.0);
+    }
+
+    #[test]
+    fn a_mean_level_is_exact_across_jumps_and_ramps() {
+        let mut w = world(0.0, 1e-3);
+        w.command_level(5.0, Some(100.0));
+        // 0 until 1 ms, then 5: over [0.75, 1.75] ms, 0.75 ms of it at 5.
+        assert!((w.mean_level(0.75e-3, 1.75e-3) - 3.75).abs() < 1e-12);
+        let mut w = world(100.0, 0.0);
+        w.command_level(10.0, Some(100.0));
+        // The ramp 0 -> 10 over 0.1 s: its mean over the first 0.05 s is 2.5.
+        assert!((w.mean_level(0.0, 0.05) - 2.5).abs() < 1e-12);
     }
 
     #[test]

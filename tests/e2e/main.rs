@@ -2,6 +2,7 @@
 //! One binary, modules by purpose.
 
 mod common;
+mod exact;
 mod family_kinetic;
 mod jobs;
 mod mcap_file;

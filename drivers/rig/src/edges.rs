@@ -1,10 +1,14 @@
 //! Locating instants in scope traces, as the lab does by hand: the drive change and the
 //! camera trigger, each to a fraction of a sample.
 //!
-//! A level change is located by its onset: the instant the drive starts to move. The onset is
-//! extrapolated from the 20 % and 80 % crossings of the smoothed signal, which is exact for a
-//! linear ramp and for a jump, and insensitive to the noise on the flat levels, because the
-//! levels come from medians of many samples and the crossings sit on the steep part.
+//! A level change is located by its onset: the instant the drive starts to move. A sample is
+//! taken to be the signal's mean over its interval (an integrating converter, or a front end
+//! whose bandwidth matches the sample rate: a jump between two samples leaves a sample part
+//! way, and so its sub-sample position). The change's midpoint then follows exactly from the
+//! area between the signal and its new level around the change, for any change symmetric about
+//! its midpoint (a jump, a linear ramp), and its duration from the 20 % and 80 % crossings of
+//! the smoothed signal; the onset is the midpoint less half the duration. The levels come from
+//! medians of many samples, so noise on the flat parts moves neither.
 
 use crate::oscilloscope::Trace;
 use crate::units::RigTime;
@@ -152,17 +156,35 @@ pub fn locate_transition(
         (a + i) as f64 + frac
     };
     let i20 = cross(0.2, i80);
-    let i50 = cross(0.5, i80);
     let i80f = cross(0.8, i80 + 1);
     let span = (i80f - i20).max(0.0);
-    // A moving average of width 2 half + 1 stretches a jump into a ramp of that width, and a
-    // ramp by the same amount: take it back out of the duration, never out of the midpoint.
-    let width = (2 * half + 1) as f64;
-    let duration_samples = (span / 0.6 - width).max(0.0);
-    let onset = i50 - duration_samples / 2.0 - 0.5;
+    // The 20-80 % span S of a linear ramp of D samples after a moving average of width w:
+    // 0.6 w while D <= 0.4 w (no shorter change can be told from a jump), then
+    // D + w - 2 sqrt(0.4 w D), then 0.6 D once D >= 2.5 w (both crossings on the ramp's
+    // straight part). Inverted here, with the samples' own averaging counted into w, and a
+    // margin of two deviations of S (the smoothing leaves a twentieth of the step as noise)
+    // before a change counts as a ramp.
+    let width = (2 * half + 2) as f64;
+    let duration_samples = if span <= 0.6 * width + 0.15 * width {
+        0.0
+    } else if span >= 1.5 * width {
+        span / 0.6
+    } else {
+        ((0.4 * width).sqrt() + (span - 0.6 * width).sqrt()).powi(2)
+    };
+    // The midpoint from the area: over samples lo..=hi that start on the old level and end on
+    // the new one, each the mean over [i - 1/2, i + 1/2], the sum of the progress is exactly
+    // hi + 1/2 - midpoint for a change symmetric about its midpoint. The window spans the
+    // change and a few samples either side, so that little noise enters the sum.
+    let margin = half + 3 + duration_samples.ceil() as usize;
+    let lo = ((i20 - a as f64).floor() as usize).saturating_sub(margin);
+    let hi = (((i80f - a as f64).ceil() as usize) + margin).min(n - 1);
+    let progress: f64 = raw[lo..=hi].iter().map(|v| (v - before) / step).sum();
+    let midpoint = a as f64 + hi as f64 + 0.5 - progress;
+    let onset = midpoint - duration_samples / 2.0;
     Ok(Transition {
         onset: trace.time_of(onset),
-        midpoint: trace.time_of(i50 - 0.5),
+        midpoint: trace.time_of(midpoint),
         duration: duration_samples * trace.dt,
         before,
         after,
@@ -190,7 +212,9 @@ fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
 }
 
 /// Locates the first rising edge of a logic signal (the camera trigger) between `from` and
-/// `to`: the crossing of the half-way level, interpolated between samples.
+/// `to`: its midpoint, from the area between the samples and the high level around the first
+/// crossing of the half-way level (exact for an edge whose rise is symmetric, the samples being
+/// means over their intervals; see the module's notes).
 pub fn locate_rising_edge(trace: &Trace, from: RigTime, to: RigTime) -> Result<RigTime, EdgeError> {
     let (a, b) = window(trace, from, to)?;
     let v = &trace.volts[a..b];
@@ -222,9 +246,19 @@ pub fn locate_rising_edge(trace: &Trace, from: RigTime, to: RigTime) -> Result<R
             noise,
             min_snr: MIN_SNR,
         })?;
-    let (v0, v1) = (f64::from(v[i]), f64::from(v[i + 1]));
-    let frac = (mid - v0) / (v1 - v0);
-    Ok(trace.time_of((a + i) as f64 + frac))
+    // Samples i - 3 ..= i + 4 hold the rise, as long as they stay on the two levels: the
+    // window ends before the pulse falls again.
+    let (low, high) = (f64::from(lo), f64::from(hi));
+    let first = i.saturating_sub(3);
+    let mut last = i + 1;
+    while last + 1 < v.len() && last < i + 4 && f64::from(v[last + 1]) >= mid {
+        last += 1;
+    }
+    let progress: f64 = v[first..=last]
+        .iter()
+        .map(|&x| (f64::from(x) - low) / (high - low))
+        .sum();
+    Ok(trace.time_of(a as f64 + last as f64 + 0.5 - progress))
 }
 
 #[cfg(test)]
@@ -246,24 +280,27 @@ mod tests {
     }
 
     /// A level trace that changes from `v0` to `v1` starting at `onset`, linearly over `ramp`
-    /// seconds, each sample the average of the signal over its interval (as a band-limited
-    /// scope front end sees it, approximately).
+    /// seconds, each sample the mean of the signal over its interval [t - dt/2, t + dt/2]
+    /// (computed exactly), plus noise.
     fn ramp_trace(onset: f64, ramp: f64, v0: f64, v1: f64, sigma: f64, seed: u64) -> Trace {
         let dt = 1e-4;
         let mut seed = seed;
-        let level = |t: f64| {
+        // The integral of the level from 0 to t.
+        let area = |t: f64| {
             if t <= onset {
-                v0
-            } else if ramp == 0.0 || t >= onset + ramp {
-                v1
+                v0 * t
+            } else if t >= onset + ramp {
+                v0 * onset + (v0 + v1) / 2.0 * ramp + v1 * (t - onset - ramp)
             } else {
-                v0 + (v1 - v0) * (t - onset) / ramp
+                let x = t - onset;
+                v0 * onset + v0 * x + (v1 - v0) * x * x / (2.0 * ramp)
             }
         };
         let volts = (0..4000)
             .map(|i| {
                 let t = i as f64 * dt;
-                (level(t) + sigma * noise(&mut seed)) as f32
+                let mean = (area(t + dt / 2.0) - area(t - dt / 2.0)) / dt;
+                (mean + sigma * noise(&mut seed)) as f32
             })
             .collect();
         Trace {
@@ -275,11 +312,32 @@ mod tests {
     }
 
     #[test]
-    fn jump_is_located_to_a_sample() {
-        let tr = ramp_trace(0.123456, 0.0, 5.0, 2.0, 0.0, 1);
-        let x = locate_transition(&tr, tr.t0, RigTime::from_secs(0.1), tr.end()).unwrap();
-        assert!((x.onset.secs() - 0.123456).abs() < 1e-4, "{x:?}");
-        assert!(x.duration < 2e-4);
+    fn a_jump_is_located_exactly_wherever_it_falls_between_samples() {
+        for k in 0..=20 {
+            // From on a sample to half way and on to the next one.
+            let onset = 0.1234 + f64::from(k) * 5e-6;
+            for (v0, v1) in [(5.0, 2.0), (1.0, 1.1)] {
+                let tr = ramp_trace(onset, 0.0, v0, v1, 0.0, 1);
+                let x = locate_transition(&tr, tr.t0, RigTime::from_secs(0.1), tr.end()).unwrap();
+                assert!((x.onset.secs() - onset).abs() < 1e-9, "{k}: {x:?}");
+                assert_eq!(x.duration, 0.0, "{k}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_ramp_is_located_to_a_small_part_of_a_sample() {
+        for k in 0..10 {
+            let onset = 0.2 + f64::from(k) * 1.3e-5;
+            let tr = ramp_trace(onset, 0.01, 1.0, 3.0, 0.0, 1);
+            let x = locate_transition(&tr, tr.t0, RigTime::from_secs(0.19), tr.end()).unwrap();
+            // The midpoint exactly; the onset as well as the duration is estimated.
+            assert!(
+                (x.midpoint.secs() - (onset + 0.005)).abs() < 1e-9,
+                "{k}: {x:?}"
+            );
+            assert!((x.onset.secs() - onset).abs() < 1e-4, "{k}: {x:?}");
+        }
     }
 
     #[test]
@@ -359,12 +417,12 @@ mod tests {
     }
 
     #[test]
-    fn trigger_edge_is_interpolated() {
-        let mut tr = ramp_trace(0.05, 0.0, 0.0, 5.0, 0.0, 1);
-        // A real edge has a finite rise: put the crossing between two samples.
-        let i = (0.05f64 / tr.dt).floor() as usize + 1;
-        tr.volts[i] = 2.5 + 1.25;
-        let t = locate_rising_edge(&tr, tr.t0, tr.end()).unwrap();
-        assert!(t.secs() > (i - 1) as f64 * tr.dt && t.secs() < i as f64 * tr.dt);
+    fn a_trigger_edge_is_located_exactly_between_samples() {
+        for k in 0..=20 {
+            let edge = 0.05 + f64::from(k) * 5e-6;
+            let tr = ramp_trace(edge, 0.0, 0.0, 5.0, 0.0, 1);
+            let t = locate_rising_edge(&tr, tr.t0, tr.end()).unwrap();
+            assert!((t.secs() - edge).abs() < 1e-9, "{k}: {t:?}");
+        }
     }
 }

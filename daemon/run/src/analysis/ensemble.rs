@@ -2,8 +2,12 @@
 //!
 //! Every realization is sampled at its own frame instants, offset from its located switch
 //! instant by a fraction of a frame that differs from one realization to the next. Each is
-//! interpolated linearly onto one grid t_k = t_start + k dt before averaging, so that the
-//! average never mixes samples taken at different times after the switch.
+//! interpolated onto one grid t_k = t_start + k dt before averaging, so that the average never
+//! mixes samples taken at different times after the switch. The interpolation is the cubic
+//! through the four frames around each grid point (linear at a series' ends): a relaxation
+//! is convex, and the straight line between frames a millisecond apart would lift it by
+//! dt^2 T''/8, which moves a crossing by dt^2/(8 tau), about 10 us on the paper's layer, and the
+//! Kovacs hump, which is a small difference of temperatures, by tenths of a percent.
 
 use serde::Serialize;
 
@@ -20,6 +24,32 @@ pub struct Ensemble {
     m2: Vec<f64>,
     count: Vec<u32>,
     realizations: u32,
+}
+
+/// The value at `tk` in [t[j], t[j + 1]]: the cubic through t[j - 1 ..= j + 2] where those
+/// four exist and are finite, else the straight line between t[j] and t[j + 1].
+pub(crate) fn interpolate(t: &[f64], v: &[f64], j: usize, tk: f64) -> f64 {
+    if j >= 1 && j + 2 < t.len() && v[j - 1..=j + 2].iter().all(|x| x.is_finite()) {
+        return extrapolate(&t[j - 1..=j + 2], &v[j - 1..=j + 2], tk);
+    }
+    let (t0, t1) = (t[j], t[j + 1]);
+    let w = if t1 > t0 { (tk - t0) / (t1 - t0) } else { 0.0 };
+    v[j] + w * (v[j + 1] - v[j])
+}
+
+/// The Lagrange polynomial through the points (`ts`, `vs`), at `x`.
+pub(crate) fn extrapolate(ts: &[f64], vs: &[f64], x: f64) -> f64 {
+    let mut sum = 0.0;
+    for a in 0..ts.len() {
+        let mut w = 1.0;
+        for b in 0..ts.len() {
+            if a != b {
+                w *= (x - ts[b]) / (ts[a] - ts[b]);
+            }
+        }
+        sum += w * vs[a];
+    }
+    sum
 }
 
 /// The averaged curve of one channel.
@@ -68,13 +98,11 @@ impl Ensemble {
             while j + 2 < t.len() && t[j + 1] < tk {
                 j += 1;
             }
-            let (t0, t1) = (t[j], t[j + 1]);
-            let w = if t1 > t0 { (tk - t0) / (t1 - t0) } else { 0.0 };
             for (c, v) in values.iter().enumerate() {
                 if v.is_empty() {
                     continue;
                 }
-                let x = v[j] + w * (v[j + 1] - v[j]);
+                let x = interpolate(t, v, j, tk);
                 if x.is_finite() {
                     let i = c * self.len + k;
                     self.count[i] += 1;

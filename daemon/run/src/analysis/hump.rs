@@ -13,7 +13,23 @@ pub fn crossing_time(curve: &AveragedCurve, level: f64, from: f64) -> Option<f64
         }
         let (y0, y1) = (y[i - 1], y[i]);
         if y0 >= level && y1 <= level && y0 > y1 {
-            Some(t[i - 1] + (y0 - level) / (y0 - y1) * (t[i] - t[i - 1]))
+            // The straight line's crossing, refined on the cubic through the neighbours (a
+            // relaxation is convex: the line crosses late by dt^2 T'' / (8 |T'|)).
+            let (ta, tb) = (t[i - 1], t[i]);
+            let mut x = ta + (y0 - level) / (y0 - y1) * (tb - ta);
+            if i >= 2 && i + 1 < t.len() {
+                let (mut lo, mut hi) = (ta, tb);
+                for _ in 0..60 {
+                    let v = super::ensemble::interpolate(t, y, i - 1, x);
+                    if v > level {
+                        lo = x;
+                    } else {
+                        hi = x;
+                    }
+                    x = 0.5 * (lo + hi);
+                }
+            }
+            Some(x)
         } else if y0 == level {
             Some(t[i - 1])
         } else {

@@ -472,7 +472,7 @@ pub fn analyse_kovacs(
         _ => None,
     };
     let t_m = t_m_of(&curves);
-    let at_switch = t.at(0.0).unwrap_or(f64::NAN);
+    let at_switch = temperature_at_switch(group).unwrap_or(f64::NAN);
     let located: Vec<f64> = group
         .iter()
         .filter_map(Series::span_between_switches)
@@ -706,7 +706,33 @@ where
 }
 
 /// How far T(t_w) may sit from T_s*: the steady-state criterion bounds both the steady values
-/// and the prepared initial states to a few `rel_tol`.
+/// and the prepared initial states to a few `rel_tol`; and no finer than 1e-4, the resolution
+/// of a crossing located on frames a millisecond apart where T falls fastest (tens of per
+/// cent per second at the first Gamma_w).
 pub fn switch_tolerance(p: &Protocol) -> f64 {
-    3.0 * p.steady.rel_tol
+    (3.0 * p.steady.rel_tol).max(1e-4)
+}
+
+/// The mean over realizations of T at the located switch, each extrapolated from its last
+/// four frames before it (the cubic through them, over less than a frame): T is continuous at
+/// the switch but its slope is not, so a value interpolated across the switch, as the
+/// averaged curve's at t = 0 is, would mix in the new level's slope.
+fn temperature_at_switch(group: &[Series]) -> Option<f64> {
+    let values: Vec<f64> = group
+        .iter()
+        .filter_map(|s| {
+            let before = s.t.partition_point(|&t| t < 0.0);
+            if before < 4 {
+                return None;
+            }
+            let j = before - 3;
+            Some(crate::analysis::ensemble::extrapolate(
+                &s.t[j - 1..before],
+                &s.temperature[j - 1..before],
+                0.0,
+            ))
+        })
+        .filter(|v| v.is_finite())
+        .collect();
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
 }
