@@ -39,7 +39,7 @@ pub fn exact_hump(
     let t_star = k.stationary(v(gamma_w)).0;
     let dt = 1e-6;
     // The crossing, on a fine grid and then by interpolation.
-    let mut e = KineticEngine::new(k.clone(), solver, 0.0, t0, tz0).unwrap();
+    let mut e = KineticEngine::new(*k, solver, 0.0, t0, tz0).unwrap();
     let grid: Vec<f64> = (1..=(2.0 / dt) as usize).map(|i| i as f64 * dt).collect();
     let mut prev = (0.0, t0);
     let mut t_w = None;
@@ -53,7 +53,7 @@ pub fn exact_hump(
     .unwrap();
     let t_w = switch_at.unwrap_or_else(|| t_w.expect("the relaxation crosses T_s*"));
     // The Kovacs run: the same quench, switched at t_w.
-    let mut e = KineticEngine::new(k.clone(), solver, 0.0, t0, tz0).unwrap();
+    let mut e = KineticEngine::new(*k, solver, 0.0, t0, tz0).unwrap();
     e.advance(t_w, v(gamma_s), v(gamma_s), &[], &mut |_, _, _| {})
         .unwrap();
     let mismatch = e.temperature() / t_star - 1.0;
