@@ -217,3 +217,51 @@ fn with_a_per_cycle_refresh_the_hump_is_the_actual_switchs() {
     }
     assert!(late > 0.05 / nu, "the refresh moved a switch ({late} s)");
 }
+
+/// The protocol's error against the direct integration as a function of the frame rate, and
+/// what a run costs: a table for BENCHMARKS.md, not a check (`cargo test --release -p
+/// kovacs-tests --test e2e -- --ignored frame_rate --nocapture`).
+#[test]
+#[ignore]
+fn frame_rate_table() {
+    let scene = Scene::default_kinetic();
+    println!(
+        "| fps | max abs rel. error of H_min | Gamma_w there | max t_min error (s) | max t_w error (s) | wall s |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|");
+    for fps in [250.0, 500.0, 1000.0, 2000.0] {
+        let text = PAPER_SIMULATION
+            .replace("realizations = 100", "realizations = 1")
+            .replace("camera_fps = 1000.0", &format!("camera_fps = {fps:.1}"))
+            + "\n[bootstrap]\nresamples = 0\n";
+        let p = Protocol::from_toml(&text, "fps").unwrap();
+        let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
+        let start = std::time::Instant::now();
+        let (outcome, _) = block_on(run_protocol::<kovacs_sim::Sim, _>(
+            pool,
+            &p,
+            &scene,
+            &scene.name,
+            &format!("fps-{fps}.mcap"),
+        ));
+        let wall = start.elapsed().as_secs_f64();
+        let results = outcome.unwrap();
+        let (mut worst, mut at, mut dt_min, mut dt_w) = (0.0f64, 0.0, 0.0f64, 0.0f64);
+        for row in &results.kovacs {
+            let exact = exact_hump(
+                &scene.kinetic,
+                p.frequency.value(),
+                (p.gamma_0.value(), p.gamma_s.value(), row.gamma_w),
+                p.kovacs.record,
+                None,
+            );
+            let rel = (row.h_min / exact.h_min - 1.0).abs();
+            if rel > worst {
+                (worst, at) = (rel, row.gamma_w);
+            }
+            dt_min = dt_min.max((row.t_min - exact.t_min).abs());
+            dt_w = dt_w.max((row.t_w - exact.t_w).abs());
+        }
+        println!("| {fps} | {worst:.2e} | {at} | {dt_min:.1e} | {dt_w:.1e} | {wall:.2} |");
+    }
+}
