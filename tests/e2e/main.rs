@@ -3,6 +3,7 @@
 
 mod common;
 mod exact;
+mod exact_family;
 mod family_kinetic;
 mod jobs;
 mod mcap_file;
