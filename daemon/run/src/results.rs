@@ -16,6 +16,9 @@ pub struct Results {
     pub protocol: String,
     pub scene: String,
     pub software_version: String,
+    /// The drive frequency, Hz (absent from files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frequency: Option<f64>,
     pub realizations: u32,
     /// Steps 1 and 2.
     pub steady: Vec<SteadyEntry>,

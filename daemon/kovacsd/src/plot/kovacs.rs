@@ -8,14 +8,13 @@
 //! is matched to the measured H_min, so that what it predicts is the shape and the time of
 //! the minimum.
 
-use super::json::{curve, f64_at, opt_f64};
 use super::style::{blue, fraction, range};
 use super::{Figure, OrDraw, PlotError, font::FAMILY};
+use kovacs_run::results::Results;
 use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
 
 /// One Gamma_w.
 #[derive(Debug, Clone)]
@@ -43,36 +42,30 @@ pub struct KovacsFigure {
 }
 
 impl KovacsFigure {
-    pub fn from_json(v: &Value) -> Result<KovacsFigure, PlotError> {
-        let frequency = opt_f64(v, "frequency").unwrap_or(PAPER_SIMULATION_FREQUENCY);
-        let rows = v
-            .get("kovacs")
-            .and_then(Value::as_array)
-            .ok_or_else(|| PlotError::Missing("kovacs".into()))?;
-        let curves = v
-            .pointer("/curves/kovacs")
-            .and_then(Value::as_array)
-            .ok_or_else(|| PlotError::Missing("curves.kovacs".into()))?;
+    /// The figure of a Kovacs run's results.
+    pub fn of(r: &Results) -> Result<KovacsFigure, PlotError> {
         let mut humps = Vec::new();
-        for row in rows {
-            let gamma_w = f64_at(row, "gamma_w")?;
-            let c = curves
+        for row in &r.kovacs {
+            let h = r
+                .curves
+                .kovacs
                 .iter()
-                .find(|c| c.get("gamma_w").and_then(Value::as_f64) == Some(gamma_w))
-                .and_then(|c| c.get("curves"))
-                .ok_or_else(|| PlotError::Missing(format!("the H curve of Gamma_w = {gamma_w}")))?;
-            let (t, h, err) = curve(c, "H")?;
+                .find(|c| c.gamma_w == row.gamma_w)
+                .and_then(|c| c.curves.get("H"))
+                .ok_or_else(|| {
+                    PlotError::Missing(format!("the H curve of Gamma_w = {}", row.gamma_w))
+                })?;
             humps.push(Hump {
-                gamma_w,
-                t_w: f64_at(row, "t_w")?,
-                t_s_star: f64_at(row, "T_s_star")?,
-                h_min: f64_at(row, "H_min")?,
-                h_min_err: opt_f64(row, "H_min_err").unwrap_or(0.0),
-                t_min: f64_at(row, "t_min")?,
-                t_m: opt_f64(row, "t_m"),
-                t,
-                h,
-                err,
+                gamma_w: row.gamma_w,
+                t_w: row.t_w,
+                t_s_star: row.t_s_star,
+                h_min: row.h_min,
+                h_min_err: row.h_min_err,
+                t_min: row.t_min,
+                t_m: row.t_m,
+                t: h.t.clone(),
+                h: h.mean.clone(),
+                err: h.stderr.clone(),
             });
         }
         humps.sort_by(|a, b| a.gamma_w.total_cmp(&b.gamma_w));
@@ -81,11 +74,9 @@ impl KovacsFigure {
         Ok(KovacsFigure {
             title: format!(
                 "Kovacs humps: {}, {}, {} realizations per curve",
-                v.get("protocol").and_then(Value::as_str).unwrap_or("?"),
-                v.get("scene").and_then(Value::as_str).unwrap_or("?"),
-                v.get("realizations").and_then(Value::as_u64).unwrap_or(0)
+                r.protocol, r.scene, r.realizations
             ),
-            frequency,
+            frequency: r.frequency.unwrap_or(PAPER_SIMULATION_FREQUENCY),
             humps,
             theory,
         })

@@ -2,13 +2,12 @@
 //! heating (red), the transient faint and the rest solid, the universal curve in black and
 //! the stationary state (1, 1) as a cross.
 
-use super::json::{curve, f64_at, opt_f64, vec_at};
 use super::kovacs::interpolate;
 use super::style::{blue, fraction, log_range, red};
 use super::{Figure, OrDraw, PlotError, font::FAMILY};
+use kovacs_run::protocol::manifold::ManifoldResults;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
 
 #[derive(Debug, Clone)]
 pub struct ManifoldCurve {
@@ -32,66 +31,51 @@ pub struct ManifoldFigure {
 }
 
 impl ManifoldFigure {
-    pub fn from_json(v: &Value) -> Result<ManifoldFigure, PlotError> {
-        let t_s = v
-            .pointer("/steady_s/temperature")
-            .and_then(Value::as_f64)
-            .ok_or_else(|| PlotError::Missing("steady_s.temperature".into()))?;
-        let tz_s = v
-            .pointer("/steady_s/tz")
-            .and_then(Value::as_f64)
+    /// The figure of a manifold run's results.
+    pub fn of(r: &ManifoldResults) -> Result<ManifoldFigure, PlotError> {
+        let t_s = r.steady_s.temperature;
+        let tz_s = r
+            .steady_s
+            .tz
             .ok_or_else(|| PlotError::Missing("steady_s.tz".into()))?;
-        let m = v
-            .get("manifold")
-            .ok_or_else(|| PlotError::Missing("manifold".into()))?;
-        let list = v
-            .get("curves")
-            .and_then(Value::as_array)
-            .ok_or_else(|| PlotError::Missing("curves".into()))?;
+        let m = &r.manifold;
         let mut curves = Vec::new();
-        for c in list {
-            let named = c
-                .get("curves")
-                .ok_or_else(|| PlotError::Missing("curves[].curves".into()))?;
-            let (t, tm, _) = curve(named, "T")?;
-            let (tzt, tzm, _) = curve(named, "Tz")?;
+        for c in &r.curves {
+            let missing = |what: &str| {
+                PlotError::Missing(format!("the {what} curve of Gamma_0 = {}", c.gamma_0))
+            };
+            let temp = c.curves.get("T").ok_or_else(|| missing("T"))?;
+            let tz = c.curves.get("Tz").ok_or_else(|| missing("Tz"))?;
             let (mut tt, mut x, mut z) = (Vec::new(), Vec::new(), Vec::new());
-            for (ti, ti_mean) in t.iter().zip(&tm) {
+            for (ti, ti_mean) in temp.t.iter().zip(&temp.mean) {
                 if *ti < 0.0 {
                     continue;
                 }
-                if let Some(zv) = interpolate(&tzt, &tzm, *ti) {
+                if let Some(zv) = interpolate(&tz.t, &tz.mean, *ti) {
                     tt.push(*ti);
                     x.push(ti_mean / t_s);
                     z.push(zv / tz_s);
                 }
             }
             curves.push(ManifoldCurve {
-                gamma_0: f64_at(c, "gamma_0")?,
+                gamma_0: c.gamma_0,
                 t: tt,
                 x,
                 z,
             });
         }
         curves.sort_by(|a, b| a.gamma_0.total_cmp(&b.gamma_0));
-        let ux = vec_at(m, "x")?;
-        let uz = vec_at(m, "z")?;
         Ok(ManifoldFigure {
             title: format!(
                 "Tz against T relaxing to Γ_s = {}: {}, {} realizations per curve",
-                opt_f64(v, "gamma_s").unwrap_or(f64::NAN),
-                v.get("scene").and_then(Value::as_str).unwrap_or("?"),
-                v.get("realizations").and_then(Value::as_u64).unwrap_or(0)
+                r.gamma_s, r.scene, r.realizations
             ),
-            gamma_s: opt_f64(v, "gamma_s").unwrap_or(f64::NAN),
-            skip: v
-                .pointer("/criteria/skip")
-                .and_then(Value::as_f64)
-                .unwrap_or(0.0),
-            spread_after: opt_f64(m, "spread_after").unwrap_or(f64::NAN),
-            spread_all: opt_f64(m, "spread_all").unwrap_or(f64::NAN),
-            noise: opt_f64(m, "noise").unwrap_or(f64::NAN),
-            universal: ux.into_iter().zip(uz).collect(),
+            gamma_s: r.gamma_s,
+            skip: r.criteria.skip,
+            spread_after: m.spread_after,
+            spread_all: m.spread_all,
+            noise: m.noise,
+            universal: m.x.iter().copied().zip(m.z.iter().copied()).collect(),
             curves,
         })
     }

@@ -13,9 +13,9 @@ pub mod stepdown;
 pub mod style;
 
 use clap::Args;
+use kovacs_run::AnyResults;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -26,7 +26,7 @@ pub enum PlotError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{} is not JSON: {source}", path.display())]
+    #[error("{} is not the results of a run: {source}", path.display())]
     Json {
         path: PathBuf,
         source: serde_json::Error,
@@ -91,14 +91,14 @@ pub fn plot_file(results: &Path, dir: &Path) -> Result<Vec<PathBuf>, PlotError> 
         path: results.to_path_buf(),
         source,
     })?;
-    let v: Value = serde_json::from_str(&text).map_err(|source| PlotError::Json {
+    let typed = AnyResults::from_json(&text).map_err(|source| PlotError::Json {
         path: results.to_path_buf(),
         source,
     })?;
-    match v.get("kind").and_then(Value::as_str).unwrap_or("kovacs") {
-        "step-down" => write(&stepdown::CollapseFigure::from_json(&v)?, dir),
-        "manifold" => write(&manifold::ManifoldFigure::from_json(&v)?, dir),
-        _ => write(&kovacs::KovacsFigure::from_json(&v)?, dir),
+    match &typed {
+        AnyResults::StepDown(r) => write(&stepdown::CollapseFigure::of(r)?, dir),
+        AnyResults::Manifold(r) => write(&manifold::ManifoldFigure::of(r)?, dir),
+        AnyResults::Kovacs(r) => write(&kovacs::KovacsFigure::of(r)?, dir),
     }
 }
 
@@ -118,55 +118,67 @@ pub fn run(args: PlotArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// JSON helpers shared by the figures.
-pub(crate) mod json {
-    use super::PlotError;
-    use serde_json::Value;
-
-    pub fn f64_at(v: &Value, key: &str) -> Result<f64, PlotError> {
-        v.get(key)
-            .and_then(Value::as_f64)
-            .ok_or_else(|| PlotError::Missing(key.to_string()))
-    }
-
-    pub fn opt_f64(v: &Value, key: &str) -> Option<f64> {
-        v.get(key).and_then(Value::as_f64)
-    }
-
-    pub fn vec_at(v: &Value, key: &str) -> Result<Vec<f64>, PlotError> {
-        v.get(key)
-            .and_then(Value::as_array)
-            .map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
-            .ok_or_else(|| PlotError::Missing(key.to_string()))
-    }
-
-    /// An averaged curve's (t, mean, stderr).
-    pub type Curve = (Vec<f64>, Vec<f64>, Vec<f64>);
-
-    pub fn curve(v: &Value, what: &str) -> Result<Curve, PlotError> {
-        let c = v.get(what).ok_or_else(|| PlotError::Missing(what.into()))?;
-        Ok((vec_at(c, "t")?, vec_at(c, "mean")?, vec_at(c, "stderr")?))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn a_kovacs_results_file_becomes_an_svg_and_a_png_with_text() {
+        use kovacs_run::analysis::AveragedCurve;
+        use kovacs_run::results::{Curves, KovacsCurves, KovacsEntry, Results};
         let t: Vec<f64> = (0..200).map(|k| f64::from(k) * 1e-3).collect();
         let h: Vec<f64> = t
             .iter()
             .map(|&x| -0.2 * x * 30.0 * (-x * 30.0).exp())
             .collect();
-        let v = serde_json::json!({
-            "protocol": "p", "scene": "s", "realizations": 3,
-            "kovacs": [{"gamma_w": 8.5, "t_w": 0.1, "T_s_star": 7e-10, "H_min": -0.074,
-                        "H_min_err": 0.004, "t_min": 0.033, "t_m": 0.1}],
-            "curves": {"kovacs": [{"gamma_w": 8.5, "curves": {"H": {
-                "t": t, "mean": h, "stderr": vec![0.004; 200], "count": vec![3; 200]}}}]}
-        });
+        let n = t.len();
+        let results = Results {
+            run_id: "r".into(),
+            mcap: "r.mcap".into(),
+            units: kovacs_run::results::units(),
+            protocol: "p".into(),
+            scene: "s".into(),
+            software_version: "test".into(),
+            frequency: Some(643.217),
+            realizations: 3,
+            steady: Vec::new(),
+            waiting_times: Vec::new(),
+            kovacs: vec![KovacsEntry {
+                gamma_w: 8.5,
+                t_w: 0.1,
+                t_w_located: 0.1,
+                t_s_star: 7e-10,
+                t_at_switch: 7e-10,
+                switch_mismatch: 0.0,
+                switch_tolerance: 1e-4,
+                h_min: -0.074,
+                h_min_err: 0.004,
+                t_min: 0.033,
+                t_m: Some(0.1),
+                h_end: 0.0,
+                realizations: 3,
+                bootstrap: None,
+            }],
+            curves: Curves {
+                relaxation: Default::default(),
+                relaxation_t_bootstrap: None,
+                kovacs: vec![KovacsCurves {
+                    gamma_w: 8.5,
+                    curves: [(
+                        "H".to_string(),
+                        AveragedCurve {
+                            t,
+                            mean: h,
+                            stderr: vec![0.004; n],
+                            count: vec![3; n],
+                        },
+                    )]
+                    .into(),
+                    t_bootstrap: None,
+                }],
+            },
+        };
+        let v = serde_json::to_value(&results).unwrap();
         let dir = std::env::temp_dir().join(format!("kovacs-plot-ok-{}", std::process::id()));
         let file = dir.join("results.json");
         std::fs::create_dir_all(&dir).unwrap();
@@ -194,11 +206,13 @@ mod tests {
             plot_file(&bad, &dir).unwrap_err(),
             PlotError::Json { .. }
         ));
+        // A field missing is named.
         std::fs::write(&bad, "{\"kind\": \"step-down\"}").unwrap();
-        assert!(matches!(
-            plot_file(&bad, &dir).unwrap_err(),
-            PlotError::Missing(_)
-        ));
+        let e = plot_file(&bad, &dir).unwrap_err();
+        assert!(
+            matches!(e, PlotError::Json { .. }) && e.to_string().contains("missing field"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

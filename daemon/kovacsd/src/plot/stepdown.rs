@@ -2,12 +2,11 @@
 //! (t + t_Gamma) nu after the collapse's shifts (right), on a log scale; the fitted part of
 //! each curve is drawn solid, the rest faint.
 
-use super::json::{curve, f64_at, opt_f64};
 use super::style::{blue, fraction, log_range};
 use super::{Figure, OrDraw, PlotError, font::FAMILY};
+use kovacs_run::protocol::stepdown::StepDownResults;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
 
 #[derive(Debug, Clone)]
 pub struct StepCurve {
@@ -30,56 +29,38 @@ pub struct CollapseFigure {
 }
 
 impl CollapseFigure {
-    pub fn from_json(v: &Value) -> Result<CollapseFigure, PlotError> {
-        let frequency = f64_at(v, "frequency")?;
-        let t_s = v
-            .pointer("/steady_s/temperature")
-            .and_then(Value::as_f64)
-            .ok_or_else(|| PlotError::Missing("steady_s.temperature".into()))?;
-        let collapse = v
-            .get("collapse")
-            .ok_or_else(|| PlotError::Missing("collapse".into()))?;
-        let shifts = collapse
-            .get("shifts")
-            .and_then(Value::as_array)
-            .ok_or_else(|| PlotError::Missing("collapse.shifts".into()))?;
-        let list = v
-            .get("curves")
-            .and_then(Value::as_array)
-            .ok_or_else(|| PlotError::Missing("curves".into()))?;
+    /// The figure of a step-down run's results.
+    pub fn of(r: &StepDownResults) -> Result<CollapseFigure, PlotError> {
+        let t_s = r.steady_s.temperature;
         let mut curves = Vec::new();
-        for c in list {
-            let gamma_0 = f64_at(c, "gamma_0")?;
-            let t_gamma = shifts
+        for c in &r.curves {
+            let t_gamma = r
+                .collapse
+                .shifts
                 .iter()
-                .find(|s| s.get("gamma_0").and_then(Value::as_f64) == Some(gamma_0))
-                .and_then(|s| opt_f64(s, "t_gamma"))
-                .unwrap_or(0.0);
-            let named = c
-                .get("curves")
-                .ok_or_else(|| PlotError::Missing("curves[].curves".into()))?;
-            let (t, mean, _) = curve(named, "T")?;
+                .find(|s| s.gamma_0 == c.gamma_0)
+                .map_or(0.0, |s| s.t_gamma);
+            let temp = c.curves.get("T").ok_or_else(|| {
+                PlotError::Missing(format!("the T curve of Gamma_0 = {}", c.gamma_0))
+            })?;
             curves.push(StepCurve {
-                gamma_0,
+                gamma_0: c.gamma_0,
                 t_gamma,
-                y: mean.iter().map(|m| m / t_s - 1.0).collect(),
-                t,
+                y: temp.mean.iter().map(|m| m / t_s - 1.0).collect(),
+                t: temp.t.clone(),
             });
         }
         curves.sort_by(|a, b| a.gamma_0.total_cmp(&b.gamma_0));
-        let criteria = v.get("criteria");
         Ok(CollapseFigure {
             title: format!(
                 "Step-down to Γ_s = {}: {}, {} realizations per curve",
-                opt_f64(v, "gamma_s").unwrap_or(f64::NAN),
-                v.get("scene").and_then(Value::as_str).unwrap_or("?"),
-                v.get("realizations").and_then(Value::as_u64).unwrap_or(0)
+                r.gamma_s, r.scene, r.realizations
             ),
-            frequency,
-            skip: criteria.and_then(|c| opt_f64(c, "skip")).unwrap_or(0.0),
-            floor: criteria.and_then(|c| opt_f64(c, "floor")).unwrap_or(0.0),
-            rms_before: opt_f64(collapse, "rms_before").unwrap_or(f64::NAN),
-            rms_after: opt_f64(collapse, "rms_after").unwrap_or(f64::NAN),
+            frequency: r.frequency,
+            skip: r.criteria.skip,
+            floor: r.criteria.floor,
+            rms_before: r.collapse.rms_before,
+            rms_after: r.collapse.rms_after,
             curves,
         })
     }

@@ -585,6 +585,7 @@ pub fn assemble(a: Assembly<'_>) -> Results {
         protocol: a.protocol.name.clone(),
         scene: a.rig_name.to_string(),
         software_version: env!("CARGO_PKG_VERSION").to_string(),
+        frequency: Some(a.protocol.frequency.value()),
         realizations: a.protocol.realizations,
         steady,
         waiting_times: a.waiting,
