@@ -10,37 +10,17 @@ use kovacs_sim::Scene;
 use std::path::{Path, PathBuf};
 use tokio_util::sync::CancellationToken;
 
-const STEP_DOWN: &str = r#"
-kind = "step-down"
-name = "jobs-stepdown"
-frequency = 643.217
-gamma_0 = [12.5, 10.5]
-gamma_s = 5.0
-realizations = 3
-camera_fps = 1000.0
-seed = 5
-[steady]
-window = 0.05
-rel_tol = 0.02
-z = 3.0
-consecutive = 3
-max_wait = 10.0
-average = 0.3
-level_cycles = 64
-level_tolerance = 0.05
-[relaxation]
-pre = 0.02
-record = 0.3
-[collapse]
-skip = 0.02
-floor = 0.05
-noise_z = 3.0
-"#;
+/// The smoke step-down protocol with three realizations per curve and longer steady averages.
+fn step_down() -> String {
+    include_str!("../../protocols/stepdown-smoke.toml")
+        .replace("realizations = 2", "realizations = 3")
+        .replace("average = 0.2", "average = 0.3")
+}
 
 fn manifold() -> String {
-    STEP_DOWN
+    step_down()
         .replace("\"step-down\"", "\"manifold\"")
-        .replace("jobs-stepdown", "jobs-manifold")
+        .replace("stepdown-smoke", "manifold-smoke")
         .replace(
             "[collapse]\nskip = 0.02\nfloor = 0.05\nnoise_z = 3.0",
             "[transient]\nskip = 0.02\nbins = 20",
@@ -137,7 +117,7 @@ fn same_bits_for_any_jobs(text: &str, kind: &str) {
 
 #[test]
 fn a_step_down_gives_the_same_bits_for_any_jobs() {
-    same_bits_for_any_jobs(STEP_DOWN, "step-down");
+    same_bits_for_any_jobs(&step_down(), "step-down");
 }
 
 #[test]

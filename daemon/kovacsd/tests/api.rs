@@ -698,33 +698,8 @@ fn the_api_and_its_event_stream_over_tcp() {
     });
 }
 
-/// A step-down protocol on the kinetic scene: the cheapest family run (two curves of two
-/// realizations, short records).
-const STEP_DOWN: &str = r#"
-kind = "step-down"
-name = "api-stepdown"
-frequency = 643.217
-gamma_0 = [12.5, 10.5]
-gamma_s = 5.0
-realizations = 2
-camera_fps = 1000.0
-[steady]
-window = 0.05
-rel_tol = 0.02
-z = 3.0
-consecutive = 3
-max_wait = 10.0
-average = 0.2
-level_cycles = 64
-level_tolerance = 0.05
-[relaxation]
-pre = 0.02
-record = 0.3
-[collapse]
-skip = 0.02
-floor = 0.05
-noise_z = 3.0
-"#;
+/// The cheapest family run: two curves of two realizations on the kinetic scene.
+const STEP_DOWN: &str = include_str!("../../../protocols/stepdown-smoke.toml");
 
 #[test]
 fn a_step_down_protocol_is_queued_run_and_downloaded_like_a_kovacs_run() {

@@ -18,31 +18,7 @@ const KOVACSD: &str = env!("CARGO_BIN_EXE_kovacsd");
 const TOKEN: &str = "browser-test-token";
 
 /// The cheapest step-down protocol: two curves of two realizations on the kinetic scene.
-const STEP_DOWN: &str = r#"
-kind = "step-down"
-name = "panel-stepdown"
-frequency = 643.217
-gamma_0 = [12.5, 10.5]
-gamma_s = 5.0
-realizations = 2
-camera_fps = 1000.0
-[steady]
-window = 0.05
-rel_tol = 0.02
-z = 3.0
-consecutive = 3
-max_wait = 10.0
-average = 0.2
-level_cycles = 64
-level_tolerance = 0.05
-[relaxation]
-pre = 0.02
-record = 0.3
-[collapse]
-skip = 0.02
-floor = 0.05
-noise_z = 3.0
-"#;
+const STEP_DOWN: &str = include_str!("../../../protocols/stepdown-smoke.toml");
 
 /// Kills a child process when the test ends, however it ends.
 struct Reaped(Child);
@@ -368,7 +344,7 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     )
     .await;
     assert!(
-        listed.as_str().unwrap().starts_with("panel-stepdown"),
+        listed.as_str().unwrap().starts_with("stepdown-smoke"),
         "{listed}"
     );
 
