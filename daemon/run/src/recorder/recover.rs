@@ -47,7 +47,9 @@ pub struct ShakerStop {
     /// The step of the realization that ended, or `recovery`.
     pub step: String,
     pub event: String,
-    /// The realization that ended, if the stop ended one.
+    /// The realization that ended, if the stop ended one (absent otherwise: every topic's
+    /// schema has `realization` as an integer).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub realization: Option<u32>,
     /// Whether the controller accepted the stop.
     pub accepted: bool,
