@@ -185,7 +185,14 @@ static LOG_LAYER: std::sync::LazyLock<LogLayer> = std::sync::LazyLock::new(LogLa
 static LOG_HUB: std::sync::LazyLock<LogHub> = std::sync::LazyLock::new(LogHub::new);
 
 fn main() -> Result<ExitCode> {
-    let cli = Cli::parse();
+    match command(Cli::parse()) {
+        // The reader of our output went away (`kovacsd inspect FILE | head`): nothing failed.
+        Err(e) if kovacsd::is_closed_pipe(&e) => Ok(ExitCode::SUCCESS),
+        other => other,
+    }
+}
+
+fn command(cli: Cli) -> Result<ExitCode> {
     tracing_subscriber::registry()
         .with(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -215,9 +222,9 @@ fn main() -> Result<ExitCode> {
             let report = recorder::inspect(&file)
                 .with_context(|| format!("cannot inspect {}", file.display()))?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                kovacsd::outln!("{}", serde_json::to_string_pretty(&report)?)?;
             } else {
-                print!("{report}");
+                kovacsd::out!("{report}")?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -227,15 +234,15 @@ fn main() -> Result<ExitCode> {
 fn theory(args: TheoryArgs) -> Result<ExitCode> {
     let t = LinearTheory::new(args.alpha, args.eps)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&t)?);
+        kovacsd::outln!("{}", serde_json::to_string_pretty(&t)?)?;
     } else {
-        println!("alpha     = {}", t.alpha);
-        println!("eps       = {}", t.eps);
-        println!("r         = Tz_s/T_s = {:.12}", t.r);
-        println!("lambda_1  = {:.12e}", t.lambda1);
-        println!("lambda_2  = {:.12e}", t.lambda2);
-        println!("lambda_2/lambda_1 = {:.6e}", t.lambda2 / t.lambda1);
-        println!("s_min     = {:.12}", t.s_min);
+        kovacsd::outln!("alpha     = {}", t.alpha)?;
+        kovacsd::outln!("eps       = {}", t.eps)?;
+        kovacsd::outln!("r         = Tz_s/T_s = {:.12}", t.r)?;
+        kovacsd::outln!("lambda_1  = {:.12e}", t.lambda1)?;
+        kovacsd::outln!("lambda_2  = {:.12e}", t.lambda2)?;
+        kovacsd::outln!("lambda_2/lambda_1 = {:.6e}", t.lambda2 / t.lambda1)?;
+        kovacsd::outln!("s_min     = {:.12}", t.s_min)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -364,18 +371,18 @@ fn run_experiment<E: Experiment>(
         if let (Some(output), Some(path)) = (&report.output, &report.output_path) {
             match table(output) {
                 Some(table) => {
-                    println!("{table}");
-                    println!("results: {}", path.display());
+                    kovacsd::outln!("{table}")?;
+                    kovacsd::outln!("results: {}", path.display())?;
                 }
-                None => println!("part: {}", path.display()),
+                None => kovacsd::outln!("part: {}", path.display())?,
             }
         }
-        println!(
+        kovacsd::outln!(
             "recording: {} ({} messages, {:.1} MB)",
             report.recording.path.display(),
             report.recording.messages,
             report.recording.bytes as f64 / 1e6
-        );
+        )?;
         Ok(match report.outcome {
             Outcome::Finished => ExitCode::SUCCESS,
             Outcome::Aborted => ExitCode::from(130),
@@ -482,19 +489,19 @@ fn recover(path: &Path, json: bool) -> Result<ExitCode> {
         }
     }
     if json {
-        println!(
+        kovacsd::outln!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "recordings": recovered,
                 "runs_marked_interrupted": records,
             }))?
-        );
+        )?;
     } else if recovered.is_empty() {
-        println!("no unfinished recording under {}", path.display());
+        kovacsd::outln!("no unfinished recording under {}", path.display())?;
     } else {
         for r in &recovered {
             match (&r.recovery, &r.error) {
-                (Some(x), _) => println!(
+                (Some(x), _) => kovacsd::outln!(
                     "{}: recovered {} messages in {} chunks (original kept as {}){}",
                     r.path.display(),
                     x.messages,
@@ -504,13 +511,13 @@ fn recover(path: &Path, json: bool) -> Result<ExitCode> {
                         .as_deref()
                         .map(|s| format!("; the rest was unreadable: {s}"))
                         .unwrap_or_default()
-                ),
-                (None, Some(e)) => println!("{}: not recovered: {e}", r.path.display()),
-                (None, None) => println!("{}: finished already", r.path.display()),
+                )?,
+                (None, Some(e)) => kovacsd::outln!("{}: not recovered: {e}", r.path.display())?,
+                (None, None) => kovacsd::outln!("{}: finished already", r.path.display())?,
             }
         }
         for record in &records {
-            println!("run {} marked interrupted", record.id);
+            kovacsd::outln!("run {} marked interrupted", record.id)?;
         }
     }
     Ok(if recovered.iter().any(|r| r.error.is_some()) {
@@ -540,7 +547,7 @@ fn emulate(args: EmulateArgs) -> Result<ExitCode> {
                 .with_context(|| format!("cannot write {}", out.display()))?;
             tracing::info!("rig config of the emulators written to {}", out.display());
         } else {
-            println!("{}", emulation.rig_toml);
+            kovacsd::outln!("{}", emulation.rig_toml)?;
         }
         shutdown_signal().await;
         tracing::info!("emulators stopped");

@@ -123,25 +123,29 @@ fn steady(a: SteadyArgs) -> Result<ExitCode> {
     let r = measure_steady(&mut sys, a.gamma, frequency, a.cycles)
         .context("steady-state measurement failed")?;
     if a.json {
-        println!("{}", serde_json::to_string(&r)?);
+        crate::outln!("{}", serde_json::to_string(&r)?)?;
         return Ok(ExitCode::SUCCESS);
     }
     let pm = |e: Estimate| format!("{:.6e} ± {:.2e}", e.value, e.stderr);
-    println!(
+    crate::outln!(
         "MD steady state: Gamma = {}, f = {} Hz, N = {}, {} cycles ({} discarded as transient)",
-        r.gamma, r.frequency, r.n, r.cycles, r.discarded_cycles
-    );
-    println!(
+        r.gamma,
+        r.frequency,
+        r.n,
+        r.cycles,
+        r.discarded_cycles
+    )?;
+    crate::outln!(
         "T  = {} J   = {} m (A omega)^2",
         pm(r.si.t),
         pm(r.reduced.t)
-    );
-    println!(
+    )?;
+    crate::outln!(
         "Tz = {} J   = {} m (A omega)^2",
         pm(r.si.tz),
         pm(r.reduced.tz)
-    );
-    println!("K  = {}", pm(r.si.k));
+    )?;
+    crate::outln!("K  = {}", pm(r.si.k))?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -177,12 +181,17 @@ fn bench(a: BenchArgs) -> Result<ExitCode> {
         atom_steps_per_second: a.n as f64 * a.steps as f64 / seconds,
     };
     if a.json {
-        println!("{}", serde_json::to_string(&r)?);
+        crate::outln!("{}", serde_json::to_string(&r)?)?;
     } else {
-        println!(
+        crate::outln!(
             "N = {}, Gamma = {}, {} steps on {} thread(s): {:.3} s, {:.4e} atom-steps/s",
-            r.n, r.gamma, r.steps, r.threads, r.seconds, r.atom_steps_per_second
-        );
+            r.n,
+            r.gamma,
+            r.steps,
+            r.threads,
+            r.seconds,
+            r.atom_steps_per_second
+        )?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -199,9 +208,9 @@ fn collide(a: CollideArgs) -> Result<ExitCode> {
     };
     let r = binary_collision(&p, kind, a.phases)?;
     if a.json {
-        println!("{}", serde_json::to_string(&r)?);
+        crate::outln!("{}", serde_json::to_string(&r)?)?;
     } else {
-        println!(
+        crate::outln!(
             "{} collision, dt = {:.6e} s (t_c/{}), {} contact phases:",
             if a.wall {
                 "sphere-plate"
@@ -211,19 +220,19 @@ fn collide(a: CollideArgs) -> Result<ExitCode> {
             r.dt,
             p.dt_divisor,
             a.phases
-        );
-        println!(
+        )?;
+        crate::outln!(
             "e_n measured {:.9}  analytic {:.9}  (rel. error {:.2e})",
             r.e_n.measured,
             r.e_n.analytic,
             r.e_n.relative_error()
-        );
-        println!(
+        )?;
+        crate::outln!(
             "t_c measured {:.9e} s  analytic {:.9e} s  (rel. error {:.2e})",
             r.t_c.measured,
             r.t_c.analytic,
             r.t_c.relative_error()
-        );
+        )?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -95,12 +95,14 @@ pub fn merge(phase: &str, parts: &[PathBuf], plan: Option<&Path>, out: &Path) ->
             let path = out.join("plan.json");
             write_atomically(&path, &serde_json::to_vec(&plan)?)?;
             for w in &plan.waiting_times {
-                println!(
+                kovacsd::outln!(
                     "Gamma_w = {:>6.2}: T_s* = {:.4e} J, t_w = {:.5} s",
-                    w.gamma_w, w.t_s_star, w.t_w
-                );
+                    w.gamma_w,
+                    w.t_s_star,
+                    w.t_w
+                )?;
             }
-            println!("plan: {}", path.display());
+            kovacsd::outln!("plan: {}", path.display())?;
         }
         Phase::Kovacs => {
             let mut plan_file = plan.map(Path::to_path_buf);
@@ -122,8 +124,8 @@ pub fn merge(phase: &str, parts: &[PathBuf], plan: Option<&Path>, out: &Path) ->
             results.mcap = mcaps.join(";");
             let path = out.join("results.json");
             write_atomically(&path, serde_json::to_string_pretty(&results)?.as_bytes())?;
-            println!("{}", results.table());
-            println!("results: {}", path.display());
+            kovacsd::outln!("{}", results.table())?;
+            kovacsd::outln!("results: {}", path.display())?;
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -364,3 +364,33 @@ fn a_bad_scene_is_refused_before_anything_runs() {
         );
     }
 }
+
+/// A reader that goes away (`kovacsd inspect FILE | head -1`) ends the command quietly, with
+/// success: the pipe's read end is closed before the command writes at all.
+#[test]
+fn printing_to_a_closed_pipe_ends_quietly() {
+    let (ok, _, dir) = run_protocol(
+        "pipe",
+        &PAPER.replace("realizations = 100", "realizations = 2"),
+    );
+    assert!(ok);
+    let mcap = mcap_files(&dir).pop().expect("a recording");
+    for args in [
+        vec!["theory".into()],
+        vec!["inspect".into(), mcap.display().to_string()],
+    ] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let out = Command::new(KOVACSD)
+            .args(&args)
+            .stdout(writer)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+            .wait_with_output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{args:?}: {:?} {stderr}", out.status);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+}

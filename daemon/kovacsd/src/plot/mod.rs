@@ -113,7 +113,7 @@ pub struct PlotArgs {
 
 pub fn run(args: PlotArgs) -> anyhow::Result<ExitCode> {
     for p in plot_file(&args.results, &args.out)? {
-        println!("{}", p.display());
+        crate::outln!("{}", p.display())?;
     }
     Ok(ExitCode::SUCCESS)
 }
