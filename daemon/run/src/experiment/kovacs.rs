@@ -717,7 +717,10 @@ pub fn switch_tolerance(p: &Protocol) -> f64 {
 /// The mean over realizations of T at the located switch, each extrapolated from its last
 /// four frames before it (the cubic through them, over less than a frame): T is continuous at
 /// the switch but its slope is not, so a value interpolated across the switch, as the
-/// averaged curve's at t = 0 is, would mix in the new level's slope.
+/// averaged curve's at t = 0 is, would mix in the new level's slope (4.6e-5 of T_s* on the
+/// noiseless twin, against 1e-6 so). The price is noise: the extrapolation weighs the frames'
+/// noise by about 3.4 on average (a straight line between two frames by 0.7), which the mean
+/// over realizations then divides by their square root.
 fn temperature_at_switch(group: &[Series]) -> Option<f64> {
     let values: Vec<f64> = group
         .iter()
