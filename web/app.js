@@ -73,15 +73,41 @@ function fmtTime(s) {
 
 // ---------------------------------------------------------------- plotting
 
-// Nice tick values covering [lo, hi].
+// Nice ticks covering [lo, hi], as a plotting library chooses them: whole multiples k * step
+// of a step of 1, 2 or 5 times a power of ten, each computed from k and rounded to the
+// step's decimals (a running sum would label 0 as -5.55e-17 and 0.3 as 0.30000000000000004).
 function ticks(lo, hi, n) {
-  if (!(hi > lo)) return [lo];
+  if (!(hi > lo)) return { values: [lo], step: 0 };
   const raw = (hi - lo) / n;
   const mag = Math.pow(10, Math.floor(Math.log10(raw)));
   const step = [1, 2, 5, 10].map((f) => f * mag).find((s) => s >= raw) || raw;
-  const out = [];
-  for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) out.push(v);
-  return out;
+  const decimals = Math.min(20, Math.max(0, -Math.floor(Math.log10(step) + 1e-9)));
+  const values = [];
+  for (let k = Math.ceil(lo / step - 1e-9); k * step <= hi + step * 1e-9; k++) {
+    values.push(Number((k * step).toFixed(decimals)));
+  }
+  return { values, step };
+}
+
+// A tick's label with as many digits as the axis's step needs, the same for every tick of
+// the axis (`top`: its largest magnitude): 0.05 0.10 0.15, or 5.0e-7 1.0e-6 1.5e-6.
+function tickLabel(v, step, top) {
+  if (v === 0) return "0";
+  if (!(step > 0)) return fmt(v, 3);
+  const stepPow = Math.floor(Math.log10(step) + 1e-9);
+  if (top >= 1e-3 && top < 1e5) return v.toFixed(Math.min(20, Math.max(0, -stepPow)));
+  const digits = Math.floor(Math.log10(top) + 1e-9) - stepPow;
+  return v.toExponential(Math.min(20, Math.max(0, digits)));
+}
+
+// Draws the ticks of one axis with `line` and `label` and returns their labels, which the
+// canvas keeps in a data attribute for whoever checks what the axis reads.
+function axis(lo, hi, n, draw) {
+  const { values, step } = ticks(lo, hi, n);
+  const top = Math.max(...values.map(Math.abs));
+  const labels = values.map((v) => tickLabel(v, step, top));
+  values.forEach((v, i) => draw(v, labels[i]));
+  return labels;
 }
 
 function extent(arrays, pad) {
@@ -137,25 +163,27 @@ function plot(canvas, { series, markers = [], xlabel = "", ylabel = "", y2label 
   ctx.fillStyle = "#6b7480";
   ctx.lineWidth = 1;
   ctx.textAlign = "center";
-  for (const v of ticks(x0, x1, 8)) {
+  const xticks = axis(x0, x1, 8, (v, label) => {
     ctx.beginPath();
     ctx.moveTo(X(v), m.t);
     ctx.lineTo(X(v), m.t + ph);
     ctx.stroke();
-    ctx.fillText(fmt(v, 3), X(v), m.t + ph + 14);
-  }
+    ctx.fillText(label, X(v), m.t + ph + 14);
+  });
   ctx.textAlign = "right";
-  for (const v of ticks(y0, y1, 5)) {
+  const yticks = axis(y0, y1, 5, (v, label) => {
     ctx.beginPath();
     ctx.moveTo(m.l, Y(v));
     ctx.lineTo(m.l + pw, Y(v));
     ctx.stroke();
-    ctx.fillText(fmt(v, 3), m.l - 5, Y(v) + 4);
-  }
+    ctx.fillText(label, m.l - 5, Y(v) + 4);
+  });
   if (right.length) {
     ctx.textAlign = "left";
-    for (const v of ticks(r0, r1, 5)) ctx.fillText(fmt(v, 3), m.l + pw + 5, R(v) + 4);
+    axis(r0, r1, 5, (v, label) => ctx.fillText(label, m.l + pw + 5, R(v) + 4));
   }
+  canvas.dataset.xticks = xticks.join(" ");
+  canvas.dataset.yticks = yticks.join(" ");
   ctx.textAlign = "center";
   ctx.fillText(xlabel, m.l + pw / 2, H - 4);
   ctx.save();

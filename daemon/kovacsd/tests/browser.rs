@@ -272,6 +272,28 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     assert_eq!(state, json!("running"), "the run should still be going");
     let plotted = number(&c, "document.getElementById('plot').dataset.points").await;
     assert!(plotted > 10.0);
+    // The axes read as a plotting library labels them: round numbers of one step, no
+    // floating-point residue (the time axis, which spans the switch, reads 0 there).
+    for axis in ["xticks", "yticks"] {
+        let labels = c
+            .execute(
+                &format!("return document.getElementById('plot').dataset.{axis};"),
+                vec![],
+            )
+            .await
+            .unwrap();
+        let labels: Vec<&str> = labels.as_str().unwrap().split(' ').collect();
+        assert!(labels.len() >= 2, "{axis}: {labels:?}");
+        for l in &labels {
+            assert!(
+                l.parse::<f64>().is_ok() && l.len() <= 8,
+                "{axis}: {l} in {labels:?}"
+            );
+        }
+        if axis == "xticks" {
+            assert!(labels.contains(&"0"), "{labels:?}");
+        }
+    }
 
     // Abort, through the confirmation.
     c.find(Locator::Id("abort"))
