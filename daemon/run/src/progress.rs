@@ -1,7 +1,7 @@
 //! What a run in progress shows to whoever watches it (the HTTP API and its panel), and the
 //! gate that pauses it at a step boundary.
 //!
-//! The sequencer publishes into a [`Progress`] without ever waiting on a watcher: the live
+//! The run publishes into a [`Progress`] without ever waiting on a watcher: the live
 //! state goes to a `watch` channel (watchers see the latest value, never a queue), events go
 //! to a `broadcast` channel whose slow receivers skip what they missed, and the curves and
 //! table so far are kept in a [`RunData`] behind a mutex that is only held for a copy. So no
@@ -146,7 +146,7 @@ struct Inner {
     pause: watch::Sender<bool>,
 }
 
-/// The publishing end of a run's progress, shared by the sequencer's tasks and the watchers.
+/// The publishing end of a run's progress, shared by the run's tasks and the watchers.
 /// Clones are cheap.
 #[derive(Clone)]
 pub struct Progress {

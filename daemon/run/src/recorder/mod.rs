@@ -3,7 +3,7 @@
 //! # Shape
 //! [`Recorder::create`] writes the header, the `run` metadata record and the `protocol.toml`
 //! and `scene.toml` attachments, then hands the file to a dedicated writer thread, the only
-//! owner of the `mcap::Writer`. Callers (the sequencer, every realization's task) hold cheap
+//! owner of the `mcap::Writer`. Callers (the experiments, every realization's task) hold cheap
 //! clones of [`Recorder`] and send over a bounded channel: a send awaits free capacity
 //! (backpressure) instead of queueing without limit or dropping. Messages are encoded on the
 //! caller's task, so the writer thread only compresses and writes.
@@ -39,7 +39,7 @@
 //! writer holds an advisory lock on its file, so recovery never touches a live recording).
 //! [`Recorder::finish`] writes the summary and footer
 //! and must be called explicitly: dropping every handle does finish the file, but with a
-//! warning, since the sequencer is expected to finish it on every path out of a protocol.
+//! warning, since the executor finishes it on every path out of a protocol.
 //! An error in the writer thread (disk full, ...) is kept and returned by the next `flush` or
 //! `finish`; the fire-and-forget record methods log it once.
 
