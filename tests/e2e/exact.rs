@@ -20,6 +20,17 @@ pub struct ExactHump {
     pub t_min: f64,
 }
 
+/// The scene's model at t = 0 in its exact steady state at `gamma_0`, integrated at rtol
+/// 1e-12: the reference every exactness test starts from.
+pub fn from_steady(k: &KineticParams, nu: f64, gamma_0: f64) -> KineticEngine {
+    let (t0, tz0) = k.stationary(k.wall_velocity(gamma_0, nu));
+    let solver = SolverConfig {
+        rtol: 1e-12,
+        ..SolverConfig::default()
+    };
+    KineticEngine::new(*k, solver, 0.0, t0, tz0).unwrap()
+}
+
 /// The scene's model from the steady state at Gamma_0, quenched to Gamma_s at t = 0 and
 /// switched to Gamma_w at `switch_at`, or where T first reaches T_s*(Gamma_w) = T_s(Gamma_w);
 /// sampled every microsecond, the minimum refined by a parabola.
@@ -31,15 +42,11 @@ pub fn exact_hump(
     switch_at: Option<f64>,
 ) -> ExactHump {
     let v = |g: f64| k.wall_velocity(g, nu);
-    let solver = SolverConfig {
-        rtol: 1e-12,
-        ..SolverConfig::default()
-    };
-    let (t0, tz0) = k.stationary(v(gamma_0));
     let t_star = k.stationary(v(gamma_w)).0;
     let dt = 1e-6;
     // The crossing, on a fine grid and then by interpolation.
-    let mut e = KineticEngine::new(*k, solver, 0.0, t0, tz0).unwrap();
+    let mut e = from_steady(k, nu, gamma_0);
+    let t0 = e.temperature();
     let grid: Vec<f64> = (1..=(2.0 / dt) as usize).map(|i| i as f64 * dt).collect();
     let mut prev = (0.0, t0);
     let mut t_w = None;
@@ -53,7 +60,7 @@ pub fn exact_hump(
     .unwrap();
     let t_w = switch_at.unwrap_or_else(|| t_w.expect("the relaxation crosses T_s*"));
     // The Kovacs run: the same quench, switched at t_w.
-    let mut e = KineticEngine::new(*k, solver, 0.0, t0, tz0).unwrap();
+    let mut e = from_steady(k, nu, gamma_0);
     e.advance(t_w, v(gamma_s), v(gamma_s), &[], &mut |_, _, _| {})
         .unwrap();
     let mismatch = e.temperature() / t_star - 1.0;

@@ -3,80 +3,22 @@
 //! state at its Gamma_0, and the collapse's shifts and the universal Tz(T) are those of the
 //! exact curves.
 
-use crate::common::block_on;
-use kovacs_run::Ctx;
+use crate::exact::from_steady;
+use crate::family_kinetic::{GAMMA_S, NU, protocol_with, run};
 use kovacs_run::analysis::AveragedCurve;
-use kovacs_run::experiment::family::run_family;
-use kovacs_run::protocol::FamilyProtocol;
-use kovacs_run::protocol::family::FamilyData;
 use kovacs_run::protocol::manifold::manifold;
 use kovacs_run::protocol::stepdown::collapse;
-use kovacs_run::recorder::{Recorder, RunInfo};
-use kovacs_sim::kinetic::{KineticEngine, SolverConfig};
-use kovacs_sim::{Scene, Sim, SimPool};
-use std::sync::Arc;
-use tokio_util::sync::CancellationToken;
+use kovacs_sim::Scene;
 
-const NU: f64 = 643.217;
-const GAMMA_S: f64 = 5.0;
-
-fn protocol(kind: &str, gamma_0: &str, section: &str) -> FamilyProtocol {
-    let text = format!(
-        r#"
-kind = "{kind}"
-name = "exact-{kind}"
-frequency = {NU}
-gamma_0 = {gamma_0}
-gamma_s = {GAMMA_S}
-realizations = 1
-camera_fps = 1000.0
-[steady]
-window = 0.1
+/// Windows of 0.1 s agreeing to 1e-6 and a 0.5 s average: the steady values to 1e-6.
+const STEADY: &str = "window = 0.1
 rel_tol = 1e-6
 z = 3.0
 consecutive = 3
 max_wait = 60.0
 average = 0.5
 level_cycles = 64
-level_tolerance = 0.05
-[relaxation]
-pre = 0.02
-record = 0.6
-{section}
-"#
-    );
-    FamilyProtocol::from_toml(&text, "exact-family").unwrap()
-}
-
-fn run(scene: &Scene, p: &FamilyProtocol) -> FamilyData {
-    let path = crate::common::temp_path(&format!("{}.mcap", p.name));
-    let recorder = Recorder::create(
-        &path,
-        &RunInfo {
-            run_id: p.name.clone(),
-            protocol_name: p.name.clone(),
-            protocol_toml: p.source.clone(),
-            scene_name: scene.name.clone(),
-            scene_toml: scene.source.clone(),
-            software_version: "test".into(),
-        },
-    )
-    .unwrap();
-    let pool = Arc::new(SimPool::new(Arc::new(scene.clone()), 2, None));
-    let data = block_on(async {
-        let ctx = Ctx::new(
-            p.acquisition(),
-            p.seed,
-            recorder.clone(),
-            CancellationToken::new(),
-            scene.name.clone(),
-        );
-        let d = run_family::<Sim, _>(pool, &ctx, p).await;
-        recorder.finish().await.unwrap();
-        d
-    });
-    data.expect("the family runs on the noiseless kinetic scene")
-}
+level_tolerance = 0.05";
 
 /// The exact (T, Tz) curves of the relaxation from `gamma_0`, on the grid of `like`.
 fn exact_curves(
@@ -86,12 +28,8 @@ fn exact_curves(
 ) -> (AveragedCurve, AveragedCurve) {
     let k = scene.kinetic;
     let v = |g: f64| k.wall_velocity(g, NU);
-    let (t0, tz0) = k.stationary(v(gamma_0));
-    let solver = SolverConfig {
-        rtol: 1e-12,
-        ..SolverConfig::default()
-    };
-    let mut e = KineticEngine::new(k, solver, 0.0, t0, tz0).unwrap();
+    let mut e = from_steady(&k, NU, gamma_0);
+    let (t0, tz0) = (e.temperature(), e.tz());
     let after: Vec<f64> = like.t.iter().copied().filter(|&t| t > 0.0).collect();
     let (mut temp, mut tz): (Vec<f64>, Vec<f64>) = like
         .t
@@ -126,12 +64,17 @@ fn worst(a: &AveragedCurve, b: &AveragedCurve, from: f64) -> f64 {
 #[test]
 fn step_down_curves_and_shifts_are_the_models_own() {
     let scene = Scene::default_kinetic();
-    let p = protocol(
-        "step-down",
-        "[12.5, 10.5, 8.5]",
-        "[collapse]\nskip = 0.02\nfloor = 0.05\nnoise_z = 3.0",
+    let (p, data) = run(
+        &scene,
+        protocol_with(
+            "step-down",
+            "[12.5, 10.5, 8.5]",
+            0.6,
+            "[collapse]\nskip = 0.02\nfloor = 0.05\nnoise_z = 3.0",
+            STEADY,
+        ),
+        "exact-step-down",
     );
-    let data = run(&scene, &p);
     let t_s = scene
         .kinetic
         .stationary(scene.kinetic.wall_velocity(GAMMA_S, NU))
@@ -172,12 +115,17 @@ fn step_down_curves_and_shifts_are_the_models_own() {
 #[test]
 fn manifold_curves_are_the_models_own() {
     let scene = Scene::default_kinetic();
-    let p = protocol(
-        "manifold",
-        "[12.5, 8.5, 2.5]",
-        "[transient]\nskip = 0.02\nbins = 20",
+    let (p, data) = run(
+        &scene,
+        protocol_with(
+            "manifold",
+            "[12.5, 8.5, 2.5]",
+            0.6,
+            "[transient]\nskip = 0.02\nbins = 20",
+            STEADY,
+        ),
+        "exact-manifold",
     );
-    let data = run(&scene, &p);
     let k = scene.kinetic;
     let (t_s, tz_s) = k.stationary(k.wall_velocity(GAMMA_S, NU));
     let mut exact = Vec::new();

@@ -14,8 +14,8 @@ use kovacs_sim::{Scene, Sim, SimPool};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
 
-const NU: f64 = 643.217;
-const GAMMA_S: f64 = 5.0;
+pub const NU: f64 = 643.217;
+pub const GAMMA_S: f64 = 5.0;
 
 /// (slow time 1/(|lambda_1| ds/dt), fast time 1/(|lambda_2| ds/dt)) at Gamma_s, s.
 fn times(scene: &Scene) -> (f64, f64) {
@@ -26,7 +26,29 @@ fn times(scene: &Scene) -> (f64, f64) {
     (1.0 / (-th.lambda1 * rate), 1.0 / (-th.lambda2 * rate))
 }
 
+/// The steady criterion of these tests: windows of 10 ms agreeing to 1e-7, a 50 ms average.
+const STEADY: &str = "window = 0.01
+rel_tol = 1e-7
+z = 3.0
+consecutive = 3
+max_wait = 200.0
+average = 0.05
+level_cycles = 64
+level_tolerance = 0.05";
+
 fn protocol(kind: &str, gamma_0: &str, record: f64, section: &str) -> FamilyProtocol {
+    protocol_with(kind, gamma_0, record, section, STEADY)
+}
+
+/// A family protocol of one realization per curve on the kinetic scene, with the `[steady]`
+/// table `steady`.
+pub fn protocol_with(
+    kind: &str,
+    gamma_0: &str,
+    record: f64,
+    section: &str,
+    steady: &str,
+) -> FamilyProtocol {
     let text = format!(
         r#"
 kind = "{kind}"
@@ -37,14 +59,7 @@ gamma_s = {GAMMA_S}
 realizations = 1
 camera_fps = 1000.0
 [steady]
-window = 0.01
-rel_tol = 1e-7
-z = 3.0
-consecutive = 3
-max_wait = 200.0
-average = 0.05
-level_cycles = 64
-level_tolerance = 0.05
+{steady}
 [relaxation]
 pre = 0.005
 record = {record}
@@ -54,7 +69,8 @@ record = {record}
     FamilyProtocol::from_toml(&text, "test").unwrap()
 }
 
-fn run(scene: &Scene, p: FamilyProtocol, name: &str) -> (FamilyProtocol, FamilyData) {
+/// Runs the family on the simulated rig, recording to a temporary file.
+pub fn run(scene: &Scene, p: FamilyProtocol, name: &str) -> (FamilyProtocol, FamilyData) {
     let path = std::env::temp_dir().join(format!("{name}-{}.mcap", std::process::id()));
     let recorder = Recorder::create(
         &path,

@@ -89,6 +89,22 @@ impl Ctx {
             .await;
     }
 
+    /// Records an averaged curve of the run under `name` (`relaxation/T`, `kovacs/8.5/T`).
+    pub(crate) async fn curve(&self, name: String, curve: &crate::analysis::AveragedCurve) {
+        #[derive(serde::Serialize)]
+        struct CurveRecord<'a> {
+            name: String,
+            curve: &'a crate::analysis::AveragedCurve,
+        }
+        self.recorder
+            .json(
+                crate::recorder::Topic::AnalysisCurve,
+                kovacs_drivers::RigTime::EPOCH,
+                &CurveRecord { name, curve },
+            )
+            .await;
+    }
+
     /// Records the end of a step, tells the watchers, and flushes the recording so that a
     /// crash later loses nothing of it.
     pub(crate) async fn boundary(&self, step: &str, detail: String) -> Result<(), RunError> {

@@ -166,19 +166,24 @@ pub async fn execute<E: Experiment>(
         rig.name(),
         req.mcap.display()
     );
-    let ctx = Ctx {
-        acquisition: experiment.acquisition(),
-        seed: experiment.seed(),
-        recorder: recorder.clone(),
-        cancel: req.cancel.clone(),
-        rig_name: rig.name().to_string(),
-        progress: req.progress.clone(),
-    };
+    let ctx = context(experiment, &recorder, &req, rig.name());
     let result = match target {
         Target::Sim(pool) => experiment.run::<Sim, _>(pool.clone(), ctx).await,
         Target::Lab(pool) => experiment.run::<Lab, _>(pool.clone(), ctx).await,
     };
     finish(experiment, recorder, result, req).await
+}
+
+/// What every realization of the run shares.
+fn context<E: Experiment>(e: &E, recorder: &Recorder, req: &RunRequest<'_>, rig: &str) -> Ctx {
+    Ctx {
+        acquisition: e.acquisition(),
+        seed: e.seed(),
+        recorder: recorder.clone(),
+        cancel: req.cancel.clone(),
+        rig_name: rig.to_string(),
+        progress: req.progress.clone(),
+    }
 }
 
 /// Everything after the experiment ran: the end event, the output, the finished recording.
@@ -326,7 +331,7 @@ mod tests {
         }
     }
 
-    /// What `execute` does, on the stub pool: the same context, the same `finish`.
+    /// What `execute` does, on the stub pool: the same `context`, the same `finish`.
     async fn run(e: &Sum, capacity: usize, cancel: bool) -> (RunReport<Vec<u64>>, PathBuf) {
         let dir = scratch("executor");
         let mcap = dir.join("run.mcap");
@@ -342,14 +347,7 @@ mod tests {
         if cancel {
             req.cancel.cancel();
         }
-        let ctx = Ctx {
-            acquisition: e.acquisition(),
-            seed: e.seed(),
-            recorder: recorder.clone(),
-            cancel: req.cancel.clone(),
-            rig_name: "stub".into(),
-            progress: None,
-        };
+        let ctx = context(e, &recorder, &req, "stub");
         let pool = Arc::new(StubPool::new(capacity));
         let result = e.on(pool.clone(), ctx).await;
         let report = finish(e, recorder, result, req).await.unwrap();

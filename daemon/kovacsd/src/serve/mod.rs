@@ -144,13 +144,9 @@ pub struct NamedProtocol {
 
 impl NamedProtocol {
     fn of(protocol: AnyProtocol) -> NamedProtocol {
-        let description = match &protocol {
-            AnyProtocol::Kovacs(p) => p.description.clone(),
-            AnyProtocol::Family(f) => f.description.clone(),
-        };
         NamedProtocol {
             name: protocol.name().to_string(),
-            description,
+            description: protocol.description().to_string(),
             protocol,
         }
     }

@@ -8,10 +8,9 @@ use crate::context::Ctx;
 use crate::error::RunError;
 use crate::experiment::kovacs::average;
 use crate::protocol::family::{FamilyCurve, FamilyData, FamilyProtocol};
-use crate::recorder::Topic;
 use crate::scheduler::{Job, Realization, run_jobs};
 use crate::series::Series;
-use kovacs_drivers::{RigKind, RigPool, RigTime};
+use kovacs_drivers::{RigKind, RigPool};
 use std::sync::Arc;
 
 /// The seed stream of every family realization: apart from the Kovacs protocol's steps.
@@ -98,15 +97,7 @@ where
             family.relaxation.record,
         );
         for (name, curve) in &named {
-            ctx.recorder
-                .json(
-                    Topic::AnalysisCurve,
-                    RigTime::EPOCH,
-                    &serde_json::json!({
-                        "name": format!("relaxation/{}/{name}", gamma_0.value()),
-                        "curve": curve,
-                    }),
-                )
+            ctx.curve(format!("relaxation/{}/{name}", gamma_0.value()), curve)
                 .await;
         }
         if let (Some(progress), Some(t)) = (&ctx.progress, named.get("T")) {

@@ -30,7 +30,6 @@ use crate::results::{
 use crate::scheduler::{Job, Realization, run_jobs, seed_of};
 use crate::series::{Series, SteadyValue};
 use kovacs_drivers::{Gamma, RigKind, RigPool, RigTime};
-use serde::Serialize;
 use std::collections::BTreeMap;
 use std::ops::Range;
 use std::sync::Arc;
@@ -84,12 +83,6 @@ fn average_of<'a>(
         }
     }
     out
-}
-
-#[derive(Serialize)]
-struct CurveRecord<'a> {
-    name: String,
-    curve: &'a AveragedCurve,
 }
 
 /// Steps 1 and 2: the steady values at Gamma_0, Gamma_s and every Gamma_w.
@@ -616,16 +609,7 @@ where
     let relax = relaxation_runs::<K, P>(&pool, &ctx, p, 0..n).await?;
     let relaxation = relaxation_curves(p, &relax);
     for (name, curve) in &relaxation {
-        ctx.recorder
-            .json(
-                Topic::AnalysisCurve,
-                t0,
-                &CurveRecord {
-                    name: format!("relaxation/{name}"),
-                    curve,
-                },
-            )
-            .await;
+        ctx.curve(format!("relaxation/{name}"), curve).await;
     }
     if let (Some(progress), Some(t)) = (&ctx.progress, relaxation.get("T")) {
         progress.relaxation(t);
@@ -672,15 +656,7 @@ where
             .json(Topic::AnalysisResults, t0, &a.entry)
             .await;
         for (name, curve) in &a.curves {
-            ctx.recorder
-                .json(
-                    Topic::AnalysisCurve,
-                    t0,
-                    &CurveRecord {
-                        name: format!("kovacs/{}/{name}", w.gamma_w),
-                        curve,
-                    },
-                )
+            ctx.curve(format!("kovacs/{}/{name}", w.gamma_w), curve)
                 .await;
         }
         if let (Some(progress), Some(t)) = (&ctx.progress, a.curves.get("T")) {

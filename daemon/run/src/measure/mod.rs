@@ -137,7 +137,7 @@ pub async fn confirm_level<K: RigKind>(
     Ok(())
 }
 
-/// Stops the camera and turns its clip into moments (see [`super::frames`]); where the source
+/// Stops the camera and turns its clip into moments (see [`frames`]); where the source
 /// knows the exact moments too, they are recorded beside, with the bias of T.
 async fn stop_camera<K: RigKind>(
     rig: &mut Rig<K>,

@@ -122,13 +122,9 @@ impl Protocol {
             .expect("embedded protocol is valid")
     }
 
-    /// A protocol by file path, or by the name of an embedded one.
+    /// A protocol by file path.
     pub fn load(path: &Path) -> Result<Protocol, ProtocolError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ProtocolError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Protocol::from_toml(&text, &path.display().to_string())
+        Protocol::from_toml(&read_file(path)?, &path.display().to_string())
     }
 
     /// An embedded protocol by name.
@@ -150,6 +146,14 @@ impl Protocol {
         p.source = text.to_string();
         Ok(p)
     }
+}
+
+/// A protocol file's text, whatever its kind.
+pub(crate) fn read_file(path: &Path) -> Result<String, ProtocolError> {
+    std::fs::read_to_string(path).map_err(|source| ProtocolError::Io {
+        path: path.display().to_string(),
+        source,
+    })
 }
 
 fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {

@@ -107,11 +107,10 @@ pub struct FamilyProtocol {
 
 impl FamilyProtocol {
     pub fn load(path: &Path) -> Result<FamilyProtocol, ProtocolError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ProtocolError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        FamilyProtocol::from_toml(&text, &path.display().to_string())
+        FamilyProtocol::from_toml(
+            &super::config::read_file(path)?,
+            &path.display().to_string(),
+        )
     }
 
     pub fn from_toml(text: &str, origin: &str) -> Result<FamilyProtocol, ProtocolError> {

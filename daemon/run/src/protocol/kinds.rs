@@ -82,11 +82,10 @@ impl AnyProtocol {
     }
 
     pub fn load(path: &Path) -> Result<AnyProtocol, ProtocolError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ProtocolError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        AnyProtocol::from_toml(&text, &path.display().to_string())
+        AnyProtocol::from_toml(
+            &super::config::read_file(path)?,
+            &path.display().to_string(),
+        )
     }
 
     /// An embedded protocol by name (see [`NAMED_PROTOCOLS`]).
@@ -105,6 +104,13 @@ impl AnyProtocol {
         match self {
             AnyProtocol::Kovacs(p) => &p.name,
             AnyProtocol::Family(f) => &f.name,
+        }
+    }
+
+    pub fn description(&self) -> &str {
+        match self {
+            AnyProtocol::Kovacs(p) => &p.description,
+            AnyProtocol::Family(f) => &f.description,
         }
     }
 
