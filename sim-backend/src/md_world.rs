@@ -7,6 +7,11 @@
 
 use crate::md::{MdError, MdParams, MdSystem};
 use kovacs_rig::{FrameData, Moments, Particles};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Sphere-steps between looks at the interrupt flag: about 10 ms of work at the engine's
+/// speed, so an abort is seen at once whatever N, at no measurable cost.
+const SPHERE_STEPS_PER_CHECK: u64 = 1 << 20;
 
 /// Steps between updates of the plates' amplitude while the level ramps: about a tenth of a
 /// drive period at the default dt, so a ramp is followed to a fraction of a percent.
@@ -28,7 +33,10 @@ impl MdLayer {
     }
 
     /// Advances to rig time `b` with the level `level(t)` (linear on the segment) at drive
-    /// frequency `frequency`, calling `sample` at the step nearest each of `times`.
+    /// frequency `frequency`, calling `sample` at the step nearest each of `times`. Returns
+    /// `Ok(false)`, short of `b`, when `interrupt` is raised: the realization is being
+    /// abandoned, and a long segment must not keep it (and its rig's lock) for minutes. The
+    /// steps run in chunks, which the fused half kicks make bitwise the same as one run.
     pub fn advance(
         &mut self,
         b: f64,
@@ -36,7 +44,9 @@ impl MdLayer {
         frequency: f64,
         times: &[f64],
         sample: &mut dyn FnMut(f64, FrameData),
-    ) -> Result<(), MdError> {
+        interrupt: &AtomicBool,
+    ) -> Result<bool, MdError> {
+        let check = (SPHERE_STEPS_PER_CHECK / self.sys.n().max(1) as u64).clamp(16, 1 << 16);
         let end = self.step_at(b);
         let ramping = {
             let a = self.sys.time();
@@ -44,8 +54,11 @@ impl MdLayer {
         };
         let mut next_frame = times.iter().copied().peekable();
         while self.sys.step_count() < end {
+            if interrupt.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
             let now = self.sys.step_count();
-            let mut target = end;
+            let mut target = end.min(now + check);
             if ramping {
                 target = target.min(now + RAMP_UPDATE_STEPS);
             }
@@ -72,7 +85,12 @@ impl MdLayer {
                 sample(t, self.frame());
             }
         }
-        Ok(())
+        Ok(true)
+    }
+
+    /// The engine's time: its step count times dt.
+    pub fn time(&self) -> f64 {
+        self.sys.time()
     }
 
     /// What the camera sees now.

@@ -13,6 +13,7 @@ use kovacs_rig::{
     Gamma, Hertz, Instrument, Oscilloscope, Rig, RigKind, RigPool, RigTime, ScopeSignal, Shaker,
     ShakerLimits, ShakerStatus, Trace,
 };
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -97,20 +98,39 @@ impl Shared {
         }
     }
 
+    /// Moves the world to `t` on a blocking thread. If this future is dropped before the
+    /// world gets there (the realization was cancelled), the world's interrupt flag stops the
+    /// physics at its next chunk, so that the rig is free to be stopped at once rather than
+    /// after the rest of a long segment. The flag is cleared under the world's lock, so only
+    /// after an abandoned advance has let go of it.
     async fn advance_now(&self, t: f64) -> Result<()> {
         if t <= self.lock().now() {
             return Ok(());
         }
         let world = self.world.clone();
-        tokio::task::spawn_blocking(move || {
-            world
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .advance_to(t)
+        let flag = self.lock().interrupt_flag();
+        let mut guard = InterruptOnDrop(Some(flag));
+        let joined = tokio::task::spawn_blocking(move || {
+            let mut w = world.lock().unwrap_or_else(|p| p.into_inner());
+            w.interrupt_flag().store(false, Ordering::Relaxed);
+            w.advance_to(t)
         })
-        .await
-        .map_err(|e| sim_failure(e.to_string()))?
-        .map_err(|e: SimError| sim_failure(e.to_string()))
+        .await;
+        guard.0 = None;
+        joined
+            .map_err(|e| sim_failure(e.to_string()))?
+            .map_err(|e: SimError| sim_failure(e.to_string()))
+    }
+}
+
+/// Raises the world's interrupt flag when an advance's future is dropped unfinished.
+struct InterruptOnDrop(Option<Arc<AtomicBool>>);
+
+impl Drop for InterruptOnDrop {
+    fn drop(&mut self) {
+        if let Some(flag) = &self.0 {
+            flag.store(true, Ordering::Relaxed);
+        }
     }
 }
 
@@ -516,5 +536,41 @@ mod tests {
             .await
             .unwrap();
         assert!((rig.clock.now().secs() - 0.1).abs() < 1e-12);
+    }
+
+    /// An MD world asked for an hour of rig time (hours of compute) and then abandoned is free
+    /// again at once: the physics stops at its next chunk, and the shaker can be stopped.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_abandoned_advance_lets_go_of_the_rig_at_once() {
+        let text = include_str!("../scenes/md-small.toml");
+        let scene = Arc::new(Scene::from_toml(text, "md-small").unwrap());
+        let mut rig = build_rig(scene, 1, None).unwrap();
+        rig.shaker
+            .set_drive(Drive {
+                frequency: Hertz::new(643.217).unwrap(),
+                gamma: Gamma::new(5.0).unwrap(),
+            })
+            .await
+            .unwrap();
+        let long = rig.clock.sleep(Duration::from_secs(3600));
+        assert!(
+            tokio::time::timeout(Duration::from_millis(200), long)
+                .await
+                .is_err(),
+            "an hour of MD cannot have run in 200 ms"
+        );
+        let abandoned_at = Instant::now();
+        rig.shaker.stop().await.unwrap();
+        let t = rig.clock.now().secs();
+        assert!(t > 0.0 && t < 3600.0, "the world stopped part way, at {t}");
+        assert!(
+            abandoned_at.elapsed() < Duration::from_secs(2),
+            "the stop waited {:?} for the abandoned advance",
+            abandoned_at.elapsed()
+        );
+        assert!(!rig.shaker.status().await.unwrap().running);
+        // And the world goes on from where it stopped when asked again.
+        rig.clock.sleep(Duration::from_millis(10)).await.unwrap();
+        assert!(rig.clock.now().secs() > t);
     }
 }

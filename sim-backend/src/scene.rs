@@ -205,6 +205,38 @@ impl Default for CameraFidelity {
 }
 
 impl Scene {
+    /// The sphere's diameter in the MD camera's image, px.
+    pub fn image_diameter_px(&self) -> f64 {
+        match self.camera.render.profile {
+            crate::render::Profile::Disc { diameter_px } => diameter_px,
+            // A Gaussian spot of standard deviation s looks about 4 s across.
+            crate::render::Profile::Gaussian { sigma_px } => 4.0 * sigma_px,
+        }
+    }
+
+    /// Pixels on a side of the MD camera's image: the whole periodic box at the profile's
+    /// sphere diameter.
+    pub fn image_side(&self) -> usize {
+        let pixel = self.md.sigma / self.image_diameter_px();
+        (self.md.box_size() / pixel).round().max(1.0) as usize
+    }
+
+    /// Bytes one frame of this scene's camera holds in memory: what a run's memory is
+    /// estimated from before it starts.
+    pub fn frame_bytes(&self) -> usize {
+        let frame = std::mem::size_of::<kovacs_rig::Frame>();
+        match (self.model, self.camera.output) {
+            (ModelKind::Kinetic, _) => frame,
+            (ModelKind::Md, CameraOutput::Positions) => frame + 8 * self.md.n,
+            (ModelKind::Md, CameraOutput::Images) => frame + 2 * self.image_side().pow(2),
+        }
+    }
+
+    /// Sphere-steps per second of rig time, where the scene is MD: its compute cost.
+    pub fn md_work_per_second(&self) -> Option<f64> {
+        (self.model == ModelKind::Md).then(|| self.md.n as f64 / self.md.dt())
+    }
+
     /// The embedded default scene.
     pub fn default_kinetic() -> Scene {
         Scene::from_toml(DEFAULT_KINETIC, "kinetic (embedded)").expect("embedded scene is valid")

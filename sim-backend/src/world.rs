@@ -8,7 +8,7 @@
 
 use crate::kinetic::KineticEngine;
 use crate::md_world::MdLayer;
-use crate::render::{Profile, Renderer};
+use crate::render::Renderer;
 use crate::scene::{CameraOutput, ModelKind, Scene};
 use kovacs_rig::units::G0;
 use kovacs_rig::{CameraImage, Frame, FrameData, Moments};
@@ -17,6 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// A level change as the simulated controller delivered it: the truth the protocol's
 /// location of switch instants is checked against.
@@ -70,6 +71,9 @@ pub(crate) struct World {
     sample_times: Vec<f64>,
     /// The camera's renderer and the box it shows, when an MD scene's camera takes images.
     renderer: Option<(Renderer, f64)>,
+    /// Raised by whoever abandons an advance in progress (see [`crate::rig`]): the physics
+    /// stops at its next chunk.
+    interrupt: Arc<AtomicBool>,
 }
 
 /// The physics could not go on (an integrator limit, a non-finite state).
@@ -121,7 +125,20 @@ impl World {
             rng: ChaCha8Rng::seed_from_u64(seed),
             sample_times: Vec::new(),
             renderer,
+            interrupt: Arc::new(AtomicBool::new(false)),
         })
+    }
+
+    /// The flag that interrupts an advance in progress, from another thread.
+    pub fn interrupt_flag(&self) -> Arc<AtomicBool> {
+        self.interrupt.clone()
+    }
+
+    fn interrupted(&self) -> SimError {
+        SimError {
+            t: self.t,
+            message: "interrupted: the advance was abandoned".into(),
+        }
     }
 
     pub fn now(&self) -> f64 {
@@ -240,6 +257,9 @@ impl World {
         }
         self.emit_due_frames_now();
         while self.t < t_end {
+            if self.interrupt.load(Ordering::Relaxed) {
+                return Err(self.interrupted());
+            }
             let next_break = self
                 .knots
                 .iter()
@@ -273,17 +293,33 @@ impl World {
                             gb
                         }
                     };
-                    e.advance(b, &level, freq, &times, &mut |t, data| {
-                        produced.push((t, data))
-                    })
-                    .map_err(|e| SimError {
-                        t: a,
-                        message: e.to_string(),
-                    })?
+                    let done = e
+                        .advance(
+                            b,
+                            &level,
+                            freq,
+                            &times,
+                            &mut |t, data| produced.push((t, data)),
+                            &self.interrupt,
+                        )
+                        .map_err(|e| SimError {
+                            t: a,
+                            message: e.to_string(),
+                        })?;
+                    if !done {
+                        // The clock says how far the physics got.
+                        self.t = e.time().clamp(a, b);
+                        self.sample_times = times;
+                        return Err(self.interrupted());
+                    }
                 }
             }
             self.sample_times = times;
             for (t, data) in produced {
+                // Rendering a frame is the costly part of an image scene's segment.
+                if self.interrupt.load(Ordering::Relaxed) {
+                    return Err(self.interrupted());
+                }
                 self.push_frame(t, data);
             }
             self.t = b;
@@ -412,14 +448,8 @@ impl World {
 fn md_renderer(scene: &Scene) -> Result<(Renderer, f64), SimError> {
     let fail = |message: String| SimError { t: 0.0, message };
     let mut config = scene.camera.render.clone();
-    let diameter_px = match config.profile {
-        Profile::Disc { diameter_px } => diameter_px,
-        // A Gaussian spot of standard deviation s looks about 4 s across.
-        Profile::Gaussian { sigma_px } => 4.0 * sigma_px,
-    };
     let box_m = scene.md.box_size();
-    config.pixel_size_m = scene.md.sigma / diameter_px;
-    let side = (box_m / config.pixel_size_m).round().max(1.0) as usize;
+    let side = scene.image_side();
     config.width = side;
     config.height = side;
     // The box is exactly `side` pixels: the pixel size follows from it.

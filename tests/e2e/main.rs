@@ -1,6 +1,7 @@
 //! End-to-end tests: the daemon's protocol against the simulated rig, and what it records.
 //! One binary, modules by purpose.
 
+mod abort;
 mod common;
 mod exact;
 mod exact_family;

@@ -3,6 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use kovacs_run::admission::{self, Budget};
 use kovacs_run::executor::{self, Experiment, Outcome, RunRequest};
 use kovacs_run::files;
 use kovacs_run::recorder::{self, Interruption, LogLayer};
@@ -110,6 +111,8 @@ struct RunArgs {
     /// The plan.json of `kovacsd merge --phase relaxation`, for `--phase kovacs`.
     #[arg(long, requires = "phase")]
     plan: Option<PathBuf>,
+    #[command(flatten)]
+    budget: kovacsd::budget_cli::BudgetArgs,
 }
 
 #[derive(Args)]
@@ -279,13 +282,18 @@ fn run(args: RunArgs) -> Result<ExitCode> {
     let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
     let pace = target::check_pace(args.pace)?;
     let jobs = args.jobs.unwrap_or_else(default_jobs);
+    let budget = args.budget.over(Budget::default())?;
+    // The whole protocol is admitted, also for one phase of it: a phase costs less.
+    let protocol = executor::load_protocol(&args.protocol)?;
+    let estimate = admission::admit(&protocol, &rig.cost(), jobs, &budget)?;
+    tracing::info!("{}", kovacsd::budget_cli::describe(&estimate));
     let out = args.out.clone();
     if let Some(phase) = &args.phase {
         let experiment = split_cli::phase_run(
             phase,
             args.realizations.as_deref(),
             args.plan.as_deref(),
-            &args.protocol,
+            &protocol,
             &rig,
         )?;
         let id = format!(
@@ -298,7 +306,6 @@ fn run(args: RunArgs) -> Result<ExitCode> {
         let output = out.join(experiment.phase().file_name());
         return run_experiment(&experiment, &rig, jobs, pace, &out, id, output, |_| None);
     }
-    let protocol = executor::load_protocol(&args.protocol)?;
     let id = files::run_id(protocol.name(), SystemTime::now());
     run_experiment(
         &protocol,

@@ -1,8 +1,8 @@
 //! `kovacsd run --phase` and `kovacsd merge`: a run split over machines (docs/SLURM.md).
 
 use anyhow::{Context, Result, bail};
-use kovacs_run::executor;
 use kovacs_run::files::write_atomically;
+use kovacs_run::protocol::AnyProtocol;
 use kovacs_run::scaleout::phase::{Phase, PhaseRun};
 use kovacs_run::scaleout::{
     self, KOVACS_FORMAT, KovacsPart, PLAN_FORMAT, Plan, RELAXATION_FORMAT, RelaxationPart,
@@ -25,11 +25,10 @@ pub fn phase_run(
     phase: &str,
     realizations: Option<&str>,
     plan: Option<&Path>,
-    protocol: &str,
+    protocol: &AnyProtocol,
     rig: &RigSpec,
 ) -> Result<PhaseRun> {
     let phase = parse_phase(phase)?;
-    let protocol = executor::load_protocol(protocol)?;
     let Some(protocol) = protocol.as_kovacs().cloned() else {
         bail!(
             "--phase splits a Kovacs protocol; {} is a {} protocol",

@@ -85,6 +85,80 @@ fn bad_protocols_are_refused_before_anything_runs() {
         &PAPER.replace("6.5, 5.5]", "6.5, 4.0]"),
         "gamma_w[6]",
     );
+    // Numbers past their documented range (docs/PROTOCOLS.md), each of which once took a
+    // daemon down or never ended.
+    for (name, from, to, field) in [
+        (
+            "a-billion-realizations",
+            "realizations = 100 ",
+            "realizations = 1000000000 ",
+            "`realizations`",
+        ),
+        (
+            "giga-fps",
+            "camera_fps = 1000.0",
+            "camera_fps = 1e9",
+            "`camera_fps`",
+        ),
+        (
+            "huge-fps",
+            "camera_fps = 1000.0",
+            "camera_fps = 1e308",
+            "`camera_fps`",
+        ),
+        (
+            "endless-window",
+            "window = 0.1 ",
+            "window = 1e308 ",
+            "`steady.window`",
+        ),
+        (
+            "endless-wait",
+            "max_wait = 60.0",
+            "max_wait = 1e308",
+            "`steady.max_wait`",
+        ),
+        (
+            "endless-record",
+            "record = 2.5 ",
+            "record = 1e308 ",
+            "record`",
+        ),
+        (
+            "long-name",
+            "name = \"paper-simulation\"",
+            &format!("name = \"{}\"", "x".repeat(240)),
+            "`name`",
+        ),
+    ] {
+        let text = PAPER.replace(from, to);
+        assert_ne!(text, PAPER, "{name}: {from:?} not in the protocol");
+        assert_refused(name, &text, field);
+    }
+}
+
+#[test]
+fn a_run_over_the_budget_is_refused_naming_the_field() {
+    let dir = scratch("budget");
+    let out_dir = dir.join("out");
+    let out = Command::new(KOVACSD)
+        .args(["run", "--max-rig-hours", "0.5", "--out"])
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "accepted: {stderr}");
+    assert!(
+        stderr.contains("`realizations`") && stderr.contains("per curve fit"),
+        "{stderr}"
+    );
+    assert!(mcap_files(&out_dir).is_empty());
+    let out = Command::new(KOVACSD)
+        .args(["run", "--max-memory-gib", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--max-memory-gib"));
 }
 
 #[test]

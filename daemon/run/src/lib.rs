@@ -7,8 +7,10 @@
 //! here knows about either. The modules depend on each other in one direction (a test checks
 //! it): `analysis`, `series`, `error` and `recorder` at the bottom; `protocol` and `results`
 //! on them; `progress`, `context`, `measure` and `scheduler` above; the `experiment`s, the
-//! split run's phases (`scaleout`) and the `executor` at the top.
+//! split run's phases (`scaleout`) and the `executor` at the top; `admission` (what a run will
+//! cost, and whether the daemon takes it) beside `measure`, under `target`.
 
+pub mod admission;
 pub mod analysis;
 pub mod context;
 pub mod error;

@@ -47,6 +47,19 @@ pub struct LiveState {
     pub pause_requested: bool,
     /// The run waits at a step boundary.
     pub paused: bool,
+    /// The clip the camera records now (the latest started, when realizations run in
+    /// parallel): what the rig is busy with, and for how long.
+    pub clip: Option<ClipInProgress>,
+}
+
+/// A clip being recorded.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClipInProgress {
+    /// The realization's step (`1-steady` for a family's steady state).
+    pub step: String,
+    pub realization: u32,
+    /// Seconds of rig time the clip lasts.
+    pub seconds: f64,
 }
 
 /// A row of the Kovacs table, as soon as its curve is analysed.
@@ -314,6 +327,29 @@ impl Progress {
             .entry((step.to_string(), realization))
             .or_default()
             .push(level);
+    }
+
+    pub(crate) fn clip_started(&self, step: &str, realization: u32, seconds: f64) {
+        self.inner.live.send_modify(|l| {
+            l.clip = Some(ClipInProgress {
+                step: step.to_string(),
+                realization,
+                seconds,
+            })
+        });
+    }
+
+    pub(crate) fn clip_ended(&self, step: &str, realization: u32) {
+        self.inner.live.send_if_modified(|l| {
+            let ours = l
+                .clip
+                .as_ref()
+                .is_some_and(|c| c.step == step && c.realization == realization);
+            if ours {
+                l.clip = None;
+            }
+            ours
+        });
     }
 
     pub(crate) fn measured(&self, gamma: f64) {

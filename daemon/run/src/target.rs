@@ -1,6 +1,7 @@
 //! What a run drives: a scene of simulated rigs or the lab's rig config, as configured, and
 //! the rig pool built from it; and the stop that makes a rig safe after a crash.
 
+use crate::admission::{RECORDED_EXACT_BYTES, RECORDED_FRAME_BYTES, TargetCost};
 use crate::error::RunnerError;
 use crate::recorder::ShakerStop;
 use kovacs_drivers::lab::{Lab, RigConfig, SingleRig};
@@ -57,7 +58,45 @@ impl RigSpec {
     pub fn is_lab(&self) -> bool {
         matches!(self, RigSpec::Lab(_))
     }
+
+    /// What a frame, a trace and a level cost on this rig, and what it is rated for: what
+    /// the admission of a run estimates from.
+    pub fn cost(&self) -> TargetCost {
+        match self {
+            RigSpec::Scene(s) => TargetCost {
+                frame_bytes: s.frame_bytes() as f64,
+                recorded_frame_bytes: RECORDED_FRAME_BYTES
+                    + if s.md_work_per_second().is_some() {
+                        RECORDED_EXACT_BYTES
+                    } else {
+                        0.0
+                    },
+                scope_rate: s.scope.sample_rate,
+                scope_max_points: f64::INFINITY,
+                md_work_per_second: s.md_work_per_second(),
+                max_gamma: s.shaker.max_gamma,
+                min_frequency: s.shaker.min_frequency,
+                max_frequency: s.shaker.max_frequency,
+            },
+            RigSpec::Lab(c) => TargetCost {
+                frame_bytes: LAB_FRAME_BYTES,
+                recorded_frame_bytes: RECORDED_FRAME_BYTES,
+                scope_rate: 1e9,
+                scope_max_points: LAB_TRACE_POINTS,
+                md_work_per_second: None,
+                max_gamma: c.rated.max_gamma,
+                min_frequency: c.rated.min_frequency,
+                max_frequency: c.rated.max_frequency,
+            },
+        }
+    }
 }
+
+/// A lab frame in memory at most: the positions of the plate's 4711 spheres and their
+/// moments, rounded up.
+const LAB_FRAME_BYTES: f64 = 64.0 * 1024.0;
+/// The most points a lab scope trace holds (the InfiniiVision's raw memory, rounded up).
+const LAB_TRACE_POINTS: f64 = 4.0e6;
 
 /// The rig a run drives: fresh simulated rigs, or the lab's one rig through its drivers.
 #[derive(Debug, Clone)]

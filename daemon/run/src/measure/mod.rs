@@ -178,9 +178,13 @@ async fn record_clip<K: RigKind>(
 ) -> Result<Clip, RunError> {
     rig.camera.start(ctx.acquisition.camera_fps).await?;
     let fired = rig.trigger.fire().await?;
+    if let Some(progress) = &ctx.progress {
+        progress.clip_started(step, realization, duration);
+    }
     rig.clock.sleep(Duration::from_secs_f64(duration)).await?;
     let clip = stop_camera(rig, ctx, step, realization, fired).await?;
     if let Some(progress) = &ctx.progress {
+        progress.clip_ended(step, realization);
         progress.frames(step, realization, fired, &clip.frames);
     }
     ctx.recorder
@@ -315,6 +319,9 @@ pub async fn record_switches<K: RigKind>(
         .sleep(Duration::from_secs_f64(SCOPE_BEFORE_TRIGGER))
         .await?;
     let fired = rig.trigger.fire().await?;
+    if let Some(progress) = &ctx.progress {
+        progress.clip_started(step, realization, pre + total_delay + post);
+    }
     let mut at = rig.clock.now() + pre;
     let mut commanded = Vec::with_capacity(switches.len());
     for (i, &(delay, gamma)) in switches.iter().enumerate() {
@@ -330,6 +337,7 @@ pub async fn record_switches<K: RigKind>(
     rig.clock.sleep_until(last + post).await?;
     let clip = stop_camera(rig, ctx, step, realization, fired).await?;
     if let Some(progress) = &ctx.progress {
+        progress.clip_ended(step, realization);
         progress.frames(step, realization, fired, &clip.frames);
     }
     ctx.recorder

@@ -168,6 +168,8 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
             ),
         ));
     }
+    f.name(&raw.name)?;
+    f.description(&raw.description)?;
     let acquisition = f.acquisition(raw.frequency, raw.camera_fps, raw.steady)?;
     let gamma_0 = f.gamma("gamma_0", raw.gamma_0)?;
     let gamma_s = f.gamma("gamma_s", raw.gamma_s)?;
@@ -183,6 +185,7 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
     if raw.gamma_w.is_empty() {
         return Err(f.bad("gamma_w", "must list at least one Gamma_w".into()));
     }
+    f.levels("gamma_w", raw.gamma_w.len())?;
     let mut gamma_w = Vec::with_capacity(raw.gamma_w.len());
     for (i, &g) in raw.gamma_w.iter().enumerate() {
         let field = format!("gamma_w[{i}]");
@@ -203,10 +206,11 @@ fn validate(raw: RawProtocol, origin: &str) -> Result<Protocol, ProtocolError> {
         }
         gamma_w.push(g);
     }
-    f.at_least_one("realizations", raw.realizations)?;
+    f.count("realizations", raw.realizations)?;
     let relaxation = f.relaxation(raw.relaxation)?;
-    f.positive("kovacs.record", raw.kovacs.record)?;
-    f.positive("kurtosis.band", raw.kurtosis.band)?;
+    f.within("kovacs.record", raw.kovacs.record)?;
+    f.within("kurtosis.band", raw.kurtosis.band)?;
+    f.count("bootstrap.resamples", raw.bootstrap.resamples)?;
     Ok(Protocol {
         name: raw.name,
         description: raw.description,

@@ -145,8 +145,11 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
             ));
         }
     };
+    f.name(&raw.name)?;
+    f.description(&raw.description)?;
     let acquisition = f.acquisition(raw.frequency, raw.camera_fps, raw.steady)?;
     let gamma_s = f.gamma("gamma_s", raw.gamma_s)?;
+    f.levels("gamma_0", raw.gamma_0.len())?;
     let min_curves = if kind == ProtocolKind::StepDown { 2 } else { 1 };
     if raw.gamma_0.len() < min_curves {
         return Err(f.bad(
@@ -176,7 +179,7 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
         }
         gamma_0.push(g);
     }
-    f.at_least_one("realizations", raw.realizations)?;
+    f.count("realizations", raw.realizations)?;
     let relaxation = f.relaxation(raw.relaxation)?;
     let collapse = match (kind, raw.collapse) {
         (ProtocolKind::Manifold, Some(_)) => {
@@ -196,9 +199,9 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
         }
         (_, t) => t.unwrap_or_default(),
     };
-    f.non_negative("collapse.skip", collapse.skip)?;
-    f.positive("collapse.floor", collapse.floor)?;
-    f.non_negative("collapse.noise_z", collapse.noise_z)?;
+    f.within("collapse.skip", collapse.skip)?;
+    f.within("collapse.floor", collapse.floor)?;
+    f.within("collapse.noise_z", collapse.noise_z)?;
     for (field, skip) in [
         ("collapse.skip", collapse.skip),
         ("transient.skip", transient.skip),
@@ -213,10 +216,8 @@ fn validate(raw: RawFamily, origin: &str) -> Result<FamilyProtocol, ProtocolErro
             ));
         }
     }
-    f.non_negative("transient.skip", transient.skip)?;
-    if transient.bins < 2 {
-        return Err(f.bad("transient.bins", "must be at least 2".into()));
-    }
+    f.within("transient.skip", transient.skip)?;
+    f.count("transient.bins", transient.bins)?;
     Ok(FamilyProtocol {
         kind,
         name: raw.name,

@@ -6,11 +6,13 @@
 //!   behind [`stepdown`] (the time-shift collapse of Fig. 4a) and [`manifold`] (the universal
 //!   Tz(T) of Fig. 4b), with those two analyses.
 //! - [`sections`]: what every kind has in common, and the checks of its numbers.
+//! - [`limits`]: the documented range of every number, which the checks read.
 //! - [`kinds`]: which experiment a file describes (`kind = ...`), and a protocol of any kind.
 
 pub mod config;
 pub mod family;
 pub mod kinds;
+pub mod limits;
 pub mod manifold;
 pub mod sections;
 pub mod stepdown;

@@ -4,6 +4,7 @@
 //! reads the same whatever the kind.
 
 use super::config::ProtocolError;
+use super::limits::{DESCRIPTION_MAX, NAME_MAX, limit};
 use crate::analysis::steady::SteadyCriteria;
 use kovacs_drivers::{Gamma, Hertz};
 use serde::{Deserialize, Serialize};
@@ -41,32 +42,83 @@ impl Fields<'_> {
         }
     }
 
-    pub fn positive(&self, field: &str, v: f64) -> Result<f64, ProtocolError> {
-        if v.is_finite() && v > 0.0 {
+    /// `v` within the documented range of `field` ([`super::limits`]).
+    pub fn within(&self, field: &str, v: f64) -> Result<f64, ProtocolError> {
+        let l = limit(field);
+        if l.contains(v) {
             Ok(v)
         } else {
-            Err(self.bad(field, format!("must be finite and > 0, got {v}")))
+            Err(self.bad(
+                field,
+                format!(
+                    "must be in {}{}, got {v}",
+                    l.interval(),
+                    if l.unit.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" {}", l.unit)
+                    }
+                ),
+            ))
         }
     }
 
-    pub fn non_negative(&self, field: &str, v: f64) -> Result<f64, ProtocolError> {
-        if v.is_finite() && v >= 0.0 {
-            Ok(v)
-        } else {
-            Err(self.bad(field, format!("must be finite and >= 0, got {v}")))
-        }
+    /// A count within the documented range of `field`.
+    pub fn count(&self, field: &str, v: u32) -> Result<u32, ProtocolError> {
+        self.within(field, f64::from(v)).map(|_| v)
     }
 
-    pub fn at_least_one(&self, field: &str, v: u32) -> Result<u32, ProtocolError> {
-        if v == 0 {
-            Err(self.bad(field, "must be at least 1".into()))
-        } else {
-            Ok(v)
+    /// The length of a list of levels.
+    pub fn levels(&self, field: &str, len: usize) -> Result<(), ProtocolError> {
+        let l = limit(&format!("{field} (count)"));
+        if (len as f64) > l.max {
+            return Err(self.bad(
+                field,
+                format!("lists {len} levels; at most {} are allowed", l.max),
+            ));
         }
+        Ok(())
     }
 
     pub fn gamma(&self, field: &str, v: f64) -> Result<Gamma, ProtocolError> {
+        let v = self.within(field, v)?;
         Gamma::new(v).map_err(|_| self.bad(field, format!("must be a finite Gamma >= 0, got {v}")))
+    }
+
+    /// A name runs and files are called by: short, and nothing a path or a shell reads
+    /// specially.
+    pub fn name(&self, name: &str) -> Result<(), ProtocolError> {
+        let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.');
+        if name.is_empty() || name.chars().count() > NAME_MAX {
+            return Err(self.bad(
+                "name",
+                format!(
+                    "must be 1 to {NAME_MAX} characters, got {}",
+                    name.chars().count()
+                ),
+            ));
+        }
+        if let Some(c) = name.chars().find(|&c| !ok_char(c)) {
+            return Err(self.bad(
+                "name",
+                format!("may hold letters, digits, `-`, `_` and `.` only, not {c:?}"),
+            ));
+        }
+        if name.starts_with('.') {
+            return Err(self.bad("name", "must not start with `.`".into()));
+        }
+        Ok(())
+    }
+
+    pub fn description(&self, text: &str) -> Result<(), ProtocolError> {
+        let n = text.chars().count();
+        if n > DESCRIPTION_MAX {
+            return Err(self.bad(
+                "description",
+                format!("must be at most {DESCRIPTION_MAX} characters, got {n}"),
+            ));
+        }
+        Ok(())
     }
 
     /// The drive frequency and the frame rate, then the steady criteria (which need the
@@ -77,27 +129,21 @@ impl Fields<'_> {
         camera_fps: f64,
         steady: SteadyCriteria,
     ) -> Result<Acquisition, ProtocolError> {
-        let frequency = Hertz::new(frequency).map_err(|_| {
-            self.bad(
-                "frequency",
-                format!("must be finite and > 0 Hz, got {frequency}"),
-            )
-        })?;
-        let fps = Hertz::new(camera_fps).map_err(|_| {
-            self.bad(
-                "camera_fps",
-                format!("must be finite and > 0, got {camera_fps}"),
-            )
-        })?;
+        let in_range = |field: &str, v: f64| {
+            self.within(field, v)
+                .and_then(|v| Hertz::new(v).map_err(|_| self.bad(field, format!("got {v}"))))
+        };
+        let frequency = in_range("frequency", frequency)?;
+        let fps = in_range("camera_fps", camera_fps)?;
         let s = steady;
-        self.positive("steady.window", s.window)?;
-        self.positive("steady.rel_tol", s.rel_tol)?;
-        self.positive("steady.z", s.z)?;
-        self.positive("steady.max_wait", s.max_wait)?;
-        self.positive("steady.average", s.average)?;
-        self.positive("steady.level_tolerance", s.level_tolerance)?;
-        self.at_least_one("steady.consecutive", s.consecutive)?;
-        self.at_least_one("steady.level_cycles", s.level_cycles)?;
+        self.within("steady.window", s.window)?;
+        self.within("steady.rel_tol", s.rel_tol)?;
+        self.within("steady.z", s.z)?;
+        self.within("steady.max_wait", s.max_wait)?;
+        self.within("steady.average", s.average)?;
+        self.within("steady.level_tolerance", s.level_tolerance)?;
+        self.count("steady.consecutive", s.consecutive)?;
+        self.count("steady.level_cycles", s.level_cycles)?;
         if s.window < 10.0 / camera_fps {
             return Err(self.bad(
                 "steady.window",
@@ -112,8 +158,8 @@ impl Fields<'_> {
     }
 
     pub fn relaxation(&self, r: RelaxationRecord) -> Result<RelaxationRecord, ProtocolError> {
-        self.positive("relaxation.pre", r.pre)?;
-        self.positive("relaxation.record", r.record)?;
+        self.within("relaxation.pre", r.pre)?;
+        self.within("relaxation.record", r.record)?;
         Ok(r)
     }
 }
