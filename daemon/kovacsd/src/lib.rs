@@ -5,6 +5,7 @@ pub mod budget_cli;
 pub mod emulate;
 pub mod md_cli;
 pub mod plot;
+pub mod progress_cli;
 pub mod serve;
 pub mod track_cli;
 

@@ -6,10 +6,12 @@ use clap::{Args, Parser, Subcommand};
 use kovacs_run::admission::{self, Budget};
 use kovacs_run::executor::{self, Experiment, Outcome, RunRequest};
 use kovacs_run::files;
+use kovacs_run::progress::Progress;
 use kovacs_run::recorder::{self, Interruption, LogLayer};
 use kovacs_run::target::{self, RigSpec, Target};
 use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
+use kovacsd::progress_cli;
 use kovacsd::serve::{self, ConfigFile, DaemonOptions, logs::LogHub};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -113,6 +115,12 @@ struct RunArgs {
     plan: Option<PathBuf>,
     #[command(flatten)]
     budget: kovacsd::budget_cli::BudgetArgs,
+    /// No progress bar or progress lines (the log and the summary stay).
+    #[arg(long, short)]
+    quiet: bool,
+    /// Seconds between progress lines when stderr is not a terminal [default: 10; 0.1..=3600].
+    #[arg(long)]
+    progress_every: Option<f64>,
 }
 
 #[derive(Args)]
@@ -200,7 +208,7 @@ fn command(cli: Cli) -> Result<ExitCode> {
         .with(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
-        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        .with(tracing_subscriber::fmt::layer().with_writer(kovacsd::progress_cli::log_writer))
         .with(LOG_LAYER.clone())
         .with(LOG_HUB.clone())
         .init();
@@ -287,6 +295,12 @@ fn run(args: RunArgs) -> Result<ExitCode> {
     let protocol = executor::load_protocol(&args.protocol)?;
     let estimate = admission::admit(&protocol, &rig.cost(), jobs, &budget)?;
     tracing::info!("{}", kovacsd::budget_cli::describe(&estimate));
+    let progress = Progress::new();
+    let report = ProgressReport {
+        progress: progress.clone(),
+        mode: progress_cli::Mode::detect(args.quiet),
+        every: progress_cli::line_every(args.progress_every)?,
+    };
     let out = args.out.clone();
     if let Some(phase) = &args.phase {
         let experiment = split_cli::phase_run(
@@ -304,8 +318,24 @@ fn run(args: RunArgs) -> Result<ExitCode> {
             experiment.range().end
         );
         let output = out.join(experiment.phase().file_name());
-        return run_experiment(&experiment, &rig, jobs, pace, &out, id, output, |_| None);
+        return run_experiment(
+            &experiment,
+            &rig,
+            jobs,
+            pace,
+            &out,
+            (id, output),
+            report,
+            |_| None,
+        );
     }
+    // A phase runs part of the protocol; the whole run's plan is that of the protocol.
+    progress.set_plan(admission::eta_of(
+        &estimate,
+        &rig.cost(),
+        rig.is_lab(),
+        jobs,
+    ));
     let id = files::run_id(protocol.name(), SystemTime::now());
     run_experiment(
         &protocol,
@@ -313,10 +343,17 @@ fn run(args: RunArgs) -> Result<ExitCode> {
         jobs,
         pace,
         &out,
-        id,
-        out.join("results.json"),
+        (id, out.join("results.json")),
+        report,
         |results| Some(results.table()),
     )
+}
+
+/// Where a run reports its progress, and how it is shown.
+struct ProgressReport {
+    progress: Progress,
+    mode: progress_cli::Mode,
+    every: std::time::Duration,
 }
 
 /// `kovacsd run` of any experiment through the one executor: the rig connected, what an
@@ -330,8 +367,8 @@ fn run_experiment<E: Experiment>(
     jobs: usize,
     pace: Option<f64>,
     out: &Path,
-    base: String,
-    output: PathBuf,
+    (base, output): (String, PathBuf),
+    report: ProgressReport,
     table: impl Fn(&E::Output) -> Option<String>,
 ) -> Result<ExitCode> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -359,6 +396,8 @@ fn run_experiment<E: Experiment>(
                 cancel.cancel();
             })
         };
+        let reporter =
+            progress_cli::Reporter::start(report.progress.clone(), report.mode, report.every);
         let report = executor::execute(
             &target,
             rig,
@@ -368,11 +407,12 @@ fn run_experiment<E: Experiment>(
                 output,
                 id,
                 cancel,
-                progress: None,
+                progress: Some(report.progress),
                 log_layer: Some(&LOG_LAYER),
             },
         )
         .await;
+        drop(reporter);
         watcher.abort();
         let report = report?;
         if let (Some(output), Some(path)) = (&report.output, &report.output_path) {

@@ -468,3 +468,56 @@ fn printing_to_a_closed_pipe_ends_quietly() {
         assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
     }
 }
+
+/// Away from a terminal (CI logs), `kovacsd run` reports its progress in plain lines with the
+/// realizations done and the time left; `--quiet` silences them.
+#[test]
+fn progress_is_reported_in_lines_and_silenced_by_quiet() {
+    let scene = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../sim-backend/scenes/md-small.toml"
+    );
+    let protocol = concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocols/md-smoke.toml");
+    let run = |extra: &[&str]| {
+        let dir = scratch(&format!("progress{}", extra.len()));
+        let out = Command::new(KOVACSD)
+            .args([
+                "run",
+                "--jobs",
+                "2",
+                "--scene",
+                scene,
+                "--protocol",
+                protocol,
+            ])
+            .args(["--progress-every", "0.1"])
+            .args(extra)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let stderr = run(&[]);
+    let lines: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("progress: "))
+        .collect();
+    assert!(!lines.is_empty(), "no progress lines:\n{stderr}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("realizations") && l.contains("ETA")),
+        "{lines:?}"
+    );
+    assert!(stderr.contains("estimate: 7 realizations"), "{stderr}");
+    let quiet = run(&["--quiet"]);
+    assert!(!quiet.contains("progress: "), "{quiet}");
+    let out = Command::new(KOVACSD)
+        .args(["run", "--progress-every", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--progress-every"));
+}

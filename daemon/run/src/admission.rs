@@ -9,6 +9,7 @@
 //! to change; the rig's rated levels and frequency band are checked here too. The same
 //! estimate gives the first ETA, which the measured rate then refines.
 
+use crate::eta::Eta;
 use crate::measure::{SCOPE_AFTER_SWITCH, SCOPE_BEFORE_TRIGGER};
 use crate::protocol::sections::{Acquisition, Fields};
 use crate::protocol::{AnyProtocol, Protocol, ProtocolError};
@@ -291,6 +292,24 @@ pub fn estimate(protocol: &AnyProtocol, target: &TargetCost, jobs: usize) -> Est
             .map(|w| w * rig_seconds_max / MD_WORK_PER_CPU_SECOND),
         steps,
     }
+}
+
+/// The ETA's plan of a run: each realization weighted by its least rig time; the prior is
+/// the lab's rig time (one rig, in real time), or an MD scene's compute spread over `jobs`.
+pub fn eta_of(e: &Estimate, target: &TargetCost, lab: bool, jobs: usize) -> Eta {
+    let prior = if lab {
+        Some(e.rig_seconds_min)
+    } else {
+        target
+            .md_work_per_second
+            .map(|w| w * e.rig_seconds_min / MD_WORK_PER_CPU_SECOND / jobs.max(1) as f64)
+    };
+    Eta::new(
+        e.steps
+            .iter()
+            .map(|s| (s.step.to_string(), s.realizations, s.each_min)),
+        prior,
+    )
 }
 
 fn origin_of(protocol: &AnyProtocol) -> String {

@@ -14,6 +14,7 @@ pub mod admission;
 pub mod analysis;
 pub mod context;
 pub mod error;
+pub mod eta;
 pub mod executor;
 pub mod experiment;
 pub mod files;

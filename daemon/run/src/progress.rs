@@ -9,6 +9,7 @@
 
 use crate::analysis::AveragedCurve;
 use crate::error::RunError;
+use crate::eta::{Eta, EtaReading};
 use crate::results::{KovacsEntry, WaitingTime};
 use kovacs_drivers::{Frame, RigTime};
 use serde::Serialize;
@@ -157,6 +158,7 @@ struct Inner {
     events: broadcast::Sender<ProgressEvent>,
     data: Mutex<RunData>,
     pause: watch::Sender<bool>,
+    eta: Mutex<Option<Eta>>,
 }
 
 /// The publishing end of a run's progress, shared by the run's tasks and the watchers.
@@ -188,8 +190,25 @@ impl Progress {
                 events: broadcast::channel(EVENT_CAPACITY).0,
                 data: Mutex::new(RunData::default()),
                 pause: watch::channel(false).0,
+                eta: Mutex::new(None),
             }),
         }
+    }
+
+    /// The run's plan of work, from its cost estimate (`crate::admission::eta_of`): what
+    /// [`Progress::eta`] counts finished realizations against.
+    pub fn set_plan(&self, eta: Eta) {
+        *self.inner.eta.lock().unwrap_or_else(|p| p.into_inner()) = Some(eta);
+    }
+
+    /// How far the run is and the time it has left; `None` without a plan.
+    pub fn eta(&self) -> Option<EtaReading> {
+        self.inner
+            .eta
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+            .map(Eta::reading)
     }
 
     /// The live state now.
@@ -280,6 +299,15 @@ impl Progress {
     }
 
     pub(crate) fn realization_done(&self, step: &str, index: u32) {
+        if let Some(eta) = self
+            .inner
+            .eta
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_mut()
+        {
+            eta.realization_done(step);
+        }
         self.inner
             .live
             .send_modify(|l| l.realizations_done = Some(l.realizations_done.unwrap_or(0) + 1));
