@@ -29,6 +29,12 @@ mod split_cli;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// No progress bar or progress lines (the log and the results stay).
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    /// Seconds between progress lines when stderr is not a terminal [default: 10; 0.1..=3600].
+    #[arg(long, global = true)]
+    progress_every: Option<f64>,
 }
 
 #[derive(Subcommand)]
@@ -115,12 +121,6 @@ struct RunArgs {
     plan: Option<PathBuf>,
     #[command(flatten)]
     budget: kovacsd::budget_cli::BudgetArgs,
-    /// No progress bar or progress lines (the log and the summary stay).
-    #[arg(long, short)]
-    quiet: bool,
-    /// Seconds between progress lines when stderr is not a terminal [default: 10; 0.1..=3600].
-    #[arg(long)]
-    progress_every: Option<f64>,
 }
 
 #[derive(Args)]
@@ -212,6 +212,7 @@ fn command(cli: Cli) -> Result<ExitCode> {
         .with(LOG_LAYER.clone())
         .with(LOG_HUB.clone())
         .init();
+    progress_cli::configure(cli.quiet, progress_cli::line_every(cli.progress_every)?);
     match cli.command {
         Command::Run(args) => run(args),
         Command::Emulate(args) => emulate(args),
@@ -296,10 +297,11 @@ fn run(args: RunArgs) -> Result<ExitCode> {
     let estimate = admission::admit(&protocol, &rig.cost(), jobs, &budget)?;
     tracing::info!("{}", kovacsd::budget_cli::describe(&estimate));
     let progress = Progress::new();
+    let (mode, every) = progress_cli::settings();
     let report = ProgressReport {
         progress: progress.clone(),
-        mode: progress_cli::Mode::detect(args.quiet),
-        every: progress_cli::line_every(args.progress_every)?,
+        mode,
+        every,
     };
     let out = args.out.clone();
     if let Some(phase) = &args.phase {

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use kovacs_sim::Scene;
 use kovacs_sim::md::collide::{CollisionKind, binary_collision};
-use kovacs_sim::md::steady::{Estimate, measure_steady};
+use kovacs_sim::md::steady::{Estimate, measure_steady_observed};
 use kovacs_sim::md::{MdParams, MdSystem};
 use kovacs_sim::scene::ModelKind;
 use serde::Serialize;
@@ -120,8 +120,12 @@ fn steady(a: SteadyArgs) -> Result<ExitCode> {
     let frequency = a.frequency.unwrap_or(p.frequency);
     let mut sys = MdSystem::new(&p, a.seed)?;
     sys.set_threads(a.threads)?;
-    let r = measure_steady(&mut sys, a.gamma, frequency, a.cycles)
-        .context("steady-state measurement failed")?;
+    let mut counter = crate::progress_cli::Counter::new("md steady: cycles", a.cycles as u64);
+    let r = measure_steady_observed(&mut sys, a.gamma, frequency, a.cycles, &mut |c| {
+        counter.set(c as u64)
+    })
+    .context("steady-state measurement failed")?;
+    drop(counter);
     if a.json {
         crate::outln!("{}", serde_json::to_string(&r)?)?;
         return Ok(ExitCode::SUCCESS);
@@ -169,9 +173,19 @@ fn bench(a: BenchArgs) -> Result<ExitCode> {
     sys.set_drive(a.gamma, p.frequency)?;
     let per_cycle = (1.0 / (p.frequency * sys.dt())).round() as u64;
     sys.run_steps(a.warmup_cycles * per_cycle)?;
+    // Timed in a hundred chunks, which the fused half kicks make the same steps as one run.
+    let mut counter = crate::progress_cli::Counter::new("md bench: steps", a.steps);
+    let chunk = a.steps.div_ceil(100).max(1);
     let t0 = Instant::now();
-    sys.run_steps(a.steps)?;
+    let mut done = 0;
+    while done < a.steps {
+        let n = chunk.min(a.steps - done);
+        sys.run_steps(n)?;
+        done += n;
+        counter.set(done);
+    }
     let seconds = t0.elapsed().as_secs_f64();
+    drop(counter);
     let r = BenchReport {
         n: a.n,
         gamma: a.gamma,
@@ -298,7 +312,7 @@ mod tests {
         ))))
         .unwrap();
         let mut sys = MdSystem::new(&p, 1).unwrap();
-        let r = measure_steady(&mut sys, 12.5, p.frequency, 64).unwrap();
+        let r = kovacs_sim::md::steady::measure_steady(&mut sys, 12.5, p.frequency, 64).unwrap();
         let v = serde_json::to_value(r).unwrap();
         for key in ["gamma", "frequency", "n", "cycles", "discarded_cycles"] {
             assert!(v.get(key).is_some(), "{key}");

@@ -13,6 +13,23 @@ use std::time::{Duration, Instant};
 /// The bar on screen, if any: log lines are printed above it.
 static BAR: Mutex<Option<ProgressBar>> = Mutex::new(None);
 
+/// How this process reports progress (`--quiet`, `--progress-every`), set once by `main`.
+static SETTINGS: Mutex<(bool, Option<Duration>)> = Mutex::new((false, None));
+
+/// Sets how every command of this process reports its progress.
+pub fn configure(quiet: bool, every: Duration) {
+    *SETTINGS.lock().unwrap_or_else(|p| p.into_inner()) = (quiet, Some(every));
+}
+
+/// The configured mode and interval between lines.
+pub fn settings() -> (Mode, Duration) {
+    let (quiet, every) = *SETTINGS.lock().unwrap_or_else(|p| p.into_inner());
+    (
+        Mode::detect(quiet),
+        every.unwrap_or(Duration::from_secs_f64(LINE_EVERY)),
+    )
+}
+
 /// How a command reports its progress.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -157,6 +174,84 @@ impl Drop for Reporter {
         if let Some(t) = self.task.take() {
             t.abort();
         }
+        if let Some(bar) = self.bar.take() {
+            *BAR.lock().unwrap_or_else(|p| p.into_inner()) = None;
+            bar.finish_and_clear();
+        }
+    }
+}
+
+/// A count towards a known total (cycles, frames, steps), shown as the configured mode says:
+/// for the commands whose work is one loop.
+pub struct Counter {
+    label: String,
+    total: u64,
+    done: u64,
+    started: Instant,
+    every: Duration,
+    last_line: Instant,
+    mode: Mode,
+    bar: Option<ProgressBar>,
+}
+
+impl Counter {
+    pub fn new(label: &str, total: u64) -> Counter {
+        let (mode, every) = settings();
+        let bar = (mode == Mode::Bar).then(|| {
+            let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{bar:30.cyan/blue} {msg} {pos}/{len} · {per_sec} · ETA {eta}",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            bar.set_message(label.to_string());
+            *BAR.lock().unwrap_or_else(|p| p.into_inner()) = Some(bar.clone());
+            bar
+        });
+        let now = Instant::now();
+        Counter {
+            label: label.to_string(),
+            total,
+            done: 0,
+            started: now,
+            every,
+            last_line: now,
+            mode,
+            bar,
+        }
+    }
+
+    /// `done` of the total are done now.
+    pub fn set(&mut self, done: u64) {
+        self.done = done.min(self.total);
+        if let Some(bar) = &self.bar {
+            bar.set_position(self.done);
+        } else if self.mode == Mode::Lines && self.last_line.elapsed() >= self.every {
+            self.last_line = Instant::now();
+            tracing::info!("progress: {}", self.line());
+        }
+    }
+
+    /// `label: done/total · rate/s · ETA`.
+    pub fn line(&self) -> String {
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let rate = self.done as f64 / elapsed.max(1e-9);
+        let eta = if self.done > 0 {
+            duration((self.total - self.done) as f64 / rate)
+        } else {
+            "?".into()
+        };
+        format!(
+            "{}: {}/{} · {:.1}/s · ETA {eta}",
+            self.label, self.done, self.total, rate
+        )
+    }
+}
+
+impl Drop for Counter {
+    fn drop(&mut self) {
         if let Some(bar) = self.bar.take() {
             *BAR.lock().unwrap_or_else(|p| p.into_inner()) = None;
             bar.finish_and_clear();

@@ -118,6 +118,7 @@ pub fn track(args: &TrackArgs) -> Result<TrackSummary, TrackError> {
     let mut csv =
         CsvWriter::new(std::io::BufWriter::new(file), linker.is_some()).map_err(out_err)?;
     let mut total = 0;
+    let mut counter = crate::progress_cli::Counter::new("track: frames", source.len() as u64);
     for i in 0..source.len() {
         let img = source.frame(i)?;
         let features = locator
@@ -131,7 +132,9 @@ pub fn track(args: &TrackArgs) -> Result<TrackSummary, TrackError> {
             .map_err(out_err)?;
         total += features.len();
         tracing::debug!(frame = i, features = features.len(), "located");
+        counter.set(i as u64 + 1);
     }
+    drop(counter);
     csv.finish().map_err(out_err)?;
     tracing::info!(frames = source.len(), features = total, out = %args.out.display(), "tracked");
     Ok(TrackSummary {

@@ -61,6 +61,17 @@ pub fn sample_cycles(
     frequency: f64,
     cycles: usize,
 ) -> Result<[Vec<f64>; 3], MdError> {
+    sample_cycles_observed(sys, gamma, frequency, cycles, &mut |_| {})
+}
+
+/// [`sample_cycles`], telling `on_cycle` each cycle done (a progress bar's count).
+pub fn sample_cycles_observed(
+    sys: &mut MdSystem,
+    gamma: f64,
+    frequency: f64,
+    cycles: usize,
+    on_cycle: &mut dyn FnMut(usize),
+) -> Result<[Vec<f64>; 3], MdError> {
     sys.set_drive(gamma, frequency)?;
     let t0 = sys.step_count();
     let per_cycle = 1.0 / (frequency * sys.dt());
@@ -79,6 +90,7 @@ pub fn sample_cycles(
         for (series, a) in out.iter_mut().zip(acc) {
             series.push(a / SAMPLES_PER_CYCLE as f64);
         }
+        on_cycle(c + 1);
     }
     Ok(out)
 }
@@ -90,12 +102,23 @@ pub fn measure_steady(
     frequency: f64,
     cycles: usize,
 ) -> Result<SteadyReport, MdError> {
+    measure_steady_observed(sys, gamma, frequency, cycles, &mut |_| {})
+}
+
+/// [`measure_steady`], telling `on_cycle` each cycle done.
+pub fn measure_steady_observed(
+    sys: &mut MdSystem,
+    gamma: f64,
+    frequency: f64,
+    cycles: usize,
+    on_cycle: &mut dyn FnMut(usize),
+) -> Result<SteadyReport, MdError> {
     if cycles < 64 {
         return Err(MdError::Measurement(
             "a steady measurement needs at least 64 cycles (32 kept, 16 blocks of 2)",
         ));
     }
-    let [t, tz, k] = sample_cycles(sys, gamma, frequency, cycles)?;
+    let [t, tz, k] = sample_cycles_observed(sys, gamma, frequency, cycles, on_cycle)?;
     if k.iter().any(|v| !v.is_finite()) {
         return Err(MdError::Measurement(
             "the layer is at rest horizontally, K is undefined (is Gamma below 1?)",
