@@ -101,7 +101,10 @@ impl LineTransport {
     /// port fails.
     pub fn spawn<P: Port + 'static>(port: P) -> io::Result<LineTransport> {
         let (jobs, rx) = mpsc::channel();
-        let resync = Arc::new(AtomicBool::new(false));
+        // A port just opened may hold a reply nobody read (an earlier process asked and died,
+        // or gave up waiting): the first request drains it, or every later exchange would be
+        // one reply behind.
+        let resync = Arc::new(AtomicBool::new(true));
         let flag = resync.clone();
         let worker = std::thread::Builder::new()
             .name("trigger-box-port".into())
@@ -346,6 +349,22 @@ mod tests {
         let ex = h.request("TIME?", T).await.unwrap();
         assert_eq!(ex.line, "OK TIME 42");
         assert!(ex.sent <= ex.received);
+        drop(dev.join().unwrap());
+    }
+
+    /// A reply left unread in the port by an earlier user is not taken for the answer to
+    /// the first request.
+    #[tokio::test]
+    async fn a_stale_reply_in_a_fresh_port_is_discarded() {
+        let (mut dev, mut host) = TTYPort::pair().unwrap();
+        host.set_timeout(Duration::from_millis(5)).unwrap();
+        dev.set_timeout(Duration::from_millis(5)).unwrap();
+        dev.write_all(b"OK TIME 1234\n").unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        let link = LineTransport::spawn(host).unwrap();
+        let dev = answer(dev, b"OK ID TRIGGERBOX\n");
+        let ex = link.handle().request("ID?", T).await.unwrap();
+        assert_eq!(ex.line, "OK ID TRIGGERBOX");
         drop(dev.join().unwrap());
     }
 
