@@ -832,3 +832,81 @@ async fn the_manual_shaker_confirms_through_the_daq_and_times_out_clearly() {
     })
     .await;
 }
+
+/// Requests to the run register arrive but their replies are lost: run = 1 takes effect while
+/// the driver retries it. Nothing may feed the watchdog meanwhile, so the controller stops on its own within its
+/// watchdog time; the stop that follows says plainly that the shaker's state is unknown.
+#[tokio::test]
+async fn lost_replies_leave_the_shaker_to_the_watchdog_and_say_its_state_is_unknown() {
+    bounded(async {
+        let (emu, _probe) = emulator().await;
+        let c = config();
+        let watchdog = c.watchdog_timeout;
+        let mut shaker = ModbusShaker::connect_tcp(emu.address(), c).await.unwrap();
+        emu.wire()
+            .lose_replies_to(RegisterMap::default().run_field().address);
+        let watch = async {
+            // When the controller started driving, and how long it drove.
+            let (mut on, mut off) = (None, None);
+            let start = tokio::time::Instant::now();
+            while start.elapsed() < Duration::from_secs(2) && off.is_none() {
+                let running = emu.snapshot().running;
+                match (running, on) {
+                    (true, None) => on = Some(tokio::time::Instant::now()),
+                    (false, Some(t)) => off = Some(t.elapsed()),
+                    _ => {}
+                }
+                tokio::time::sleep(Duration::from_millis(2)).await;
+            }
+            off
+        };
+        let (set, driven_for) = tokio::join!(shaker.set_drive(drive(5.0, 180.0)), watch);
+        assert!(set.is_err(), "a drive whose replies were lost succeeded");
+        let driven_for = driven_for.expect("the controller never stopped on its own");
+        assert!(
+            driven_for < watchdog + Duration::from_millis(100),
+            "driven for {driven_for:?} with nobody in charge (watchdog {watchdog:?})"
+        );
+        assert_eq!(emu.snapshot().alarms, vec![Alarm::WatchdogExpired]);
+        let asked = tokio::time::Instant::now();
+        let e = shaker.stop().await.unwrap_err();
+        assert!(
+            e.message
+                .contains("shaker state unknown: the controller did not confirm stop"),
+            "{e}"
+        );
+        assert!(
+            asked.elapsed() <= watchdog + Duration::from_millis(150),
+            "the stop was retried for {:?}, past the watchdog's {watchdog:?}",
+            asked.elapsed()
+        );
+    })
+    .await;
+}
+
+/// No heartbeat goes out for a start the controller has not confirmed: neither while its
+/// first writes are retried (their replies lost) nor after it failed.
+#[tokio::test]
+async fn no_heartbeat_goes_out_for_an_unconfirmed_start() {
+    bounded(async {
+        let (emu, _probe) = emulator().await;
+        let mut shaker = ModbusShaker::connect_tcp(emu.address(), config())
+            .await
+            .unwrap();
+        let map = RegisterMap::default();
+        emu.wire()
+            .lose_replies_to(map.gamma_setpoint_field().address);
+        emu.wire().clear_log();
+        assert!(shaker.set_drive(drive(5.0, 180.0)).await.is_err());
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let beats: Vec<_> = emu
+            .wire()
+            .writes()
+            .into_iter()
+            .filter(|w| matches!(w, Request::WriteSingleRegister(a, _) if *a == map.heartbeat))
+            .collect();
+        assert!(beats.is_empty(), "{beats:?}");
+        assert!(!emu.snapshot().running);
+    })
+    .await;
+}

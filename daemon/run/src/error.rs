@@ -54,6 +54,13 @@ pub enum RunError {
     Cancelled,
     #[error("a realization task failed: {0}")]
     Task(String),
+    /// The realization ended (failed, or was cancelled), and the stop that followed was not
+    /// confirmed: what the operator must hear first.
+    #[error("{stop}; the realization had ended: {cause}")]
+    ShakerUnknown {
+        stop: DriverError,
+        cause: Box<RunError>,
+    },
     #[error("internal error: {0}")]
     Internal(&'static str),
 }
@@ -63,6 +70,7 @@ impl RunError {
     pub fn instrument(&self) -> Option<kovacs_drivers::Instrument> {
         match self {
             RunError::Driver(e) => Some(e.instrument),
+            RunError::ShakerUnknown { stop, .. } => Some(stop.instrument),
             _ => None,
         }
     }

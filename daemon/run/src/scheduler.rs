@@ -173,7 +173,15 @@ where
             }
             Ok((_, _, Err(e))) => {
                 cancel.cancel();
-                if first_error.is_none() || matches!(first_error, Some(RunError::Cancelled)) {
+                // A real failure wins over the cancellations it caused, and a shaker whose
+                // state is unknown over everything: the operator must hear of it.
+                let replaces = match (&first_error, &e) {
+                    (None, _) | (Some(RunError::Cancelled), _) => true,
+                    (Some(RunError::ShakerUnknown { .. }), _) => false,
+                    (_, RunError::ShakerUnknown { .. }) => true,
+                    _ => false,
+                };
+                if replaces {
                     first_error = Some(e);
                 }
             }
@@ -202,13 +210,21 @@ where
     W: Work<K>,
 {
     let seed = seed_of(ctx.seed, job.stream, job.group, u64::from(job.index));
+    // Cancellation first, before and after the rig is ours: once one job has failed, no
+    // other may command a level on a rig that is just free again.
     let mut rig = tokio::select! {
-        r = pool.acquire(seed) => r?,
+        biased;
         _ = ctx.cancel.cancelled() => return Err(RunError::Cancelled),
+        r = pool.acquire(seed) => r?,
     };
+    if ctx.cancel.is_cancelled() {
+        pool.release(rig).await;
+        return Err(RunError::Cancelled);
+    }
     let result = tokio::select! {
-        r = job.work.run(&mut rig, ctx, job.step, job.index) => r,
+        biased;
         _ = ctx.cancel.cancelled() => Err(RunError::Cancelled),
+        r = job.work.run(&mut rig, ctx, job.step, job.index) => r,
     };
     let stopped = rig.shaker.stop().await;
     let now = rig.clock.now();
@@ -229,9 +245,15 @@ where
         )
         .await;
     pool.release(rig).await;
-    let out = result?;
-    stopped?;
-    Ok(out)
+    match (result, stopped) {
+        (Ok(out), Ok(())) => Ok(out),
+        (Ok(_), Err(stop)) => Err(RunError::Driver(stop)),
+        (Err(cause), Ok(())) => Err(cause),
+        (Err(cause), Err(stop)) => Err(RunError::ShakerUnknown {
+            stop,
+            cause: Box::new(cause),
+        }),
+    }
 }
 
 #[cfg(test)]
@@ -322,6 +344,33 @@ mod tests {
         ctx.recorder.clone().finish().await.unwrap();
         assert!(pool.all_stopped());
         assert!(stop_records(&path).iter().all(|s| s["running"] == false));
+    }
+
+    /// A failure whose stop was not confirmed says so first, whatever else failed.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+    async fn an_unconfirmed_stop_is_the_error_the_run_reports() {
+        let pool = Arc::new(StubPool::new(2));
+        pool.fail_stops();
+        let (ctx, path) = context("unknown", None);
+        let e = run_jobs(&pool, &ctx, jobs(4, Some(1))).await.unwrap_err();
+        let text = e.to_string();
+        assert!(
+            matches!(&e, RunError::ShakerUnknown { .. })
+                && text.starts_with(
+                    "shaker: shaker state unknown: the controller did not confirm stop"
+                ),
+            "{text}"
+        );
+        assert_eq!(e.instrument(), Some(kovacs_drivers::Instrument::Shaker));
+        ctx.recorder.clone().finish().await.unwrap();
+        let stops = stop_records(&path);
+        assert!(!stops.is_empty() && stops.iter().all(|s| s["accepted"] == false));
+        assert!(stops.iter().all(|s| {
+            s["error"]
+                .as_str()
+                .unwrap()
+                .contains("shaker state unknown")
+        }));
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 4)]

@@ -13,6 +13,7 @@ use kovacs_drivers::{
 };
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
@@ -20,7 +21,7 @@ pub struct StubKind;
 
 impl RigKind for StubKind {
     type Shaker = StubShaker;
-    type Accelerometer = Idle;
+    type Accelerometer = StubAccel;
     type Oscilloscope = Idle;
     type Trigger = Idle;
     type Camera = Idle;
@@ -31,6 +32,10 @@ pub struct StubShaker {
     /// The seed the pool built this rig with.
     pub seed: u64,
     running: bool,
+    /// The level last commanded, which the accelerometer reads.
+    level: Arc<Mutex<f64>>,
+    /// A stop that never reaches the controller: the shaker's state is then unknown.
+    stop_fails: bool,
 }
 
 impl StubShaker {
@@ -49,12 +54,20 @@ impl Shaker for StubShaker {
         }
     }
 
-    async fn set_drive(&mut self, _drive: Drive) -> kovacs_drivers::error::Result<RigTime> {
+    async fn set_drive(&mut self, drive: Drive) -> kovacs_drivers::error::Result<RigTime> {
         self.running = true;
+        *self.level.lock().unwrap() = drive.gamma.value();
         Ok(RigTime::EPOCH)
     }
 
     async fn stop(&mut self) -> kovacs_drivers::error::Result<()> {
+        if self.stop_fails {
+            return Err(DriverError::new(
+                Instrument::Shaker,
+                ErrorKind::Disconnected,
+                "shaker state unknown: the controller did not confirm stop",
+            ));
+        }
         self.running = false;
         Ok(())
     }
@@ -69,21 +82,38 @@ impl Shaker for StubShaker {
     }
 }
 
-/// Every instrument a stub job never uses: it refuses.
-pub struct Idle(Instrument);
-
-fn refuse<T>(i: Instrument) -> kovacs_drivers::error::Result<T> {
-    Err(DriverError::new(i, ErrorKind::State, "a stub instrument"))
+/// An accelerometer that reads the commanded level times the next factor of a script (a
+/// controller settling), then the level itself.
+pub struct StubAccel {
+    level: Arc<Mutex<f64>>,
+    script: Vec<f64>,
 }
 
-impl Accelerometer for Idle {
+impl Accelerometer for StubAccel {
     async fn read(
         &mut self,
         _frequency: Hertz,
         _cycles: u32,
     ) -> kovacs_drivers::error::Result<AccelReading> {
-        refuse(self.0)
+        let factor = if self.script.is_empty() {
+            1.0
+        } else {
+            self.script.remove(0)
+        };
+        let g = *self.level.lock().unwrap() * factor;
+        Ok(AccelReading {
+            at: RigTime::EPOCH,
+            gamma: Gamma::new(g).unwrap(),
+            horizontal: [0.0, 0.0],
+        })
     }
+}
+
+/// Every instrument a stub job never uses: it refuses.
+pub struct Idle(Instrument);
+
+fn refuse<T>(i: Instrument) -> kovacs_drivers::error::Result<T> {
+    Err(DriverError::new(i, ErrorKind::State, "a stub instrument"))
 }
 
 impl Oscilloscope for Idle {
@@ -131,6 +161,8 @@ pub struct StubPool {
     held: AtomicUsize,
     max_held: AtomicUsize,
     driven_back: AtomicBool,
+    stop_fails: AtomicBool,
+    accel_script: Mutex<Vec<f64>>,
 }
 
 impl StubPool {
@@ -140,7 +172,20 @@ impl StubPool {
             held: AtomicUsize::new(0),
             max_held: AtomicUsize::new(0),
             driven_back: AtomicBool::new(false),
+            stop_fails: AtomicBool::new(false),
+            accel_script: Mutex::new(Vec::new()),
         }
+    }
+
+    /// The accelerometers of rigs lent from now on read these factors of the commanded
+    /// level first.
+    pub fn settle(&self, factors: &[f64]) {
+        *self.accel_script.lock().unwrap() = factors.to_vec();
+    }
+
+    /// Every rig lent from now on has a shaker whose stop fails.
+    pub fn fail_stops(&self) {
+        self.stop_fails.store(true, Ordering::SeqCst);
     }
 
     pub fn max_held(&self) -> usize {
@@ -161,12 +206,18 @@ impl RigPool<StubKind> for StubPool {
     async fn acquire(&self, seed: u64) -> kovacs_drivers::error::Result<Rig<StubKind>> {
         let now = self.held.fetch_add(1, Ordering::SeqCst) + 1;
         self.max_held.fetch_max(now, Ordering::SeqCst);
+        let level = Arc::new(Mutex::new(0.0));
         Ok(Rig {
             shaker: StubShaker {
                 seed,
                 running: false,
+                level: level.clone(),
+                stop_fails: self.stop_fails.load(Ordering::SeqCst),
             },
-            accelerometer: Idle(Instrument::Accelerometer),
+            accelerometer: StubAccel {
+                level,
+                script: self.accel_script.lock().unwrap().clone(),
+            },
             scope: Idle(Instrument::Oscilloscope),
             trigger: Idle(Instrument::CameraTrigger),
             camera: Idle(Instrument::Camera),

@@ -265,6 +265,7 @@ impl ModbusShaker {
                 self.io.link.clone(),
                 self.config.map.heartbeat,
                 self.config.heartbeat_interval,
+                self.config.watchdog_timeout / 2,
             ));
         }
     }
@@ -292,9 +293,12 @@ impl Shaker for ModbusShaker {
         let current = self.driven.map_or(Gamma::ZERO, |d| d.gamma);
         self.config.limits.check(&drive, current, self.ramp_rate)?;
         let was_running = self.driven.is_some();
-        self.start_heartbeat();
         match self.write_drive(drive, was_running).await {
             Ok(at) => {
+                // Fed only once the controller confirmed run = 1: while a start is retried
+                // or refused, nothing keeps its watchdog from stopping what may have started.
+                // The first beat goes out at once, well inside the watchdog's time.
+                self.start_heartbeat();
                 self.driven = Some(drive);
                 Ok(self.rig_time(at))
             }
@@ -312,28 +316,41 @@ impl Shaker for ModbusShaker {
     /// shaker. When the controller cannot be reached after the retries it returns
     /// `Disconnected`; the heartbeat has ceased, so the controller's watchdog stops the shaker
     /// within `watchdog_timeout`.
+    ///
+    /// The stop is retried for at most the watchdog's time: past it, the controller has
+    /// stopped on its own if it was reachable at all, and the operator must hear now that
+    /// its state is unknown.
     async fn stop(&mut self) -> Result<()> {
         self.cease_heartbeat().await;
         self.driven = None;
         let (run, off) = self.run_words(false);
         let setpoint = self.config.map.gamma_setpoint_field();
         let zero = self.f32_words(0.0);
-        let result = async {
+        let within = self
+            .config
+            .watchdog_timeout
+            .max(self.config.request_timeout);
+        let result = tokio::time::timeout(within, async {
             self.io.write(run, &off, true).await?;
             self.io.write(setpoint, &zero, true).await
-        }
+        })
         .await;
-        match result {
-            Ok(_) => Ok(()),
-            Err(e) if e.is_transient() => Err(shaker_err(
+        let unknown = |why: String| {
+            shaker_err(
                 ErrorKind::Disconnected,
                 format!(
-                    "could not stop the shaker: {}; the heartbeat has ceased, so the \
-                     controller's watchdog stops it within {:?}",
-                    e.message, self.config.watchdog_timeout
+                    "shaker state unknown: the controller did not confirm stop ({why}); the \
+                     heartbeat has ceased, so the controller's watchdog stops it within {:?} \
+                     if it is powered and reachable",
+                    self.config.watchdog_timeout
                 ),
-            )),
-            Err(e) => Err(e),
+            )
+        };
+        match result {
+            Ok(Ok(_)) => Ok(()),
+            Ok(Err(e)) if e.is_transient() => Err(unknown(e.message)),
+            Ok(Err(e)) => Err(e),
+            Err(_) => Err(unknown(format!("no reply within {within:?}"))),
         }
     }
 

@@ -20,12 +20,19 @@ pub(crate) struct Heartbeat {
 }
 
 impl Heartbeat {
-    pub(crate) fn start(link: SharedLink, address: u16, interval: Duration) -> Self {
+    /// Beats every `interval`; ends by itself once no beat has been confirmed for `give_up`.
+    pub(crate) fn start(
+        link: SharedLink,
+        address: u16,
+        interval: Duration,
+        give_up: Duration,
+    ) -> Self {
         let (stop, mut stopped) = oneshot::channel::<()>();
         let task = tokio::spawn(async move {
             let mut ticks = tokio::time::interval(interval);
             ticks.set_missed_tick_behavior(MissedTickBehavior::Delay);
             let mut beat: u16 = 0;
+            let mut confirmed = tokio::time::Instant::now();
             loop {
                 tokio::select! {
                     biased;
@@ -37,8 +44,22 @@ impl Heartbeat {
                 // Not retried: the next beat is a new value anyway, and the watchdog timeout
                 // leaves room for a few lost ones. A reconnect happens in the next beat.
                 let result = link.lock().await.call(&request, "write heartbeat").await;
-                if let Err(e) = result {
-                    tracing::warn!(error = %e, "heartbeat not delivered");
+                match result {
+                    Ok(_) => confirmed = tokio::time::Instant::now(),
+                    Err(e) => {
+                        tracing::warn!(error = %e, "heartbeat not delivered");
+                        // Beats may still arrive while their replies are lost: a driver that
+                        // has heard nothing for half the watchdog's time is not in charge, so
+                        // it stops feeding the watchdog and lets the controller stop.
+                        if confirmed.elapsed() >= give_up {
+                            tracing::error!(
+                                "no heartbeat confirmed for {:?}: ceasing, the controller's \
+                                 watchdog stops the shaker",
+                                confirmed.elapsed()
+                            );
+                            break;
+                        }
+                    }
                 }
             }
         });

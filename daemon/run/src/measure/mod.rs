@@ -101,40 +101,53 @@ pub async fn confirm_level<K: RigKind>(
         }
         rig.clock.sleep(poll).await?;
     }
-    let reading = rig
-        .accelerometer
-        .read(p.frequency, p.steady.level_cycles)
-        .await?;
-    if let Some(progress) = &ctx.progress {
-        progress.measured(reading.gamma.value());
-    }
-    ctx.recorder
-        .json(
-            Topic::Accel,
-            reading.at,
-            &AccelRecord {
-                step,
-                realization,
+    // A closed-loop controller still settles (and may overshoot) when its ramp bit clears:
+    // the level is read again until it is within tolerance, for at most `max_wait` of rig
+    // time in all, and at most as many readings as fit in that time (a bound that holds even
+    // on a clock that does not move).
+    let per_reading = f64::from(p.steady.level_cycles) * p.frequency.period();
+    let max_readings = (p.steady.max_wait / per_reading).ceil().clamp(1.0, 1e6) as u64;
+    let mut readings = 0u64;
+    loop {
+        let reading = rig
+            .accelerometer
+            .read(p.frequency, p.steady.level_cycles)
+            .await?;
+        readings += 1;
+        if let Some(progress) = &ctx.progress {
+            progress.measured(reading.gamma.value());
+        }
+        ctx.recorder
+            .json(
+                Topic::Accel,
+                reading.at,
+                &AccelRecord {
+                    step,
+                    realization,
+                    commanded: gamma.value(),
+                    gamma: reading.gamma.value(),
+                    horizontal: reading.horizontal,
+                },
+            )
+            .await;
+        let rel = (reading.gamma.value() - gamma.value()).abs() / gamma.value().max(1e-12);
+        if rel <= p.steady.level_tolerance {
+            return Ok(());
+        }
+        if rig.clock.now() > give_up || readings >= max_readings {
+            return Err(RunError::Level {
                 commanded: gamma.value(),
-                gamma: reading.gamma.value(),
-                horizontal: reading.horizontal,
-            },
-        )
-        .await;
-    let rel = (reading.gamma.value() - gamma.value()).abs() / gamma.value().max(1e-12);
-    if rel > p.steady.level_tolerance {
-        return Err(RunError::Level {
-            commanded: gamma.value(),
-            measured: reading.gamma.value(),
-            message: format!(
-                "the accelerometer reads {:.3} for a commanded {:.3} (tolerance {})",
-                reading.gamma.value(),
-                gamma.value(),
-                p.steady.level_tolerance
-            ),
-        });
+                measured: reading.gamma.value(),
+                message: format!(
+                    "the accelerometer reads {:.3} for a commanded {:.3} (tolerance {}) after \
+                     {readings} readings",
+                    reading.gamma.value(),
+                    gamma.value(),
+                    p.steady.level_tolerance
+                ),
+            });
+        }
     }
-    Ok(())
 }
 
 /// Stops the camera and turns its clip into moments (see [`frames`]); where the source
@@ -396,4 +409,52 @@ pub async fn record_switches<K: RigKind>(
         }
     }
     Ok(series)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{StubPool, context};
+    use kovacs_drivers::RigPool;
+
+    fn level() -> Gamma {
+        Gamma::new(5.0).unwrap()
+    }
+
+    /// A controller that overshoots and settles is confirmed once it has settled, not
+    /// refused at the first reading after its ramp bit cleared.
+    #[tokio::test]
+    async fn a_settling_level_is_confirmed_once_settled() {
+        let pool = StubPool::new(1);
+        pool.settle(&[1.3, 0.9, 1.03]);
+        let (ctx, _path) = context("settle", None);
+        let mut rig = pool.acquire(1).await.unwrap();
+        set_level(&mut rig, &ctx, "1-steady", 0, level())
+            .await
+            .unwrap();
+        confirm_level(&mut rig, &ctx, "1-steady", 0, level())
+            .await
+            .unwrap();
+        pool.release(rig).await;
+    }
+
+    /// One that never gets there is refused, in a bounded number of readings.
+    #[tokio::test]
+    async fn a_level_that_never_settles_is_refused() {
+        let pool = StubPool::new(1);
+        pool.settle(&[1.3; 100_000]);
+        let (ctx, _path) = context("unsettled", None);
+        let mut rig = pool.acquire(1).await.unwrap();
+        set_level(&mut rig, &ctx, "1-steady", 0, level())
+            .await
+            .unwrap();
+        let e = confirm_level(&mut rig, &ctx, "1-steady", 0, level())
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(&e, RunError::Level { measured, .. } if (*measured - 6.5).abs() < 1e-9),
+            "{e}"
+        );
+        pool.release(rig).await;
+    }
 }

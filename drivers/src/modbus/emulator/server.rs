@@ -33,6 +33,13 @@ pub(crate) fn dispatch(
             let handling = handler.clone().handle(request);
             Box::pin(async move { handling.await.map(Some) })
         }
+        Verdict::HandleMuted => {
+            let handling = handler.clone().handle(request);
+            Box::pin(async move {
+                let _ = handling.await;
+                Ok(None)
+            })
+        }
     }
 }
 

@@ -63,6 +63,8 @@ pub(crate) enum Verdict {
     Drop,
     /// Answer this exception without touching the device.
     Exception(ExceptionCode),
+    /// Let the device act on it, but send no reply: a link that loses the way back.
+    HandleMuted,
     /// Let the device handle it.
     Handle,
 }
@@ -71,6 +73,8 @@ pub(crate) enum Verdict {
 struct WireState {
     drop_next: u32,
     silent: bool,
+    replies_lost: bool,
+    muted: Vec<u16>,
     refuse: bool,
     exceptions: Vec<(u16, ExceptionCode)>,
     /// The latest requests, at most [`LOG_LIMIT`], so a long-running emulator stays small.
@@ -105,6 +109,21 @@ impl Wire {
         self.state().silent = on;
     }
 
+    /// While on, every request takes effect but its reply is lost: the driver cannot tell
+    /// what the controller did.
+    pub fn set_replies_lost(&self, on: bool) {
+        self.state().replies_lost = on;
+    }
+
+    /// Requests touching `address` (register or coil) take effect but get no reply: the
+    /// controller starts or stops, and the driver cannot tell.
+    pub fn lose_replies_to(&self, address: u16) {
+        let mut s = self.state();
+        if !s.muted.contains(&address) {
+            s.muted.push(address);
+        }
+    }
+
     /// Requests touching `address` (register or coil) are answered with `code`.
     pub fn set_exception(&self, address: u16, code: ExceptionCode) {
         let mut s = self.state();
@@ -113,7 +132,9 @@ impl Wire {
     }
 
     pub fn clear_exceptions(&self) {
-        self.state().exceptions.clear();
+        let mut s = self.state();
+        s.exceptions.clear();
+        s.muted.clear();
     }
 
     /// While on, new connections are closed as soon as they are accepted.
@@ -203,6 +224,12 @@ impl Wire {
             if let Some(&(_, code)) = hit {
                 return Verdict::Exception(code);
             }
+            if s.muted.iter().any(|&a| a >= start && u32::from(a) < end) {
+                return Verdict::HandleMuted;
+            }
+        }
+        if s.replies_lost {
+            return Verdict::HandleMuted;
         }
         Verdict::Handle
     }
