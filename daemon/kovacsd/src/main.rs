@@ -9,7 +9,7 @@ use kovacs_run::recorder::{self, Interruption, LogLayer};
 use kovacs_run::target::{self, RigSpec, Target};
 use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
-use kovacsd::serve::{self, ConfigFile, DaemonOptions, logs::LogHub};
+use kovacsd::serve::{self, ConfigFile, DaemonOptions, HttpOptions, logs::LogHub};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -160,6 +160,19 @@ struct ServeArgs {
     /// Directory of more named protocols (every *.toml in it).
     #[arg(long)]
     protocol_dir: Option<PathBuf>,
+    /// A host name or address clients reach the daemon by, besides localhost, 127.0.0.1, ::1
+    /// and the bind address; repeat for more. Requests naming another Host are refused.
+    #[arg(long = "allowed-host", value_name = "NAME")]
+    allowed_hosts: Vec<String>,
+    /// Seconds a client may take to send a request's head, 1 to 300 [default: 10].
+    #[arg(long, value_name = "SECONDS")]
+    header_timeout: Option<u64>,
+    /// Seconds a client may take to send a request's body, 1 to 600 [default: 30].
+    #[arg(long, value_name = "SECONDS")]
+    body_timeout: Option<u64>,
+    /// Runs that may wait in the queue, 1 to 1000 [default: 100]; more are refused (429).
+    #[arg(long, value_name = "RUNS")]
+    queue_cap: Option<u64>,
 }
 
 #[derive(Args)]
@@ -450,6 +463,16 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
         pace: (pace > 0.0).then_some(pace),
         jobs: args.jobs.or(config.jobs).unwrap_or_else(default_jobs),
         protocol_dir: args.protocol_dir.or(config.protocol_dir),
+        http: HttpOptions {
+            allowed_hosts: if args.allowed_hosts.is_empty() {
+                config.allowed_hosts.unwrap_or_default()
+            } else {
+                args.allowed_hosts
+            },
+            header_timeout_s: args.header_timeout.or(config.header_timeout),
+            body_timeout_s: args.body_timeout.or(config.body_timeout),
+            queue_cap: args.queue_cap.or(config.queue_cap),
+        },
     };
     if let Some(token) = &options.token
         && token.trim().is_empty()

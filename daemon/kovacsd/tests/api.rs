@@ -11,7 +11,7 @@ use kovacs_run::recorder::LogLayer;
 use kovacs_run::target::RigSpec;
 use kovacs_sim::Scene;
 use kovacsd::serve::logs::LogHub;
-use kovacsd::serve::{Daemon, DaemonOptions, ServeError};
+use kovacsd::serve::{Daemon, DaemonOptions, HttpOptions, ServeError};
 use serde_json::Value;
 use std::future::IntoFuture;
 use std::path::Path;
@@ -30,6 +30,7 @@ fn options(data: &Path, pace: Option<f64>) -> DaemonOptions {
         pace,
         jobs: 2,
         protocol_dir: Some(PROTOCOLS.into()),
+        http: HttpOptions::default(),
     }
 }
 
@@ -58,7 +59,7 @@ impl Answer {
             .unwrap_or("")
     }
 
-    /// A refusal: the expected status, with a JSON message.
+    /// A refusal: the expected status, with a JSON body of the one error shape; its message.
     fn refused(&self, status: StatusCode) -> String {
         assert_eq!(
             self.status,
@@ -69,7 +70,31 @@ impl Answer {
         assert!(self.content_type().starts_with("application/json"));
         let v = self.json();
         assert_eq!(v["status"], status.as_u16());
+        assert!(v["code"].is_string(), "a code: {v}");
+        for key in v.as_object().unwrap().keys() {
+            assert!(
+                ["error", "status", "code", "field"].contains(&key.as_str()),
+                "{key} is not of the error shape: {v}"
+            );
+        }
         v["error"].as_str().expect("an error message").to_string()
+    }
+
+    /// The refusal's `code` and `field`, after [`Answer::refused`].
+    fn code_and_field(&self, status: StatusCode) -> (String, Option<String>) {
+        self.refused(status);
+        let v = self.json();
+        (
+            v["code"].as_str().unwrap().to_string(),
+            v["field"].as_str().map(str::to_string),
+        )
+    }
+
+    fn header(&self, name: header::HeaderName) -> &str {
+        self.headers
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
     }
 }
 
@@ -80,17 +105,30 @@ async fn ask(
     token: Option<&str>,
     body: Option<Vec<u8>>,
 ) -> Answer {
-    let mut req = Request::builder().method(method).uri(path);
-    if let Some(t) = token {
-        req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    let auth = token.map(|t| format!("Bearer {t}"));
+    let mut headers = vec![("host", "127.0.0.1:8470")];
+    if let Some(a) = &auth {
+        headers.push(("authorization", a));
     }
-    let body = match body {
-        Some(b) => {
-            req = req.header(header::CONTENT_TYPE, "application/json");
-            Body::from(b)
-        }
-        None => Body::empty(),
-    };
+    if body.is_some() {
+        headers.push(("content-type", "application/json"));
+    }
+    ask_with(router, method, path, &headers, body).await
+}
+
+/// A request with exactly `headers`.
+async fn ask_with(
+    router: &Router,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: Option<Vec<u8>>,
+) -> Answer {
+    let mut req = Request::builder().method(method).uri(path);
+    for (name, value) in headers {
+        req = req.header(*name, *value);
+    }
+    let body = body.map(Body::from).unwrap_or_else(Body::empty);
     let res = router
         .clone()
         .oneshot(req.body(body).unwrap())
@@ -444,11 +482,21 @@ fn a_run_finishes_with_its_files_and_its_history_survives_a_restart() {
         );
         assert!(!curves["live"]["T"].as_array().unwrap().is_empty());
         assert!(!curves["setpoint"].as_array().unwrap().is_empty());
-        let small = get(&r, &format!("/api/runs/{id}/curves?points=3")).await;
+        let small = get(&r, &format!("/api/runs/{id}/curves?points=10")).await;
         assert!(
             small["relaxation"]["t"].as_array().unwrap().len() <= 10,
-            "points clamped to 10"
+            "at most 10 points"
         );
+        // Below the documented minimum is refused, not quietly raised to it.
+        ask(
+            &r,
+            "GET",
+            &format!("/api/runs/{id}/curves?points=3"),
+            None,
+            None,
+        )
+        .await
+        .refused(StatusCode::BAD_REQUEST);
 
         let a = ask(
             &r,
@@ -842,6 +890,418 @@ fn a_step_down_run_pauses_between_curves_resumes_and_aborts() {
                 .all(|(_, v)| v["running"] == false)
         );
         daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// RFC 6750 and 7235: the scheme is matched without regard to case, and every 401 says how
+/// to authenticate.
+#[test]
+fn a_401_carries_its_challenge_and_the_bearer_scheme_is_case_insensitive() {
+    block_on(async {
+        let dir = scratch("api-auth");
+        let daemon = start(&dir, None).await;
+        let r = daemon.router();
+        let host = ("host", "127.0.0.1:8470");
+        let missing = ask_with(&r, "POST", "/api/runs/nope/pause", &[host], None).await;
+        assert_eq!(
+            missing.code_and_field(StatusCode::UNAUTHORIZED).0,
+            "token_required"
+        );
+        assert_eq!(
+            missing.header(header::WWW_AUTHENTICATE),
+            "Bearer realm=\"kovacsd\""
+        );
+        let wrong = ask(&r, "DELETE", "/api/runs/nope", Some("wrong"), None).await;
+        assert_eq!(
+            wrong.code_and_field(StatusCode::UNAUTHORIZED).0,
+            "invalid_token"
+        );
+        assert!(
+            wrong
+                .header(header::WWW_AUTHENTICATE)
+                .contains("error=\"invalid_token\""),
+            "{:?}",
+            wrong.headers
+        );
+        let basic = format!("Basic {TOKEN}");
+        let other_scheme = ask_with(
+            &r,
+            "POST",
+            "/api/runs/nope/abort",
+            &[host, ("authorization", &basic)],
+            None,
+        )
+        .await;
+        other_scheme.refused(StatusCode::UNAUTHORIZED);
+        assert!(other_scheme.headers.contains_key(header::WWW_AUTHENTICATE));
+        // Past the token, the unknown run is what is refused.
+        for scheme in ["bearer", "BEARER", "bEaReR"] {
+            let auth = format!("{scheme} {TOKEN}");
+            ask_with(
+                &r,
+                "POST",
+                "/api/runs/nope/pause",
+                &[host, ("authorization", &auth)],
+                None,
+            )
+            .await
+            .refused(StatusCode::NOT_FOUND);
+        }
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// A page of another site that points its name at 127.0.0.1 (DNS rebinding) gets nothing.
+#[test]
+fn only_allowed_hosts_and_origins_are_answered() {
+    block_on(async {
+        let dir = scratch("api-hosts");
+        let mut opts = options(&dir, None);
+        opts.http.allowed_hosts = vec!["rig-pc.lab".into()];
+        let daemon = Daemon::start(opts, LogHub::new(), LogLayer::new())
+            .await
+            .unwrap();
+        let r = daemon.router();
+        for host in [
+            "127.0.0.1:8470",
+            "localhost:8470",
+            "[::1]:8470",
+            "RIG-PC.lab:8470",
+        ] {
+            let a = ask_with(&r, "GET", "/api/status", &[("host", host)], None).await;
+            assert_eq!(a.status, StatusCode::OK, "{host}");
+        }
+        for path in ["/api/status", "/api/logs", "/", "/api/nothing-here"] {
+            let a = ask_with(&r, "GET", path, &[("host", "evil.example:8470")], None).await;
+            assert_eq!(
+                a.code_and_field(StatusCode::FORBIDDEN).0,
+                "host_not_allowed",
+                "{path}"
+            );
+        }
+        let a = ask_with(
+            &r,
+            "GET",
+            "/api/logs",
+            &[
+                ("host", "127.0.0.1:8470"),
+                ("origin", "http://evil.example"),
+            ],
+            None,
+        )
+        .await;
+        assert_eq!(
+            a.code_and_field(StatusCode::FORBIDDEN).0,
+            "origin_not_allowed"
+        );
+        let a = ask_with(
+            &r,
+            "GET",
+            "/api/logs",
+            &[
+                ("host", "127.0.0.1:8470"),
+                ("origin", "http://127.0.0.1:8470"),
+            ],
+            None,
+        )
+        .await;
+        assert_eq!(a.status, StatusCode::OK);
+        let a = ask_with(&r, "GET", "/api/status", &[], None).await;
+        assert_eq!(a.code_and_field(StatusCode::BAD_REQUEST).0, "missing_host");
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// What the OpenAPI document allows is accepted, what it does not is refused, and refusals
+/// name the field at fault.
+#[test]
+fn the_server_accepts_what_the_document_allows_and_names_the_field_it_refuses() {
+    block_on(async {
+        let dir = scratch("api-fields");
+        let daemon = start(&dir, None).await;
+        let r = daemon.router();
+        let doc = get(&r, "/api/openapi.json").await;
+        let schemas = &doc["components"]["schemas"];
+        assert_eq!(
+            schemas["Submit"]["oneOf"][0]["required"],
+            serde_json::json!(["protocol"])
+        );
+        let logs_n = &doc["paths"]["/api/logs"]["get"]["parameters"][0]["schema"];
+        assert_eq!(logs_n["maximum"], 2000);
+        for (path, ops) in doc["paths"].as_object().unwrap() {
+            for (method, op) in ops.as_object().unwrap() {
+                for status in ["400", "403"] {
+                    assert!(
+                        op["responses"].get(status).is_some(),
+                        "{method} {path} does not document {status}"
+                    );
+                }
+                if op.get("security").is_some() {
+                    let h = &op["responses"]["401"]["headers"]["WWW-Authenticate"];
+                    assert_eq!(h["required"], true, "{method} {path}");
+                }
+            }
+        }
+        for code in ["408", "413", "415", "429"] {
+            assert!(
+                doc["paths"]["/api/runs"]["post"]["responses"]
+                    .get(code)
+                    .is_some(),
+                "POST /api/runs does not document {code}"
+            );
+        }
+
+        // The schema has no body without exactly one of the two keys: neither does the server.
+        let body = |b: &str| Some(b.as_bytes().to_vec());
+        for b in [
+            "{}",
+            r#"{"protocol": null}"#,
+            r#"{"protocol": "x", "extra": 1}"#,
+            "[]",
+        ] {
+            let a = ask(&r, "POST", "/api/runs", Some(TOKEN), body(b)).await;
+            assert_eq!(
+                a.code_and_field(StatusCode::BAD_REQUEST).0,
+                "invalid_body",
+                "{b}"
+            );
+        }
+        let a = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            body(r#"{"protocol": "nope"}"#),
+        )
+        .await;
+        assert_eq!(
+            a.code_and_field(StatusCode::NOT_FOUND),
+            ("unknown_protocol".into(), Some("protocol".into()))
+        );
+        let bad = SMOKE.replace("gamma_s = 5.0", "gamma_s = -5.0");
+        let a = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(submit_body(&bad)),
+        )
+        .await;
+        assert_eq!(
+            a.code_and_field(StatusCode::BAD_REQUEST),
+            ("invalid_protocol".into(), Some("gamma_s".into()))
+        );
+        let auth = format!("Bearer {TOKEN}");
+        let a = ask_with(
+            &r,
+            "POST",
+            "/api/runs",
+            &[
+                ("host", "127.0.0.1:8470"),
+                ("authorization", &auth),
+                ("content-type", "text/plain"),
+            ],
+            Some(submit_body(SMOKE)),
+        )
+        .await;
+        a.refused(StatusCode::UNSUPPORTED_MEDIA_TYPE);
+
+        // Query parameters: documented bounds, refused beyond them, naming the parameter.
+        for (path, field) in [
+            ("/api/logs?n=null", "n"),
+            ("/api/logs?n=0", "n"),
+            ("/api/logs?n=2001", "n"),
+            ("/api/logs?n=99999999999999999999999", "n"),
+            ("/api/logs?n=1&n=2", "n"),
+            ("/api/runs/x/curves?points=9", "points"),
+            ("/api/runs/x/curves?points=20001", "points"),
+        ] {
+            let a = ask(&r, "GET", path, None, None).await;
+            assert_eq!(
+                a.code_and_field(StatusCode::BAD_REQUEST),
+                ("invalid_query".into(), Some(field.into())),
+                "{path}"
+            );
+        }
+        for path in ["/api/logs?n=1", "/api/logs?n=2000", "/api/logs"] {
+            let a = ask(&r, "GET", path, None, None).await;
+            assert_eq!(a.status, StatusCode::OK, "{path}");
+        }
+        let a = ask(&r, "PATCH", "/api/status", None, None).await;
+        a.refused(StatusCode::METHOD_NOT_ALLOWED);
+        assert!(a.header(header::ALLOW).contains("GET"), "{:?}", a.headers);
+        assert_eq!(get(&r, "/api/runs").await, serde_json::json!([]));
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// A protocol name longer than a file name may be still makes a run; a failure of the
+/// daemon itself answers 500 without the local paths behind it.
+#[test]
+fn a_long_name_makes_a_run_and_internal_errors_show_no_path() {
+    block_on(async {
+        let dir = scratch("api-paths");
+        let daemon = start(&dir, Some(1.0)).await;
+        let r = daemon.router();
+        let long = "n".repeat(300);
+        let toml = SMOKE.replacen("name = \"", &format!("name = \"{long}"), 1);
+        assert!(toml.contains(&long));
+        let run = submit(&r, &toml).await;
+        assert!(run["id"].as_str().unwrap().len() < 100, "{run}");
+        assert!(run["protocol"].as_str().unwrap().starts_with(&long));
+        let id = run["id"].as_str().unwrap().to_string();
+        ask(&r, "DELETE", &format!("/api/runs/{id}"), Some(TOKEN), None).await;
+        wait_run(&r, &id, "aborted").await;
+
+        // The runs directory is made unusable: queueing fails inside the daemon.
+        let runs = dir.join("runs");
+        let aside = dir.join("runs-aside");
+        std::fs::rename(&runs, &aside).unwrap();
+        std::fs::write(&runs, b"not a directory").unwrap();
+        let a = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(submit_body(SMOKE)),
+        )
+        .await;
+        let m = a.refused(StatusCode::INTERNAL_SERVER_ERROR);
+        let text = String::from_utf8_lossy(&a.body);
+        assert!(!text.contains(dir.to_str().unwrap()), "{text}");
+        assert!(!text.contains("/runs"), "{text}");
+        assert!(m.contains("log"), "{m}");
+        std::fs::remove_file(&runs).unwrap();
+        std::fs::rename(&aside, &runs).unwrap();
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+#[test]
+fn beyond_the_queue_cap_a_run_is_refused_with_retry_after() {
+    block_on(async {
+        let dir = scratch("api-cap");
+        let mut opts = options(&dir, Some(1.0));
+        opts.http.queue_cap = Some(1);
+        let daemon = Daemon::start(opts, LogHub::new(), LogLayer::new())
+            .await
+            .unwrap();
+        let r = daemon.router();
+        let a = submit(&r, &smoke(1)).await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        wait_run(&r, &a, "running").await;
+        let b = submit(&r, &smoke(1)).await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let full = ask(
+            &r,
+            "POST",
+            "/api/runs",
+            Some(TOKEN),
+            Some(submit_body(SMOKE)),
+        )
+        .await;
+        assert_eq!(
+            full.code_and_field(StatusCode::TOO_MANY_REQUESTS).0,
+            "queue_full"
+        );
+        assert_eq!(full.header(header::RETRY_AFTER), "60");
+        assert_eq!(get(&r, "/api/runs").await.as_array().unwrap().len(), 2);
+        // A place freed is a place to take.
+        ask(&r, "DELETE", &format!("/api/runs/{b}"), Some(TOKEN), None).await;
+        submit(&r, &smoke(1)).await;
+        daemon.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+#[test]
+fn options_out_of_range_keep_the_daemon_from_starting() {
+    block_on(async {
+        let dir = scratch("api-ranges");
+        type Set = fn(&mut HttpOptions);
+        let cases: [(Set, &str); 4] = [
+            (|h| h.header_timeout_s = Some(0), "--header-timeout"),
+            (|h| h.body_timeout_s = Some(601), "--body-timeout"),
+            (|h| h.queue_cap = Some(0), "--queue-cap"),
+            (
+                |h| h.allowed_hosts = vec!["http://x".into()],
+                "allowed_hosts",
+            ),
+        ];
+        for (set, option) in cases {
+            let mut opts = options(&dir, None);
+            set(&mut opts.http);
+            match Daemon::start(opts, LogHub::new(), LogLayer::new()).await {
+                Err(e) => assert!(e.to_string().contains(option), "{e}"),
+                Ok(_) => panic!("{option}: out of range, yet the daemon started"),
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    });
+}
+
+/// Over the real server: a client that stalls in the head or the body is cut off.
+#[test]
+fn a_stalled_request_is_cut_off() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    block_on(async {
+        let dir = scratch("api-stall");
+        let data = dir.to_str().unwrap();
+        let served = support::serve(&[
+            "--data",
+            data,
+            "--token",
+            TOKEN,
+            "--header-timeout",
+            "1",
+            "--body-timeout",
+            "1",
+        ]);
+        let addr = served.addr;
+        // Half a request head, then nothing.
+        let mut half = tokio::net::TcpStream::connect(addr).await.unwrap();
+        half.write_all(b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+            .await
+            .unwrap();
+        let mut buf = Vec::new();
+        let closed = tokio::time::timeout(Duration::from_secs(20), half.read_to_end(&mut buf))
+            .await
+            .expect("the server closed a connection whose head never ended");
+        assert!(
+            closed.is_err() || !String::from_utf8_lossy(&buf).contains("200 OK"),
+            "{}",
+            String::from_utf8_lossy(&buf)
+        );
+
+        // A whole head, half a body.
+        let mut slow = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let head = format!(
+            "POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {TOKEN}\r\n\
+             Content-Type: application/json\r\nContent-Length: 100\r\n\r\n{{\"protocol\""
+        );
+        slow.write_all(head.as_bytes()).await.unwrap();
+        let mut buf = Vec::new();
+        tokio::time::timeout(Duration::from_secs(20), slow.read_to_end(&mut buf))
+            .await
+            .expect("the server answered a body that never ended")
+            .unwrap();
+        let text = String::from_utf8_lossy(&buf);
+        assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+        assert!(text.contains("\"code\":\"request_timeout\""), "{text}");
+
+        // Others are served all along.
+        let status = support::get_json(addr, "/api/status").await;
+        assert_eq!(status["live"]["state"], "idle");
+        drop(served);
         let _ = std::fs::remove_dir_all(&dir);
     });
 }

@@ -8,7 +8,7 @@ use kovacs_run::recorder::LogLayer;
 use kovacs_run::target::RigSpec;
 use kovacs_sim::Scene;
 use kovacsd::serve::logs::LogHub;
-use kovacsd::serve::{Daemon, DaemonOptions};
+use kovacsd::serve::{Daemon, DaemonOptions, HttpOptions};
 use serde_json::Value;
 use std::future::IntoFuture;
 use std::net::SocketAddr;
@@ -98,6 +98,7 @@ fn fifty_viewers_change_nothing_about_a_run() {
                 pace: None,
                 jobs: 2,
                 protocol_dir: None,
+                http: HttpOptions::default(),
             },
             LogHub::new(),
             LogLayer::new(),

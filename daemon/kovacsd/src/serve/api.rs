@@ -1,64 +1,34 @@
-//! The routes and their handlers. Every answer is JSON, errors included
-//! (`{"error": message, "status": code}`), except the panel's files, the downloads and the
-//! event stream.
+//! The routes and their handlers. Every answer is JSON, refusals included in the one shape of
+//! [`super::error`], except the panel's files, the downloads and the event stream.
 
 use super::assets::ASSETS;
 use super::curves;
+pub use super::error::ApiError;
+use super::hosts::{self, HostPolicy};
+pub use super::limits::MAX_BODY;
+use super::limits::read_body;
 use super::logs::LOG_RING;
 use super::state::{RECORDING, RESULTS, RunRecord, RunStatus};
 use super::{Shared, auth, openapi, sse};
 use axum::Json;
 use axum::Router;
-use axum::body::{Body, Bytes};
-use axum::extract::rejection::{BytesRejection, QueryRejection};
-use axum::extract::{DefaultBodyLimit, Path, Query, State};
+use axum::body::Body;
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, State};
+use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{MethodRouter, delete, get, post};
-use kovacs_run::protocol::AnyProtocol;
+use kovacs_run::protocol::{AnyProtocol, ProtocolError};
 use serde::Deserialize;
 use std::sync::Arc;
 
-/// The largest request body accepted (a protocol file is a few KiB).
-pub const MAX_BODY: usize = 256 * 1024;
-
 type AppState = Arc<Shared>;
 
-/// An error answer.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ApiError {
-    pub status: StatusCode,
-    pub message: String,
-}
-
-impl ApiError {
-    pub fn new(status: StatusCode, message: impl Into<String>) -> Self {
-        ApiError {
-            status,
-            message: message.into(),
-        }
-    }
-
-    fn not_found(what: impl Into<String>) -> Self {
-        Self::new(StatusCode::NOT_FOUND, what)
-    }
-
-    fn no_run(id: &str) -> Self {
-        Self::not_found(format!("no run {id}"))
-    }
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        (
-            self.status,
-            Json(serde_json::json!({"error": self.message, "status": self.status.as_u16()})),
-        )
-            .into_response()
-    }
-}
-
 type ApiResult<T> = Result<T, ApiError>;
+
+/// Log lines `/api/logs` answers when no `n` is given.
+pub const DEFAULT_LOG_LINES: usize = 200;
 
 /// Routes recorded as they are added, so that the OpenAPI test can compare them.
 struct Routes {
@@ -106,8 +76,8 @@ pub fn route_table() -> Vec<(&'static str, &'static str)> {
     routes().table
 }
 
-/// The whole API over `shared`.
-pub(super) fn router(shared: AppState) -> Router {
+/// The whole API over `shared`, answering only requests that name a host of `hosts`.
+pub(super) fn router(shared: AppState, hosts: HostPolicy) -> Router {
     routes()
         .router
         .fallback(|| async { ApiError::not_found("no such path") })
@@ -115,6 +85,10 @@ pub(super) fn router(shared: AppState) -> Router {
             ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "method not allowed here")
         })
         .layer(DefaultBodyLimit::max(MAX_BODY))
+        .layer(axum::middleware::from_fn_with_state(
+            Arc::new(hosts),
+            hosts::check,
+        ))
         .with_state(shared)
 }
 
@@ -122,18 +96,34 @@ fn require_token(shared: &Shared, headers: &HeaderMap) -> ApiResult<()> {
     let header = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
-    if auth::is_authorized(header, &shared.token) {
-        Ok(())
-    } else if header.is_none() {
-        Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "this endpoint needs the control token: Authorization: Bearer <token>",
-        ))
-    } else {
-        Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "wrong control token",
-        ))
+    auth::check(header, &shared.token).map_err(|refusal| {
+        let message = match refusal {
+            auth::Refusal::Missing => {
+                "this endpoint needs the control token: Authorization: Bearer <token>"
+            }
+            auth::Refusal::Wrong => "wrong control token",
+        };
+        ApiError::new(StatusCode::UNAUTHORIZED, message)
+            .with_code(match refusal {
+                auth::Refusal::Missing => "token_required",
+                auth::Refusal::Wrong => "invalid_token",
+            })
+            .with_challenge(refusal.challenge())
+    })
+}
+
+/// A run id from the path. An id that does not even decode names no run: 404, as for any
+/// other id no run has.
+struct RunId(String);
+
+impl<S: Send + Sync> FromRequestParts<S> for RunId {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match Path::<String>::from_request_parts(parts, state).await {
+            Ok(Path(id)) => Ok(RunId(id)),
+            Err(_) => Err(ApiError::not_found("no such run")),
+        }
     }
 }
 
@@ -178,10 +168,7 @@ fn record_of(shared: &Shared, id: &str) -> ApiResult<RunRecord> {
         .ok_or_else(|| ApiError::no_run(id))
 }
 
-async fn get_run(
-    State(shared): State<AppState>,
-    Path(id): Path<String>,
-) -> ApiResult<Json<RunRecord>> {
+async fn get_run(State(shared): State<AppState>, RunId(id): RunId) -> ApiResult<Json<RunRecord>> {
     record_of(&shared, &id).map(Json)
 }
 
@@ -192,31 +179,45 @@ struct Submit {
     protocol_toml: Option<String>,
 }
 
-fn body_error(rejection: BytesRejection) -> ApiError {
-    let status = rejection.status();
-    if status == StatusCode::PAYLOAD_TOO_LARGE {
-        ApiError::new(
-            status,
-            format!(
-                "the request body is over the limit of {} KiB",
-                MAX_BODY / 1024
-            ),
-        )
-    } else {
-        ApiError::new(status, format!("cannot read the request body: {rejection}"))
+/// Whether the request says its body is JSON (`application/json`, parameters allowed).
+fn is_json(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/json"))
+}
+
+/// A protocol that does not parse or validate: 400, naming the protocol's field when the
+/// refusal has one.
+fn protocol_refusal(e: ProtocolError) -> ApiError {
+    match &e {
+        ProtocolError::Invalid { field, .. } => {
+            let field = field.clone();
+            ApiError::bad_request("invalid_protocol", e.to_string()).with_field(field)
+        }
+        // Text read from a request names no file; if one ever does, its path stays here.
+        ProtocolError::Io { .. } => ApiError::internal("cannot read the protocol", e),
+        _ => ApiError::bad_request("invalid_protocol", e.to_string()).with_field("protocol_toml"),
     }
 }
 
 async fn submit(
     State(shared): State<AppState>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Body,
 ) -> ApiResult<(StatusCode, Json<RunRecord>)> {
     require_token(&shared, &headers)?;
-    let body = body.map_err(body_error)?;
+    if !is_json(&headers) {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "the body must be JSON, sent as Content-Type: application/json",
+        ));
+    }
+    let body = read_body(body, shared.http.body_timeout).await?;
     let submit: Submit = serde_json::from_slice(&body).map_err(|e| {
-        ApiError::new(
-            StatusCode::BAD_REQUEST,
+        ApiError::bad_request(
+            "invalid_body",
             format!(
                 "the body must be JSON {{\"protocol\": name}} or {{\"protocol_toml\": text}}: {e}"
             ),
@@ -234,29 +235,27 @@ async fn submit(
                     "no protocol named {name:?}; known protocols: {}",
                     known.join(", ")
                 ))
+                .with_code("unknown_protocol")
+                .with_field("protocol")
             })?,
-        (None, Some(text)) => AnyProtocol::from_toml(&text, "protocol_toml")
-            .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, e.to_string()))?,
+        (None, Some(text)) => {
+            AnyProtocol::from_toml(&text, "protocol_toml").map_err(protocol_refusal)?
+        }
         _ => {
-            return Err(ApiError::new(
-                StatusCode::BAD_REQUEST,
+            return Err(ApiError::bad_request(
+                "invalid_body",
                 "give exactly one of \"protocol\" (a name) and \"protocol_toml\" (a protocol file's text)",
             ));
         }
     };
-    let record = shared.enqueue(protocol).map_err(|e| {
-        ApiError::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("cannot queue the run: {e}"),
-        )
-    })?;
+    let record = shared.enqueue(protocol)?;
     Ok((StatusCode::CREATED, Json(record)))
 }
 
 async fn pause(
     State(shared): State<AppState>,
     headers: HeaderMap,
-    Path(id): Path<String>,
+    RunId(id): RunId,
 ) -> ApiResult<Json<RunRecord>> {
     require_token(&shared, &headers)?;
     let record = record_of(&shared, &id)?;
@@ -286,7 +285,7 @@ async fn pause(
 async fn resume(
     State(shared): State<AppState>,
     headers: HeaderMap,
-    Path(id): Path<String>,
+    RunId(id): RunId,
 ) -> ApiResult<Json<RunRecord>> {
     require_token(&shared, &headers)?;
     let record = record_of(&shared, &id)?;
@@ -322,7 +321,7 @@ fn status_word(s: RunStatus) -> &'static str {
 async fn abort(
     State(shared): State<AppState>,
     headers: HeaderMap,
-    Path(id): Path<String>,
+    RunId(id): RunId,
 ) -> ApiResult<Json<RunRecord>> {
     require_token(&shared, &headers)?;
     record_of(&shared, &id)?;
@@ -333,7 +332,7 @@ fn json_file(bytes: Vec<u8>) -> Response {
     ([(header::CONTENT_TYPE, "application/json")], bytes).into_response()
 }
 
-async fn results(State(shared): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn results(State(shared): State<AppState>, RunId(id): RunId) -> ApiResult<Response> {
     record_of(&shared, &id)?;
     let path = shared.data.file(&id, RESULTS);
     match tokio::fs::read(&path).await {
@@ -342,7 +341,7 @@ async fn results(State(shared): State<AppState>, Path(id): Path<String>) -> ApiR
     }
 }
 
-async fn recording(State(shared): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn recording(State(shared): State<AppState>, RunId(id): RunId) -> ApiResult<Response> {
     record_of(&shared, &id)?;
     let path = shared.data.file(&id, RECORDING);
     let file = tokio::fs::File::open(&path)
@@ -364,16 +363,34 @@ async fn recording(State(shared): State<AppState>, Path(id): Path<String>) -> Ap
     Ok(response)
 }
 
-#[derive(Deserialize)]
-struct PointsQuery {
-    points: Option<usize>,
-}
+/// The query's pairs, in order.
+type Pairs = Vec<(String, String)>;
 
 fn query_error(e: QueryRejection) -> ApiError {
-    ApiError::new(
-        StatusCode::BAD_REQUEST,
-        format!("bad query: {}", e.body_text()),
-    )
+    ApiError::bad_request("invalid_query", format!("bad query: {}", e.body_text()))
+}
+
+/// The whole-number parameter `name` of a query, if given, within `min..=max`; anything else
+/// (not a number, out of range, given twice) is a 400 naming it.
+fn int_param(pairs: &Pairs, name: &str, min: usize, max: usize) -> ApiResult<Option<usize>> {
+    let mut values = pairs.iter().filter(|(k, _)| k == name).map(|(_, v)| v);
+    let Some(v) = values.next() else {
+        return Ok(None);
+    };
+    let refuse = || {
+        ApiError::bad_request(
+            "invalid_query",
+            format!("`{name}` must be a whole number from {min} to {max}, given once"),
+        )
+        .with_field(name)
+    };
+    if values.next().is_some() {
+        return Err(refuse());
+    }
+    match v.parse::<usize>() {
+        Ok(n) if (min..=max).contains(&n) && !v.starts_with('+') => Ok(Some(n)),
+        _ => Err(refuse()),
+    }
 }
 
 async fn read_results(shared: &Shared, id: &str) -> Option<serde_json::Value> {
@@ -383,11 +400,16 @@ async fn read_results(shared: &Shared, id: &str) -> Option<serde_json::Value> {
 
 async fn run_curves(
     State(shared): State<AppState>,
-    Path(id): Path<String>,
-    query: Result<Query<PointsQuery>, QueryRejection>,
+    RunId(id): RunId,
+    query: Result<Query<Pairs>, QueryRejection>,
 ) -> ApiResult<Json<curves::Curves>> {
     let Query(q) = query.map_err(query_error)?;
-    let points = curves::clamp_points(q.points);
+    let points = curves::clamp_points(int_param(
+        &q,
+        "points",
+        curves::MIN_POINTS,
+        curves::MAX_POINTS,
+    )?);
     record_of(&shared, &id)?;
     let progress = shared.lock().progress_of(&id);
     if let Some(p) = progress {
@@ -401,7 +423,7 @@ async fn run_curves(
 
 async fn table(
     State(shared): State<AppState>,
-    Path(id): Path<String>,
+    RunId(id): RunId,
 ) -> ApiResult<Json<Vec<kovacs_run::progress::KovacsRow>>> {
     record_of(&shared, &id)?;
     let progress = shared.lock().progress_of(&id);
@@ -414,16 +436,11 @@ async fn table(
     }))
 }
 
-#[derive(Deserialize)]
-struct LogsQuery {
-    n: Option<usize>,
-}
-
 async fn logs(
     State(shared): State<AppState>,
-    query: Result<Query<LogsQuery>, QueryRejection>,
+    query: Result<Query<Pairs>, QueryRejection>,
 ) -> ApiResult<Json<Vec<super::logs::LogLine>>> {
     let Query(q) = query.map_err(query_error)?;
-    let n = q.n.unwrap_or(200).clamp(1, LOG_RING);
+    let n = int_param(&q, "n", 1, LOG_RING)?.unwrap_or(DEFAULT_LOG_LINES);
     Ok(Json(shared.logs.last(n)))
 }

@@ -42,17 +42,54 @@ fn generate() -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The realm named in every `WWW-Authenticate` challenge.
+pub const REALM: &str = "kovacsd";
+
+/// Why a request is not authorized, which decides its challenge (RFC 6750, section 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// No bearer credentials at all (no header, or another scheme).
+    Missing,
+    /// A bearer token, not the right one.
+    Wrong,
+}
+
+impl Refusal {
+    /// The `WWW-Authenticate` value of the 401: a bare challenge when no token was given,
+    /// `error="invalid_token"` when a wrong one was.
+    pub fn challenge(self) -> String {
+        match self {
+            Refusal::Missing => format!("Bearer realm=\"{REALM}\""),
+            Refusal::Wrong => format!("Bearer realm=\"{REALM}\", error=\"invalid_token\""),
+        }
+    }
+}
+
+/// The token of a `Bearer` credential. The scheme is matched without regard to case, and
+/// any run of spaces may follow it (RFC 7235, section 2.1).
+fn bearer(header: &str) -> Option<&str> {
+    let header = header.trim_start();
+    let (scheme, rest) = header.split_at_checked(header.find(' ')?)?;
+    scheme
+        .eq_ignore_ascii_case("bearer")
+        .then(|| rest.trim_matches(' '))
+}
+
 /// Whether the `Authorization` header value carries `token`. Compares in time independent of
 /// where the strings differ, so the token cannot be guessed a byte at a time.
-pub fn is_authorized(header: Option<&str>, token: &str) -> bool {
-    let Some(given) = header.and_then(|h| h.strip_prefix("Bearer ")) else {
-        return false;
-    };
-    let (a, b) = (given.trim().as_bytes(), token.as_bytes());
-    if a.len() != b.len() {
-        return false;
+pub fn check(header: Option<&str>, token: &str) -> Result<(), Refusal> {
+    let given = header.and_then(bearer).ok_or(Refusal::Missing)?;
+    let (a, b) = (given.as_bytes(), token.as_bytes());
+    if a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0 {
+        Ok(())
+    } else {
+        Err(Refusal::Wrong)
     }
-    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Whether the `Authorization` header value carries `token`.
+pub fn is_authorized(header: Option<&str>, token: &str) -> bool {
+    check(header, token).is_ok()
 }
 
 #[cfg(test)]
@@ -68,6 +105,30 @@ mod tests {
         assert!(!is_authorized(Some("abc123"), t));
         assert!(!is_authorized(Some("Basic abc123"), t));
         assert!(!is_authorized(None, t));
+    }
+
+    #[test]
+    fn the_scheme_is_case_insensitive_and_refusals_say_why() {
+        let t = "abc123";
+        for h in [
+            "bearer abc123",
+            "BEARER abc123",
+            "BeArEr   abc123",
+            "Bearer abc123 ",
+        ] {
+            assert!(is_authorized(Some(h), t), "{h}");
+        }
+        assert_eq!(check(None, t), Err(Refusal::Missing));
+        assert_eq!(check(Some("Basic abc123"), t), Err(Refusal::Missing));
+        assert_eq!(check(Some("Bearerabc123"), t), Err(Refusal::Missing));
+        assert_eq!(check(Some("bearer nope"), t), Err(Refusal::Wrong));
+        assert_eq!(check(Some("Bearer "), t), Err(Refusal::Wrong));
+        assert!(Refusal::Missing.challenge().starts_with("Bearer realm="));
+        assert!(
+            Refusal::Wrong
+                .challenge()
+                .contains("error=\"invalid_token\"")
+        );
     }
 
     #[test]

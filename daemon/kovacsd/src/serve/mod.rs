@@ -9,6 +9,9 @@
 //! - [`sse`]: the event stream; [`logs`]: the log ring behind `/api/logs` and `log` events.
 //! - [`curves`] and [`decimate`]: curves for plotting; [`auth`]: the token; [`assets`]: the
 //!   panel's files.
+//! - [`error`]: the one shape of every refusal; [`hosts`]: the `Host` and `Origin` a request
+//!   may name; [`limits`]: timeouts, the body limit and the queue's cap; [`listen`]: the
+//!   server loop that enforces the header timeout.
 //!
 //! Watching never costs the run anything: the run publishes into a `watch` (live state) and
 //! a `broadcast` (events) channel and never waits on a receiver; viewers that fall behind
@@ -20,14 +23,19 @@ pub mod assets;
 pub mod auth;
 pub mod curves;
 pub mod decimate;
+pub mod error;
+pub mod hosts;
+pub mod limits;
+mod listen;
 pub mod logs;
 pub mod openapi;
 mod owner;
 pub mod sse;
 pub mod state;
 
-use api::ApiError;
 use axum::http::StatusCode;
+use error::ApiError;
+use hosts::HostPolicy;
 use kovacs_run::executor::RunnerError;
 use kovacs_run::files;
 use kovacs_run::protocol::{AnyProtocol, kinds::NAMED_PROTOCOLS};
@@ -74,6 +82,10 @@ pub enum ServeError {
         addr: SocketAddr,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    OutOfRange(#[from] limits::OutOfRange),
+    #[error(transparent)]
+    Host(#[from] hosts::BadHost),
 }
 
 /// The daemon's config file (`deploy/serve.toml`). Command-line options override it; relative
@@ -97,6 +109,14 @@ pub struct ConfigFile {
     pub jobs: Option<usize>,
     /// More named protocols: every `*.toml` in it.
     pub protocol_dir: Option<PathBuf>,
+    /// Host names (or addresses) the daemon answers to besides loopback and the bind address.
+    pub allowed_hosts: Option<Vec<String>>,
+    /// Seconds a client may take to send a request's head.
+    pub header_timeout: Option<u64>,
+    /// Seconds a client may take to send a request's body.
+    pub body_timeout: Option<u64>,
+    /// Runs that may wait in the queue.
+    pub queue_cap: Option<u64>,
 }
 
 impl ConfigFile {
@@ -132,6 +152,41 @@ pub struct DaemonOptions {
     pub pace: Option<f64>,
     pub jobs: usize,
     pub protocol_dir: Option<PathBuf>,
+    pub http: HttpOptions,
+}
+
+/// What the HTTP side allows a client; the numbers are checked against their ranges in
+/// [`limits`] when the daemon starts (`None`: the default).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct HttpOptions {
+    /// Names the daemon answers to besides loopback and the bind address ([`hosts`]).
+    pub allowed_hosts: Vec<String>,
+    pub header_timeout_s: Option<u64>,
+    pub body_timeout_s: Option<u64>,
+    pub queue_cap: Option<u64>,
+}
+
+/// [`HttpOptions`] once checked.
+#[derive(Debug, Clone)]
+pub(crate) struct HttpLimits {
+    pub(crate) allowed_hosts: Vec<String>,
+    pub(crate) header_timeout: Duration,
+    pub(crate) body_timeout: Duration,
+    pub(crate) queue_cap: usize,
+}
+
+impl HttpOptions {
+    fn check(&self) -> Result<HttpLimits, ServeError> {
+        HostPolicy::new(&self.allowed_hosts, None)?;
+        Ok(HttpLimits {
+            allowed_hosts: self.allowed_hosts.clone(),
+            header_timeout: Duration::from_secs(
+                limits::HEADER_TIMEOUT.check(self.header_timeout_s)?,
+            ),
+            body_timeout: Duration::from_secs(limits::BODY_TIMEOUT.check(self.body_timeout_s)?),
+            queue_cap: limits::QUEUE_CAP.check(self.queue_cap)? as usize,
+        })
+    }
 }
 
 /// A protocol a run may be submitted with by name.
@@ -193,6 +248,7 @@ pub struct Shared {
     pub(crate) target: Target,
     pub(crate) health: Mutex<Vec<InstrumentHealth>>,
     pub(crate) protocols: Vec<NamedProtocol>,
+    pub(crate) http: HttpLimits,
     runs: Mutex<Runs>,
     pub(crate) events: broadcast::Sender<ServerEvent>,
     wake: Notify,
@@ -230,10 +286,21 @@ impl Shared {
         }
     }
 
-    /// Queues a run of `protocol`.
-    pub(crate) fn enqueue(&self, protocol: AnyProtocol) -> Result<RunRecord, RunnerError> {
+    /// Queues a run of `protocol`, unless the queue is full.
+    pub(crate) fn enqueue(&self, protocol: AnyProtocol) -> Result<RunRecord, ApiError> {
         let record = {
             let mut runs = self.lock();
+            if runs.queue.len() >= self.http.queue_cap {
+                return Err(ApiError::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    format!(
+                        "the queue is full ({} runs wait): try again when one has started",
+                        runs.queue.len()
+                    ),
+                )
+                .with_code("queue_full")
+                .with_retry_after(limits::QUEUE_FULL_RETRY_S));
+            }
             let id = runs.fresh_id(protocol.name(), &self.data);
             let record = RunRecord {
                 id: id.clone(),
@@ -249,9 +316,17 @@ impl Shared {
                 rig: self.rig.name().to_string(),
                 recovery: None,
             };
-            self.data.save(&record)?;
-            let path = self.data.file(&id, PROTOCOL);
-            files::write_atomically(&path, protocol.source().as_bytes())?;
+            let saved = self.data.save(&record).and_then(|()| {
+                files::write_atomically(
+                    &self.data.file(&id, PROTOCOL),
+                    protocol.source().as_bytes(),
+                )
+            });
+            if let Err(e) = saved {
+                // Nothing half-made is left to look like a run at the next start.
+                let _ = std::fs::remove_dir_all(self.data.run_dir(&id));
+                return Err(ApiError::internal("cannot queue the run", e));
+            }
             runs.insert(record.clone());
             runs.queue.push_back(id.clone());
             runs.protocols.insert(id, protocol);
@@ -316,6 +391,7 @@ impl Daemon {
         logs: LogHub,
         log_layer: LogLayer,
     ) -> Result<Daemon, ServeError> {
+        let http = opts.http.check()?;
         let data = DataDir {
             root: opts.data.clone(),
         };
@@ -355,6 +431,7 @@ impl Daemon {
             target,
             health: Mutex::new(health),
             protocols,
+            http,
             runs: Mutex::new(runs),
             events: broadcast::channel(sse::EVENT_CAPACITY).0,
             wake: Notify::new(),
@@ -389,9 +466,21 @@ impl Daemon {
         })
     }
 
-    /// The HTTP API.
+    /// The HTTP API, answering to loopback names and the `allowed_hosts`.
     pub fn router(&self) -> axum::Router {
-        api::router(self.shared.clone())
+        self.router_on(None)
+    }
+
+    /// The HTTP API as served on `addr`: its address is an allowed host too.
+    pub fn router_on(&self, addr: Option<SocketAddr>) -> axum::Router {
+        let hosts = HostPolicy::new(&self.shared.http.allowed_hosts, addr)
+            .expect("the allowed hosts were checked at start");
+        api::router(self.shared.clone(), hosts)
+    }
+
+    /// The limit on the time a client may take to send a request's head.
+    pub fn header_timeout(&self) -> Duration {
+        self.shared.http.header_timeout
     }
 
     pub fn token(&self) -> &str {
@@ -574,16 +663,24 @@ pub async fn serve(
              state and runs; control still needs the token"
         );
     }
-    let server = axum::serve(listener, daemon.router())
-        .with_graceful_shutdown(daemon.shared.shutdown.clone().cancelled_owned())
-        .into_future();
+    if addr.ip().is_unspecified() && daemon.shared.http.allowed_hosts.is_empty() {
+        tracing::warn!(
+            "listening on every address, but only loopback names are allowed as Host: list \
+             the names clients use in allowed_hosts (--allowed-host)"
+        );
+    }
+    let server = listen::serve(
+        listener,
+        daemon.router_on(Some(addr)),
+        daemon.header_timeout(),
+        daemon.shared.shutdown.clone(),
+    );
     let mut server = tokio::spawn(server);
     tokio::select! {
         r = &mut server => {
             daemon.shutdown().await;
             return match r {
-                Ok(Ok(())) => Ok(()),
-                Ok(Err(source)) => Err(ServeError::Bind { addr, source }),
+                Ok(()) => Ok(()),
                 Err(e) => Err(ServeError::Bind { addr, source: std::io::Error::other(e) }),
             };
         }
@@ -646,6 +743,18 @@ mod tests {
             c.token.is_none(),
             "the example leaves the token to be generated"
         );
+        // The commented keys are the defaults they show.
+        let text = std::fs::read_to_string(path).unwrap();
+        for b in [
+            limits::HEADER_TIMEOUT,
+            limits::BODY_TIMEOUT,
+            limits::QUEUE_CAP,
+        ] {
+            let line = format!("# {} = {}", b.key, b.default);
+            assert!(text.contains(&line), "the example shows {line}");
+            let range = format!("{} to {}", b.min, b.max);
+            assert!(text.contains(&range), "the example shows the range {range}");
+        }
     }
 
     #[test]

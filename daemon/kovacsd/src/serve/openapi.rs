@@ -3,7 +3,10 @@
 //! the router serves, and nothing else.
 
 use super::assets::ASSETS;
-use serde_json::{Value, json};
+use super::curves::{DEFAULT_POINTS, MAX_POINTS, MIN_POINTS};
+use super::limits::{MAX_BODY, QUEUE_FULL_RETRY_S};
+use super::logs::LOG_RING;
+use serde_json::{Map, Value, json};
 
 fn run_id_param() -> Value {
     json!({"name": "id", "in": "path", "required": true, "schema": {"type": "string"}})
@@ -21,22 +24,60 @@ fn schema_ref(name: &str) -> Value {
     json!({"$ref": format!("#/components/schemas/{name}")})
 }
 
+/// The 401 of a control endpoint, with the challenge every 401 carries.
+fn unauthorized() -> Value {
+    let mut r = error_response("missing or wrong token");
+    r["headers"] = json!({"WWW-Authenticate": {"required": true,
+        "description": "Bearer realm=\"kovacsd\", with error=\"invalid_token\" for a wrong token",
+        "schema": {"type": "string"}}});
+    r
+}
+
+/// The answers every operation may give besides its own: a request without `Host` (400) or
+/// naming a host or origin the daemon does not answer to (403).
+fn with_refusals(mut responses: Value, bad_request: &str) -> Value {
+    let r = responses.as_object_mut().expect("responses is an object");
+    r.entry("400")
+        .or_insert_with(|| error_response(bad_request));
+    r.entry("403").or_insert_with(|| {
+        error_response("the Host or Origin names a host the daemon does not answer to")
+    });
+    responses
+}
+
+/// A read: its answer, and the refusals any request may get.
+fn read(summary: &str, parameters: Value, responses: Value) -> Value {
+    json!({"summary": summary, "parameters": parameters,
+        "responses": with_refusals(responses, "no Host header, or a bad query parameter")})
+}
+
 fn control(summary: &str, ok: &str) -> Value {
     json!({
         "summary": summary,
         "security": [{"bearer": []}],
         "parameters": [run_id_param()],
-        "responses": {
+        "responses": with_refusals(json!({
             "200": json_response(ok, schema_ref("Run")),
-            "401": error_response("missing or wrong token"),
+            "401": unauthorized(),
             "404": error_response("no such run"),
             "409": error_response("not possible in the run's state")
-        }
+        }), "no Host header")
     })
 }
 
 fn nullable(t: &str) -> Value {
     json!({"type": [t, "null"]})
+}
+
+/// The request body of `POST /api/runs`: exactly one of the two keys, nothing else.
+fn submit_schema() -> Value {
+    let one = |key: &str, description: &str| {
+        json!({"type": "object", "required": [key], "additionalProperties": false,
+            "properties": {key: {"type": "string", "description": description}}})
+    };
+    json!({"description": "exactly one of the two", "oneOf": [
+        one("protocol", "a name from /api/protocols"),
+        one("protocol_toml", "a protocol file's text")]})
 }
 
 /// The document. The panel's files are listed from [`ASSETS`], so that adding one stays a
@@ -49,14 +90,20 @@ pub fn document() -> Value {
             "version": env!("CARGO_PKG_VERSION"),
             "description": "The Kovacs rig daemon: rig status, a queue of protocol runs, live \
                 state over server-sent events, run history and downloads. Reading needs no \
-                token; control endpoints need `Authorization: Bearer <token>`. Every error is \
-                JSON: {\"error\": message, \"status\": code}."
+                token; control endpoints need `Authorization: Bearer <token>`. Every refusal is \
+                JSON of one shape (Error): {\"error\": message, \"status\": code, \"code\": word, \
+                \"field\": the protocol or request field at fault, when one is}. Requests must \
+                name an allowed host in Host (and Origin, when sent)."
         },
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
             "schemas": {
-                "Error": {"type": "object", "required": ["error", "status"], "properties": {
-                    "error": {"type": "string"}, "status": {"type": "integer"}}},
+                "Error": {"type": "object", "required": ["error", "status", "code"],
+                    "additionalProperties": false, "properties": {
+                    "error": {"type": "string", "description": "what is wrong, for people"},
+                    "status": {"type": "integer", "minimum": 400, "maximum": 599},
+                    "code": {"type": "string", "description": "what is wrong, for programs: e.g. invalid_protocol, unknown_protocol, queue_full, token_required"},
+                    "field": {"type": "string", "description": "the protocol field (e.g. gamma_s) or request field (protocol, protocol_toml, n, points) at fault"}}},
                 "Instrument": {"type": "object", "properties": {
                     "name": {"enum": ["shaker", "accelerometer", "scope", "trigger", "camera"]},
                     "healthy": {"type": "boolean"}, "detail": {"type": "string"}}},
@@ -81,10 +128,7 @@ pub fn document() -> Value {
                     "name": {"type": "string"},
                     "kind": {"enum": ["kovacs", "step-down", "manifold"]},
                     "description": {"type": "string"}}},
-                "Submit": {"type": "object", "description": "exactly one of the two",
-                    "properties": {
-                        "protocol": {"type": "string", "description": "a name from /api/protocols"},
-                        "protocol_toml": {"type": "string", "description": "a protocol file's text"}}},
+                "Submit": submit_schema(),
                 "Run": {"type": "object", "properties": {
                     "id": {"type": "string"},
                     "protocol": {"type": "string"},
@@ -123,45 +167,55 @@ pub fn document() -> Value {
             }
         },
         "paths": {
-            "/api/openapi.json": {"get": {"summary": "this document",
-                "responses": {"200": {"description": "OpenAPI 3.1", "content": {"application/json": {}}}}}},
-            "/api/status": {"get": {"summary": "the rig, the health of each instrument, the live state",
-                "responses": {"200": json_response("status", schema_ref("Status"))}}},
-            "/api/protocols": {"get": {"summary": "the named protocols a run may be submitted with",
-                "responses": {"200": json_response("protocols", json!({"type": "array", "items": schema_ref("Protocol")}))}}},
+            "/api/openapi.json": {"get": read("this document", json!([]),
+                json!({"200": {"description": "OpenAPI 3.1", "content": {"application/json": {}}}}))},
+            "/api/status": {"get": read("the rig, the health of each instrument, the live state", json!([]),
+                json!({"200": json_response("status", schema_ref("Status"))}))},
+            "/api/protocols": {"get": read("the named protocols a run may be submitted with", json!([]),
+                json!({"200": json_response("protocols", json!({"type": "array", "items": schema_ref("Protocol")}))}))},
             "/api/runs": {
-                "get": {"summary": "every run, newest first (history survives restarts)",
-                    "responses": {"200": json_response("runs", json!({"type": "array", "items": schema_ref("Run")}))}},
+                "get": read("every run, newest first (history survives restarts)", json!([]),
+                    json!({"200": json_response("runs", json!({"type": "array", "items": schema_ref("Run")}))})),
                 "post": {"summary": "queue a run of a named protocol or of a protocol file's text",
                     "security": [{"bearer": []}],
                     "requestBody": {"required": true, "content": {"application/json": {"schema": schema_ref("Submit")}}},
-                    "responses": {
+                    "responses": with_refusals(json!({
                         "201": json_response("queued", schema_ref("Run")),
-                        "400": error_response("malformed JSON, or a protocol that does not parse or validate (the message names the field)"),
-                        "401": error_response("missing or wrong token"),
+                        "400": error_response("not JSON of the Submit shape, or a protocol that does not parse or validate (field names the protocol's field)"),
+                        "401": unauthorized(),
                         "404": error_response("unknown protocol name (the message lists the known ones)"),
-                        "413": error_response("body over 256 KiB")}}},
+                        "408": error_response("the body did not arrive within the body timeout"),
+                        "413": error_response(&format!("body over {} KiB", MAX_BODY / 1024)),
+                        "415": error_response("the body is not sent as application/json"),
+                        "429": {
+                            "description": "the queue is full (queue_cap runs wait)",
+                            "headers": {"Retry-After": {"required": true,
+                                "description": format!("seconds until it is worth trying again ({QUEUE_FULL_RETRY_S})"),
+                                "schema": {"type": "string", "pattern": "^[0-9]+$"}}},
+                            "content": {"application/json": {"schema": schema_ref("Error")}}},
+                        "500": error_response("the run could not be recorded on disk (the daemon's log says why)")}),
+                        "no Host header")}},
             "/api/runs/{id}": {
-                "get": {"summary": "one run", "parameters": [run_id_param()],
-                    "responses": {"200": json_response("run", schema_ref("Run")), "404": error_response("no such run")}},
+                "get": read("one run", json!([run_id_param()]),
+                    json!({"200": json_response("run", schema_ref("Run")), "404": error_response("no such run")})),
                 "delete": control("cancel a queued run, or abort a running one", "cancelled or aborting")},
             "/api/runs/{id}/pause": {"post": control("pause at the next step boundary (the shaker is stopped there)", "pausing")},
             "/api/runs/{id}/resume": {"post": control("go on after a pause", "running")},
             "/api/runs/{id}/abort": {"post": control("abort: every shaker stopped, the recording finished, the run marked aborted", "aborting")},
-            "/api/runs/{id}/results.json": {"get": {"summary": "the results of a finished run", "parameters": [run_id_param()],
-                "responses": {"200": {"description": "results.json", "content": {"application/json": {}}}, "404": error_response("none")}}},
-            "/api/runs/{id}/recording.mcap": {"get": {"summary": "the run's MCAP recording", "parameters": [run_id_param()],
-                "responses": {"200": {"description": "MCAP", "content": {"application/octet-stream": {}}}, "404": error_response("none")}}},
-            "/api/runs/{id}/curves": {"get": {"summary": "the curves so far, decimated (min/max per bucket)",
-                "parameters": [run_id_param(), {"name": "points", "in": "query", "schema": {"type": "integer", "minimum": 10, "maximum": 20000, "default": 1000}}],
-                "responses": {"200": json_response("curves", schema_ref("Curves")), "404": error_response("no such run")}}},
-            "/api/runs/{id}/table": {"get": {"summary": "the Kovacs rows so far", "parameters": [run_id_param()],
-                "responses": {"200": json_response("rows", json!({"type": "array", "items": schema_ref("Row")})), "404": error_response("no such run")}}},
-            "/api/events": {"get": {"summary": "server-sent events: live (LIVE, at most 10/s), run (RUN on a status change), row ({run_id} and a Row), curve ({run_id, name}), log (LogLine)",
-                "responses": {"200": {"description": "an event stream", "content": {"text/event-stream": {}}}}}},
-            "/api/logs": {"get": {"summary": "the last n log lines",
-                "parameters": [{"name": "n", "in": "query", "schema": {"type": "integer", "minimum": 1, "default": 200}}],
-                "responses": {"200": json_response("lines", json!({"type": "array", "items": schema_ref("LogLine")}))}}}
+            "/api/runs/{id}/results.json": {"get": read("the results of a finished run", json!([run_id_param()]),
+                json!({"200": {"description": "results.json", "content": {"application/json": {}}}, "404": error_response("no such run, or no results")}))},
+            "/api/runs/{id}/recording.mcap": {"get": read("the run's MCAP recording", json!([run_id_param()]),
+                json!({"200": {"description": "MCAP", "content": {"application/octet-stream": {}}}, "404": error_response("no such run, or no recording")}))},
+            "/api/runs/{id}/curves": {"get": read("the curves so far, decimated (min/max per bucket)",
+                json!([run_id_param(), {"name": "points", "in": "query", "schema": {"type": "integer", "minimum": MIN_POINTS, "maximum": MAX_POINTS, "default": DEFAULT_POINTS}}]),
+                json!({"200": json_response("curves", schema_ref("Curves")), "404": error_response("no such run")}))},
+            "/api/runs/{id}/table": {"get": read("the Kovacs rows so far", json!([run_id_param()]),
+                json!({"200": json_response("rows", json!({"type": "array", "items": schema_ref("Row")})), "404": error_response("no such run")}))},
+            "/api/events": {"get": read("server-sent events: live (LIVE, at most 10/s), run (RUN on a status change), row ({run_id} and a Row), curve ({run_id, name}), log (LogLine)",
+                json!([]), json!({"200": {"description": "an event stream", "content": {"text/event-stream": {}}}}))},
+            "/api/logs": {"get": read("the last n log lines",
+                json!([{"name": "n", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": LOG_RING, "default": super::api::DEFAULT_LOG_LINES}}]),
+                json!({"200": json_response("lines", json!({"type": "array", "items": schema_ref("LogLine")}))}))}
         }
     });
     let paths = doc["paths"].as_object_mut().expect("paths is an object");
@@ -171,10 +225,14 @@ pub fn document() -> Value {
             .split(';')
             .next()
             .unwrap_or(asset.content_type);
+        let mut ok = Map::new();
+        ok.insert(
+            "200".into(),
+            json!({"description": asset.path, "content": {media: {}}}),
+        );
         paths.insert(
             asset.path.to_string(),
-            json!({"get": {"summary": "a file of the panel",
-                "responses": {"200": {"description": asset.path, "content": {media: {}}}}}}),
+            json!({"get": read("a file of the panel", json!([]), Value::Object(ok))}),
         );
     }
     doc

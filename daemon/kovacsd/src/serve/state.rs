@@ -26,6 +26,11 @@ pub const RECORDING: &str = "recording.mcap";
 pub const RESULTS: &str = "results.json";
 pub const PROTOCOL: &str = "protocol.toml";
 
+/// The most characters of a protocol's name that go into a run id. A file name may have 255
+/// bytes on the usual file systems; a name longer than that would make the run's directory
+/// impossible to create.
+pub const ID_NAME_CHARS: usize = 64;
+
 /// Where a run is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -210,9 +215,12 @@ impl Runs {
             .collect()
     }
 
-    /// A run id not taken yet, from the protocol's name and the time.
+    /// A run id not taken yet, from the protocol's name (its first [`ID_NAME_CHARS`]
+    /// characters, so that the run's directory name stays within what file systems take)
+    /// and the time.
     pub fn fresh_id(&self, protocol: &str, data: &DataDir) -> String {
-        let base = files::run_id(protocol, SystemTime::now());
+        let name: String = protocol.chars().take(ID_NAME_CHARS).collect();
+        let base = files::run_id(&name, SystemTime::now());
         let mut id = base.clone();
         let mut n = 2;
         while self.records.contains_key(&id) || data.run_dir(&id).exists() {
@@ -355,5 +363,7 @@ mod tests {
         let b = runs.fresh_id("p", &data);
         assert_ne!(a, b);
         assert_eq!(runs.live(), LiveView::idle());
+        let long = runs.fresh_id(&"é".repeat(300), &data);
+        assert!(long.len() < 100, "{long}");
     }
 }
