@@ -4,22 +4,28 @@
 //! headers and bodies must be as documented, valid requests accepted, invalid ones refused,
 //! control refused without the token. Any failure fails the test.
 //!
-//! Bounded to stay cheap: a few examples per operation, a fixed seed, the simulated rig in
-//! real time on one job (a run that does get queued costs next to nothing).
+//! One finished run (the cheap step-down protocol) is made first and its id given to
+//! schemathesis, so that the run's record, results, recording, curves and table are checked
+//! against their schemas with real data, and control on a finished run must answer 409.
+//! Bounded to stay cheap: a few examples per operation, a fixed seed, one job.
 
 mod support;
 
 use std::process::Command;
-use std::time::Instant;
-use support::{scratch, serve};
+use std::time::{Duration, Instant};
+use support::{block_on, scratch, serve, submit_toml, wait_status};
 
 const TOKEN: &str = "schemathesis-test-token";
 const STEP_DOWN: &str = include_str!("../../../protocols/stepdown-smoke.toml");
 
 /// Where the document cannot say all the server checks. A protocol file's text is a string
 /// in JSON Schema, but whether it is a valid protocol only the protocol parser knows: a
-/// well-formed request with a string that is not a protocol is rightly a 400.
+/// well-formed request with a string that is not a protocol is rightly a 400. `RUN_ID` is
+/// replaced by the finished run's id.
 const CONFIG: &str = r#"
+[parameters]
+"path.id" = "RUN_ID"
+
 [[operations]]
 include-path = "/api/runs"
 include-method = "POST"
@@ -48,8 +54,6 @@ fn the_api_passes_schemathesis_with_every_check() {
     let protocols = dir.join("protocols");
     std::fs::create_dir_all(&protocols).unwrap();
     std::fs::write(protocols.join("stepdown-smoke.toml"), STEP_DOWN).unwrap();
-    let config = dir.join("schemathesis.toml");
-    std::fs::write(&config, CONFIG).unwrap();
     let served = serve(&[
         "--data",
         dir.join("data").to_str().unwrap(),
@@ -61,8 +65,18 @@ fn the_api_passes_schemathesis_with_every_check() {
         "1",
         "--queue-cap",
         "5",
+        "--pace",
+        "0",
     ]);
-    let base = format!("http://{}", served.addr);
+    let addr = served.addr;
+    let id = block_on(async {
+        let id = submit_toml(addr, TOKEN, STEP_DOWN).await;
+        wait_status(addr, &id, &["finished"], Duration::from_secs(120)).await;
+        id
+    });
+    let config = dir.join("schemathesis.toml");
+    std::fs::write(&config, CONFIG.replace("RUN_ID", &id)).unwrap();
+    let base = format!("http://{addr}");
     let started = Instant::now();
     let out = Command::new(python)
         .current_dir(&dir)
@@ -81,6 +95,10 @@ fn the_api_passes_schemathesis_with_every_check() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     eprintln!("schemathesis took {:.1?}", started.elapsed());
+    let summary: Vec<&str> = stdout.lines().rev().take(12).collect();
+    for line in summary.into_iter().rev() {
+        eprintln!("{line}");
+    }
     assert!(
         out.status.success(),
         "schemathesis found failures:\n{stdout}\n{stderr}"

@@ -159,8 +159,9 @@ pub fn document() -> Value {
                     "kovacs": {"type": "array", "items": {"type": "object", "properties": {
                         "gamma_w": {"type": "number"}, "t": {"type": "array"}, "H": {"type": "array"},
                         "stderr": {"type": "array"}}}},
-                    "setpoint": {"type": "array", "items": {"type": "array", "prefixItems": [
-                        {"type": "number"}, {"type": "number"}]}}}},
+                    "setpoint": {"type": "array", "description": "[t, Gamma] pairs",
+                        "items": {"type": "array", "items": {"type": "number"},
+                            "minItems": 2, "maxItems": 2}}}},
                 "LogLine": {"type": "object", "properties": {
                     "level": {"type": "string"}, "target": {"type": "string"},
                     "message": {"type": "string"}, "time": {"type": "string", "format": "date-time"}}}
