@@ -154,7 +154,7 @@ struct ServeArgs {
     /// like the rig; 0: as fast as possible [default: 1].
     #[arg(long)]
     pace: Option<f64>,
-    /// Simulated rigs run at once; the number of CPUs by default.
+    /// Simulated rigs run at once, 1 to 1024; the number of CPUs by default.
     #[arg(long)]
     jobs: Option<usize>,
     /// Directory of more named protocols (every *.toml in it).
@@ -430,6 +430,10 @@ async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
     );
 }
 
+/// The most simulated rigs `kovacsd serve` runs at once: far beyond any machine's cores, and
+/// still a bound a typing slip cannot pass.
+const MAX_SERVE_JOBS: usize = 1024;
+
 fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
     let config = match &args.config {
         Some(path) => ConfigFile::load(path)?,
@@ -453,6 +457,10 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
     let bind: SocketAddr = bind_text
         .parse()
         .with_context(|| format!("--bind {bind_text}: not an address like 127.0.0.1:8470"))?;
+    let jobs = args.jobs.or(config.jobs).unwrap_or_else(default_jobs);
+    if !(1..=MAX_SERVE_JOBS).contains(&jobs) {
+        bail!("jobs (--jobs) must be 1 to {MAX_SERVE_JOBS} simulated rigs, got {jobs}");
+    }
     let options = DaemonOptions {
         data: args
             .data
@@ -461,7 +469,7 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
         token: args.token.or(config.token),
         rig,
         pace: (pace > 0.0).then_some(pace),
-        jobs: args.jobs.or(config.jobs).unwrap_or_else(default_jobs),
+        jobs,
         protocol_dir: args.protocol_dir.or(config.protocol_dir),
         http: HttpOptions {
             allowed_hosts: if args.allowed_hosts.is_empty() {

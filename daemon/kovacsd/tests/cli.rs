@@ -394,3 +394,38 @@ fn printing_to_a_closed_pipe_ends_quietly() {
         assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
     }
 }
+
+/// Every number `kovacsd serve` takes is checked before it serves, on the command line and in
+/// the config file alike, and the refusal names the option.
+#[test]
+fn serve_options_out_of_range_are_refused_by_name() {
+    let dir = scratch("serve-ranges");
+    let config = dir.join("serve.toml");
+    std::fs::write(&config, "queue_cap = 5000\n").unwrap();
+    let data = dir.join("data");
+    let cases: [(&[&str], &str); 6] = [
+        (&["--jobs", "0"], "--jobs"),
+        (&["--queue-cap", "0"], "--queue-cap"),
+        (&["--header-timeout", "301"], "--header-timeout"),
+        (&["--body-timeout", "0"], "--body-timeout"),
+        (&["--allowed-host", "http://rig.lab/"], "allowed_hosts"),
+        (&["--config", config.to_str().unwrap()], "queue_cap"),
+    ];
+    for (args, option) in cases {
+        let out = Command::new(KOVACSD)
+            .args(["serve", "--bind", "127.0.0.1:0", "--data"])
+            .arg(&data)
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: it served");
+        assert!(stderr.contains(option), "{args:?}: {stderr}");
+        assert!(
+            !String::from_utf8_lossy(&out.stdout).contains("listening"),
+            "{args:?}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
