@@ -1154,8 +1154,16 @@ fn a_long_name_makes_a_run_and_internal_errors_show_no_path() {
         assert!(run["id"].as_str().unwrap().len() < 100, "{run}");
         assert!(run["protocol"].as_str().unwrap().starts_with(&long));
         let id = run["id"].as_str().unwrap().to_string();
+        // Aborted, or finished already: either way it leaves the data directory alone after.
         ask(&r, "DELETE", &format!("/api/runs/{id}"), Some(TOKEN), None).await;
-        wait_run(&r, &id, "aborted").await;
+        wait_for(
+            &r,
+            "the run ended",
+            Duration::from_secs(60),
+            |v| v["status"] == "aborted" || v["status"] == "finished",
+            &format!("/api/runs/{id}"),
+        )
+        .await;
 
         // The runs directory is made unusable: queueing fails inside the daemon.
         let runs = dir.join("runs");

@@ -97,17 +97,15 @@ fn require_token(shared: &Shared, headers: &HeaderMap) -> ApiResult<()> {
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
     auth::check(header, &shared.token).map_err(|refusal| {
-        let message = match refusal {
-            auth::Refusal::Missing => {
-                "this endpoint needs the control token: Authorization: Bearer <token>"
-            }
-            auth::Refusal::Wrong => "wrong control token",
+        let (code, message) = match refusal {
+            auth::Refusal::Missing => (
+                "token_required",
+                "this endpoint needs the control token: Authorization: Bearer <token>",
+            ),
+            auth::Refusal::Wrong => ("invalid_token", "wrong control token"),
         };
         ApiError::new(StatusCode::UNAUTHORIZED, message)
-            .with_code(match refusal {
-                auth::Refusal::Missing => "token_required",
-                auth::Refusal::Wrong => "invalid_token",
-            })
+            .with_code(code)
             .with_challenge(refusal.challenge())
     })
 }

@@ -28,7 +28,9 @@ pub struct HostPolicy {
 
 /// Why an `allowed_hosts` entry is refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("allowed_hosts: {entry:?} is not a host name or IP address (no scheme, port or path)")]
+#[error(
+    "allowed_hosts (--allowed-host): {entry:?} is not a host name or IP address (no scheme, port or path)"
+)]
 pub struct BadHost {
     pub entry: String,
 }
