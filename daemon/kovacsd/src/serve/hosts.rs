@@ -7,7 +7,7 @@
 //! Allowed: `localhost`, `127.0.0.1` and `::1`, the address the daemon listens on (unless it
 //! is a wildcard such as `0.0.0.0`), and the names of the `allowed_hosts` option. Names are
 //! compared without regard to case and to a trailing dot; the port is not compared, since a
-//! rebinding page must use the daemon's own port anyway.
+//! rebinding page must use the daemon's own port anyway, and an SSH tunnel may forward another.
 
 use super::error::ApiError;
 use axum::extract::{Request, State};
