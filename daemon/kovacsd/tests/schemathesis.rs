@@ -85,7 +85,7 @@ fn the_api_passes_schemathesis_with_every_check() {
         .args(["run", &format!("{base}/api/openapi.json"), "--url", &base])
         .args(["--checks", "all"])
         .args(["--header", &format!("Authorization: Bearer {TOKEN}")])
-        .args(["--max-examples", "10", "--seed", "20261218"])
+        .args(["--max-examples", "25", "--seed", "20261218"])
         .args(["--workers", "1", "--generation-database", "none"])
         .args(["--request-timeout", "10", "--no-color"])
         // The event stream never ends by design; its answer is checked in api.rs and load.rs.
