@@ -47,8 +47,16 @@ fn with_refusals(mut responses: Value, bad_request: &str) -> Value {
 
 /// A read: its answer, and the refusals any request may get.
 fn read(summary: &str, parameters: Value, responses: Value) -> Value {
+    let has_query = parameters
+        .as_array()
+        .is_some_and(|ps| ps.iter().any(|p| p["in"] == "query"));
+    let bad_request = if has_query {
+        "no Host header, or a query parameter not a whole number within its bounds"
+    } else {
+        "no Host header"
+    };
     json!({"summary": summary, "parameters": parameters,
-        "responses": with_refusals(responses, "no Host header, or a bad query parameter")})
+        "responses": with_refusals(responses, bad_request)})
 }
 
 fn control(summary: &str, ok: &str) -> Value {
