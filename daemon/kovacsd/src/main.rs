@@ -12,7 +12,7 @@ use kovacs_run::target::{self, RigSpec, Target};
 use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
 use kovacsd::progress_cli;
-use kovacsd::serve::{self, ConfigFile, DaemonOptions, logs::LogHub};
+use kovacsd::serve::{self, ConfigFile, DaemonOptions, HttpOptions, logs::LogHub};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -165,12 +165,27 @@ struct ServeArgs {
     /// like the rig; 0: as fast as possible [default: 1].
     #[arg(long)]
     pace: Option<f64>,
-    /// Simulated rigs run at once; the number of CPUs by default.
+    /// Simulated rigs run at once, 1 to 1024; the number of CPUs by default.
     #[arg(long)]
     jobs: Option<usize>,
     /// Directory of more named protocols (every *.toml in it).
     #[arg(long)]
     protocol_dir: Option<PathBuf>,
+    /// A host name or address clients reach the daemon by, besides localhost, 127.0.0.1, ::1
+    /// and the bind address; repeat for more. Requests naming another Host are refused.
+    #[arg(long = "allowed-host", value_name = "NAME")]
+    allowed_hosts: Vec<String>,
+    /// Seconds a client may take to send a request's head, 1 to 300 [default: 10].
+    #[arg(long, value_name = "SECONDS")]
+    header_timeout: Option<u64>,
+    /// Seconds a client may take to send a request's body, 1 to 600 [default: 30].
+    #[arg(long, value_name = "SECONDS")]
+    body_timeout: Option<u64>,
+    /// Runs that may wait in the queue, 1 to 1000 [default: 100]; more are refused (429).
+    #[arg(long, value_name = "RUNS")]
+    queue_cap: Option<u64>,
+    #[command(flatten)]
+    budget: kovacsd::budget_cli::BudgetArgs,
 }
 
 #[derive(Args)]
@@ -337,6 +352,7 @@ fn run(args: RunArgs) -> Result<ExitCode> {
         &rig.cost(),
         rig.is_lab(),
         jobs,
+        pace,
     ));
     let id = files::run_id(protocol.name(), SystemTime::now());
     run_experiment(
@@ -466,6 +482,10 @@ async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
     );
 }
 
+/// The most simulated rigs `kovacsd serve` runs at once: far beyond any machine's cores, and
+/// still a bound a typing slip cannot pass.
+const MAX_SERVE_JOBS: usize = 1024;
+
 fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
     let config = match &args.config {
         Some(path) => ConfigFile::load(path)?,
@@ -489,6 +509,10 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
     let bind: SocketAddr = bind_text
         .parse()
         .with_context(|| format!("--bind {bind_text}: not an address like 127.0.0.1:8470"))?;
+    let jobs = args.jobs.or(config.jobs).unwrap_or_else(default_jobs);
+    if !(1..=MAX_SERVE_JOBS).contains(&jobs) {
+        bail!("jobs (--jobs) must be 1 to {MAX_SERVE_JOBS} simulated rigs, got {jobs}");
+    }
     let options = DaemonOptions {
         data: args
             .data
@@ -497,8 +521,19 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
         token: args.token.or(config.token),
         rig,
         pace: (pace > 0.0).then_some(pace),
-        jobs: args.jobs.or(config.jobs).unwrap_or_else(default_jobs),
+        jobs,
         protocol_dir: args.protocol_dir.or(config.protocol_dir),
+        http: HttpOptions {
+            allowed_hosts: if args.allowed_hosts.is_empty() {
+                config.allowed_hosts.unwrap_or_default()
+            } else {
+                args.allowed_hosts
+            },
+            header_timeout_s: args.header_timeout.or(config.header_timeout),
+            body_timeout_s: args.body_timeout.or(config.body_timeout),
+            queue_cap: args.queue_cap.or(config.queue_cap),
+        },
+        budget: args.budget.over(config.budget.unwrap_or_default())?,
     };
     if let Some(token) = &options.token
         && token.trim().is_empty()

@@ -295,14 +295,18 @@ pub fn estimate(protocol: &AnyProtocol, target: &TargetCost, jobs: usize) -> Est
 }
 
 /// The ETA's plan of a run: each realization weighted by its least rig time; the prior is
-/// the lab's rig time (one rig, in real time), or an MD scene's compute spread over `jobs`.
-pub fn eta_of(e: &Estimate, target: &TargetCost, lab: bool, jobs: usize) -> Eta {
+/// the lab's rig time (one rig, in real time), a paced twin's (`pace` rig seconds per wall
+/// second on each of `jobs` rigs), or an MD scene's compute spread over `jobs`.
+pub fn eta_of(e: &Estimate, target: &TargetCost, lab: bool, jobs: usize, pace: Option<f64>) -> Eta {
+    let jobs = jobs.max(1) as f64;
     let prior = if lab {
         Some(e.rig_seconds_min)
+    } else if let Some(pace) = pace {
+        Some(e.rig_seconds_min / pace / jobs)
     } else {
         target
             .md_work_per_second
-            .map(|w| w * e.rig_seconds_min / MD_WORK_PER_CPU_SECOND / jobs.max(1) as f64)
+            .map(|w| w * e.rig_seconds_min / MD_WORK_PER_CPU_SECOND / jobs)
     };
     Eta::new(
         e.steps

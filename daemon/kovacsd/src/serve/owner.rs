@@ -6,6 +6,7 @@ use super::sse::{ServerEvent, publish};
 use super::state::{Active, RECORDING, RESULTS, RunStatus, now};
 use super::{InstrumentHealth, Shared, all_healthy, instrument_name};
 use kovacs_run::AnyResults;
+use kovacs_run::admission;
 use kovacs_run::executor::{self, Outcome, RunReport, RunRequest};
 use kovacs_run::progress::{Progress, ProgressEvent};
 use serde::Serialize;
@@ -48,6 +49,15 @@ async fn run_one(shared: &Arc<Shared>, id: String) {
     let Some((protocol, record)) = shared.begin(&id, active) else {
         return;
     };
+    let cost = shared.rig.cost();
+    let estimate = admission::estimate(&protocol, &cost, shared.jobs);
+    progress.set_plan(admission::eta_of(
+        &estimate,
+        &cost,
+        shared.rig.is_lab(),
+        shared.jobs,
+        shared.pace,
+    ));
     // On disk before the rig moves: a crash from here on finds the run marked running.
     shared.save(&record);
     shared.publish_run(&record);

@@ -11,6 +11,7 @@
 //! <data>/runs/<id>/results.json    the results of a finished run
 //! ```
 
+use kovacs_run::eta::EtaReading;
 use kovacs_run::executor::RunnerError;
 use kovacs_run::files;
 use kovacs_run::progress::Progress;
@@ -25,6 +26,11 @@ pub const RUN_RECORD: &str = "run.json";
 pub const RECORDING: &str = "recording.mcap";
 pub const RESULTS: &str = "results.json";
 pub const PROTOCOL: &str = "protocol.toml";
+
+/// The most characters of a protocol's name that go into a run id. A file name may have 255
+/// bytes on the usual file systems; a name longer than that would make the run's directory
+/// impossible to create.
+pub const ID_NAME_CHARS: usize = 64;
 
 /// Where a run is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -71,6 +77,33 @@ pub struct RunRecord {
     /// What the restart after a crash did: the recovery of the recording and the shaker stop.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recovery: Option<serde_json::Value>,
+    /// What the run was admitted at: its cost estimated before it was queued.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate: Option<EstimateView>,
+}
+
+/// A run's cost estimate (`kovacs_run::admission`), as records and the panel show it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EstimateView {
+    pub realizations: u64,
+    /// Rig seconds at least and at most.
+    pub rig_seconds_min: f64,
+    pub rig_seconds_max: f64,
+    /// Bytes of the recording and of the data in memory, at most.
+    pub recording_bytes: f64,
+    pub memory_bytes: f64,
+}
+
+impl EstimateView {
+    pub fn of(e: &kovacs_run::admission::Estimate) -> EstimateView {
+        EstimateView {
+            realizations: e.realizations,
+            rig_seconds_min: e.rig_seconds_min,
+            rig_seconds_max: e.rig_seconds_max,
+            recording_bytes: e.recording_bytes,
+            memory_bytes: e.memory_bytes,
+        }
+    }
 }
 
 fn kovacs_kind() -> String {
@@ -210,9 +243,12 @@ impl Runs {
             .collect()
     }
 
-    /// A run id not taken yet, from the protocol's name and the time.
+    /// A run id not taken yet, from the protocol's name (its first [`ID_NAME_CHARS`]
+    /// characters, so that the run's directory name stays within what file systems take)
+    /// and the time.
     pub fn fresh_id(&self, protocol: &str, data: &DataDir) -> String {
-        let base = files::run_id(protocol, SystemTime::now());
+        let name: String = protocol.chars().take(ID_NAME_CHARS).collect();
+        let base = files::run_id(&name, SystemTime::now());
         let mut id = base.clone();
         let mut n = 2;
         while self.records.contains_key(&id) || data.run_dir(&id).exists() {
@@ -257,6 +293,7 @@ impl Runs {
             gamma_setpoint: l.gamma_setpoint,
             gamma_measured: l.gamma_measured,
             latest_t: l.latest_t,
+            eta: active.progress.eta(),
         }
     }
 }
@@ -275,6 +312,8 @@ pub struct LiveView {
     pub gamma_setpoint: Option<f64>,
     pub gamma_measured: Option<f64>,
     pub latest_t: Option<f64>,
+    /// How far the run is and the time it has left (`kovacs_run::eta`).
+    pub eta: Option<EtaReading>,
 }
 
 impl LiveView {
@@ -290,6 +329,7 @@ impl LiveView {
             gamma_setpoint: None,
             gamma_measured: None,
             latest_t: None,
+            eta: None,
         }
     }
 }
@@ -312,6 +352,7 @@ mod tests {
             has_recording: true,
             rig: "kinetic".into(),
             recovery: None,
+            estimate: None,
         }
     }
 
@@ -355,5 +396,7 @@ mod tests {
         let b = runs.fresh_id("p", &data);
         assert_ne!(a, b);
         assert_eq!(runs.live(), LiveView::idle());
+        let long = runs.fresh_id(&"é".repeat(300), &data);
+        assert!(long.len() < 100, "{long}");
     }
 }
