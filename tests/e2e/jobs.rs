@@ -90,7 +90,8 @@ fn run(text: &str, jobs: usize) -> (serde_json::Value, Vec<(String, u64, Vec<u8>
                 v["mcap"] = serde_json::Value::Null;
                 data = serde_json::to_vec(&v).unwrap();
             }
-            (m.channel.topic.clone(), m.log_time, data)
+            // The rig time: log times are the recorder's run clock, which no two runs share.
+            (m.channel.topic.clone(), m.publish_time, data)
         })
         .collect();
     messages.sort();

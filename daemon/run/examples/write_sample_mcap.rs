@@ -1,13 +1,19 @@
-//! Writes a sample recording with every topic, and reports how fast frames are written.
+//! Writes a sample recording with every topic, and reports how fast frames are written, what
+//! the file costs, and how fast it reads back.
 //!
-//! `cargo run --release -p kovacs-run --example write_sample_mcap -- OUT.mcap [FRAMES] [REALIZATIONS]`
+//! `cargo run --release -p kovacs-run --example write_sample_mcap -- OUT.mcap [FRAMES]
+//! [REALIZATIONS] [FLUSH] [INDEXES]`
 //!
 //! The frames are split over REALIZATIONS tasks sending in parallel, as a sweep does; the
 //! time reported runs from the first send to the end of `finish`, so it includes compression
-//! and the final fsync. Check the file with `python3 scripts/check_mcap.py OUT.mcap`.
+//! and the final fsync. FLUSH is the recorder's flush interval in seconds, or `none` for
+//! boundaries only (default 1); INDEXES `indexes` writes MCAP message indexes (default none).
+//! Then the file is read whole with the `mcap` crate's linear reader and with `inspect` on a
+//! copy cut short (the streaming path of `kovacsd inspect` on an unfinished file). Check the
+//! file with `python3 scripts/check_mcap.py OUT.mcap`.
 
 use kovacs_drivers::{Frame, FrameData, Moments, RigTime, ScopeSignal, Trace};
-use kovacs_run::recorder::{Recorder, RunInfo, Topic, inspect};
+use kovacs_run::recorder::{Recorder, RecorderOptions, RunInfo, Topic, inspect};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -41,6 +47,12 @@ async fn main() -> anyhow::Result<()> {
         .transpose()?
         .unwrap_or(100_000);
     let realizations: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(4);
+    let mut options = match args.next().as_deref() {
+        None => RecorderOptions::default(),
+        Some("none") => RecorderOptions::boundaries_only(),
+        Some(s) => RecorderOptions::with_flush_interval(s.parse()?)?,
+    };
+    options.message_indexes = args.next().as_deref() == Some("indexes");
 
     let info = RunInfo {
         run_id: "sample".into(),
@@ -52,7 +64,7 @@ async fn main() -> anyhow::Result<()> {
         scene_toml: "physics = \"kinetic\"\n".into(),
         software_version: env!("CARGO_PKG_VERSION").into(),
     };
-    let recorder = Recorder::create(&path, &info)?;
+    let recorder = Recorder::create_with(&path, &info, options)?;
     let per = total / realizations as usize;
     let clips: Vec<Vec<Frame>> = (0..realizations).map(|r| frames(r, per)).collect();
 
@@ -100,7 +112,10 @@ async fn main() -> anyhow::Result<()> {
         .json(
             Topic::Log,
             t,
-            &serde_json::json!({ "level": "INFO", "target": "sample", "message": "done" }),
+            &serde_json::json!({
+                "timestamp": { "sec": 0, "nsec": 0 }, "level": 2, "message": "done",
+                "name": "sample", "file": "", "line": 0
+            }),
         )
         .await;
     let summary = recorder.finish().await?;
@@ -113,6 +128,36 @@ async fn main() -> anyhow::Result<()> {
         summary.messages,
         summary.bytes as f64 / 1e6,
         summary.bytes as f64 / frames_written.max(1) as f64,
+    );
+    let started = Instant::now();
+    let bytes = std::fs::read(&summary.path)?;
+    let mut read = 0u64;
+    for m in mcap::MessageStream::new(&bytes)? {
+        m?;
+        read += 1;
+    }
+    let linear = started.elapsed().as_secs_f64();
+    let cut = path.with_extension("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() - 64])?;
+    let started = Instant::now();
+    let streamed = inspect(&cut)?;
+    let streaming = started.elapsed().as_secs_f64();
+    std::fs::remove_file(&cut)?;
+    let summary_section = mcap::Summary::read(&bytes)?.expect("finished");
+    let index_bytes: u64 = summary_section
+        .chunk_indexes
+        .iter()
+        .map(|c| c.message_index_length)
+        .sum();
+    println!(
+        "flush {:?}, message indexes {}: {} chunks, message indexes {:.1} % of the file; \
+         read whole (mcap crate, linear) in {linear:.3} s ({read} messages), \
+         inspect of the file cut short in {streaming:.3} s ({} messages)",
+        options.flush_interval,
+        options.message_indexes,
+        summary_section.chunk_indexes.len(),
+        100.0 * index_bytes as f64 / bytes.len() as f64,
+        streamed.messages,
     );
     print!("{}", inspect(&summary.path)?);
     Ok(())

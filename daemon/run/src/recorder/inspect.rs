@@ -25,7 +25,8 @@ pub struct Inspection {
     pub messages: u64,
     /// One entry per channel, sorted by topic.
     pub topics: Vec<TopicInfo>,
-    /// Smallest and largest log time, in s (rig time; realizations overlap).
+    /// Smallest and largest log time, in s on the run clock (Unix time; see the recorder's
+    /// module doc).
     pub first_log_time_s: Option<f64>,
     pub last_log_time_s: Option<f64>,
     /// Metadata records by name: `run`, and `run_end` in a finished file.
@@ -317,7 +318,11 @@ impl fmt::Display for Inspection {
             )?;
         }
         match (self.first_log_time_s, self.last_log_time_s) {
-            (Some(a), Some(b)) => writeln!(f, "time span: {a:.6} s .. {b:.6} s (rig time)")?,
+            (Some(a), Some(b)) => writeln!(
+                f,
+                "time span: {:.3} s of run clock (Unix {a:.3} s .. {b:.3} s)",
+                b - a
+            )?,
             _ => writeln!(f, "time span: none (no messages)")?,
         }
         writeln!(f, "attachments:")?;

@@ -20,11 +20,14 @@ thread_local! {
 }
 
 /// A `tracing_subscriber` layer that records every event it sees on `/log` of the attached
-/// recording, as a `kovacs/LogEntry` JSON message: `level`, `target`, `message`, the other
-/// fields formatted in `fields`, the enclosing span names in `spans`, and `realization` and
-/// `step` lifted from the event's fields or, failing that, from the nearest span that has
-/// them. Its log time is the largest rig time the recorder has seen so far, since a tracing
-/// event carries no rig time of its own.
+/// recording, as a `foxglove.Log` JSON message, so that Foxglove's Log panel shows it:
+/// `timestamp` (`{sec, nsec}`, the Unix time of the event), `level` (Foxglove's `LogLevel`:
+/// 1 debug, also for trace, 2 info, 3 warning, 4 error), `message`, `name` (the event's
+/// target), `file` and `line` (empty and 0 when unknown); beside them the other fields
+/// formatted in `fields`, the enclosing span names in `spans`, and `realization` and `step`
+/// lifted from the event's fields or, failing that, from the nearest span that has them. Its
+/// publish time is the largest rig time the recorder has seen so far, since a tracing event
+/// carries no rig time of its own.
 ///
 /// The subscriber outlives recordings, so the layer is installed once and recordings are
 /// [attached](Self::attach) to it in turn. Tracing callbacks are synchronous and never wait:
@@ -68,6 +71,17 @@ impl LogLayer {
     /// but detaching releases the layer's handle on it.
     pub fn detach(&self) {
         *self.slot.write().unwrap_or_else(PoisonError::into_inner) = None;
+    }
+}
+
+/// Foxglove's `LogLevel` of a tracing level. Foxglove has no trace level: trace reads as
+/// debug, and its `FATAL` (5) is never written, since tracing has no such level.
+pub(crate) fn foxglove_level(level: tracing::Level) -> u8 {
+    match level {
+        tracing::Level::TRACE | tracing::Level::DEBUG => 1,
+        tracing::Level::INFO => 2,
+        tracing::Level::WARN => 3,
+        tracing::Level::ERROR => 4,
     }
 }
 
@@ -219,9 +233,19 @@ where
         let mut fields = EventFields::default();
         event.record(&mut fields);
         let mut entry = Map::new();
-        entry.insert("level".into(), meta.level().as_str().into());
-        entry.insert("target".into(), meta.target().into());
+        let now = super::unix_ns();
+        entry.insert(
+            "timestamp".into(),
+            serde_json::json!({
+                "sec": u64::try_from(now / 1_000_000_000).unwrap_or(u64::MAX),
+                "nsec": (now % 1_000_000_000) as u64,
+            }),
+        );
+        entry.insert("level".into(), foxglove_level(*meta.level()).into());
         entry.insert("message".into(), fields.message.unwrap_or_default().into());
+        entry.insert("name".into(), meta.target().into());
+        entry.insert("file".into(), meta.file().unwrap_or_default().into());
+        entry.insert("line".into(), meta.line().unwrap_or(0).into());
         let mut realization = fields.fields.remove("realization");
         let mut step = fields.fields.remove("step");
         let mut spans = Vec::new();
@@ -257,6 +281,19 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn levels_are_foxglove_s() {
+        use tracing::Level;
+        let levels = [
+            Level::TRACE,
+            Level::DEBUG,
+            Level::INFO,
+            Level::WARN,
+            Level::ERROR,
+        ];
+        assert_eq!(levels.map(foxglove_level), [1, 1, 2, 3, 4]);
+    }
 
     #[test]
     fn recorder_targets_are_recognised() {

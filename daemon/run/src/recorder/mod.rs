@@ -20,21 +20,23 @@
 //! compressed, [`CHUNK_SIZE`] bytes before compression.
 //!
 //! # Time
-//! Every message's log time and publish time are the rig time it is stamped with, in ns
-//! ([`RigTime::as_nanos`]). Realizations run on independent simulated rigs whose clocks each
-//! start at zero, so the log times of different realizations overlap. MCAP allows that (chunk
-//! and message indexes carry the times, nothing requires them sorted across the file), and
-//! every message body carries `realization` and `step` fields, so a reader separates the
-//! realizations by those fields, not by time. For JSON topics those fields are the
-//! producer's: the messages passed to [`Recorder::json`] should have them.
-//! Frames are stamped on the rig clock as `trigger + t` by [`Recorder::frames_at`]; plain
-//! [`Recorder::frames`] has no trigger instant and stamps them with the latest rig time the
-//! recorder has seen (the instant they were handed over), their `t` field still giving the
-//! camera time.
+//! A message's log time is the recording's run clock when the writer thread wrote it: ns since
+//! the Unix epoch, from `started_unix_ns` on a monotonic clock ([`LOG_TIME_CLOCK`]). Log times
+//! therefore never decrease in file order and advance with the run, as Foxglove's timeline
+//! and time plots expect, and a crash's loss can be read against the wall clock. Its publish
+//! time is the rig time the caller stamped it with ([`RigTime::as_nanos`]): realizations run on
+//! independent simulated rigs whose clocks each start at zero, so publish times of different
+//! realizations overlap, and messages carry `realization` and `step` to separate them
+//! ([`Placement`] says which topics do). Frames are stamped on the rig clock as
+//! `trigger + t` by [`Recorder::frames_at`]; plain [`Recorder::frames`] has no trigger
+//! instant and stamps them with the latest rig time the recorder has seen (the instant they
+//! were handed over), their `t` field still giving the camera time.
 //!
 //! # Durability
 //! [`Recorder::flush`] (called at every step boundary) closes the open chunk, flushes and
-//! fsyncs the file, so a crash after it loses nothing sent before it; [`inspect`] reads such
+//! fsyncs the file, so a crash after it loses nothing sent before it; the writer does the
+//! same on its own once the oldest unflushed message is [`RecorderOptions::flush_interval`]
+//! old (1 s by default), so a crash mid-step loses about that much. [`inspect`] reads such
 //! a file up to its last complete chunk, and [`recover`] rewrites it into a finished one (the
 //! writer holds an advisory lock on its file, so recovery never touches a live recording).
 //! [`Recorder::finish`] writes the summary and footer
@@ -46,6 +48,7 @@
 mod cdr;
 mod inspect;
 mod log_layer;
+mod options;
 mod recover;
 mod topics;
 mod writer;
@@ -55,9 +58,13 @@ mod tests;
 
 pub use inspect::{AttachmentInfo, Inspection, TopicInfo, inspect};
 pub use log_layer::LogLayer;
+pub use options::{
+    DEFAULT_FLUSH_INTERVAL, FLUSH_INTERVAL_ENV, FLUSH_INTERVAL_RANGE_S, RecorderOptions,
+};
 pub use recover::{Interruption, Recovery, ShakerStop, is_unfinished, recover};
 pub use topics::{
-    CAMERA_FRAME_SCHEMA, CAMERA_FRAMES, SCOPE_DRIVE, SCOPE_TRACE_SCHEMA, SCOPE_TRIGGER, Topic,
+    CAMERA_FRAME_SCHEMA, CAMERA_FRAMES, LOG_SCHEMA, Placement, SCOPE_DRIVE, SCOPE_TRACE_SCHEMA,
+    SCOPE_TRIGGER, Topic,
 };
 
 use kovacs_drivers::{Frame, RigTime, ScopeSignal, Trace};
@@ -95,6 +102,61 @@ const FRAMES_PER_BATCH: usize = 1024;
 /// a single job (its jobs are about 8 MiB at the default level), and would only take cores
 /// from the simulations. (The crate's default is one per physical core.)
 const COMPRESSION_THREADS: u32 = 1;
+
+/// What the `run` metadata says the log times are (see the module doc).
+pub const LOG_TIME_CLOCK: &str =
+    "run clock: ns since the Unix epoch, monotonic from started_unix_ns";
+
+/// The MCAP writer's settings, the same for a recording and for its recovery. No message
+/// indexes: they cost 16 bytes per message outside the compressed chunks (66 % of a file of
+/// camera frames), and no reader needs them: Foxglove, the `mcap` tools and Python's reader
+/// find messages through the chunk indexes and decompress whole chunks (BENCHMARKS.md).
+pub(crate) fn write_options(library: String, message_indexes: bool) -> mcap::WriteOptions {
+    mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .chunk_size(Some(CHUNK_SIZE))
+        .compression_threads(COMPRESSION_THREADS)
+        .emit_message_indexes(message_indexes)
+        .library(library)
+}
+
+/// The clock of every log time: the recording's start on the Unix clock, advanced by a
+/// monotonic clock, so that log times never go back in file order (the wall clock may be
+/// stepped) and still read as dates in Foxglove.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RunClock {
+    origin: std::time::Instant,
+    pub origin_unix_ns: u64,
+}
+
+impl RunClock {
+    fn start() -> Self {
+        RunClock {
+            origin: std::time::Instant::now(),
+            origin_unix_ns: u64::try_from(unix_ns()).unwrap_or(u64::MAX),
+        }
+    }
+
+    pub(crate) fn now_ns(&self) -> u64 {
+        let elapsed = u64::try_from(self.origin.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.origin_unix_ns.saturating_add(elapsed)
+    }
+}
+
+/// Makes a serialized JSON message an object, as Foxglove requires of JSON messages: an
+/// array becomes `{"items": [...]}`, any other value `{"value": ...}`; objects are kept.
+fn wrap_non_object(data: &mut Vec<u8>) {
+    let key: &[u8] = match data.first() {
+        Some(b'{') | None => return,
+        Some(b'[') => b"{\"items\":",
+        Some(_) => b"{\"value\":",
+    };
+    let mut wrapped = Vec::with_capacity(data.len() + key.len() + 1);
+    wrapped.extend_from_slice(key);
+    wrapped.extend_from_slice(data);
+    wrapped.push(b'}');
+    *data = wrapped;
+}
 
 /// What a recording is of; written into the file as the `run` metadata and two attachments.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -147,6 +209,9 @@ pub enum RecorderError {
     WriterGone { path: PathBuf },
     #[error("cannot start the recorder's writer thread: {0}")]
     Spawn(std::io::Error),
+    /// A flush interval outside [`FLUSH_INTERVAL_RANGE_S`], or not a number.
+    #[error("invalid recording flush interval: {0}")]
+    FlushInterval(String),
     #[error("cannot read {}: {source}", path.display())]
     Read {
         path: PathBuf,
@@ -277,8 +342,18 @@ impl Recorder {
     /// Creates the file at `path` (replacing one already there), writes the header, the `run`
     /// metadata (`run_id`, `protocol`, `scene`, `software_version`, `started_unix_ns`) and the
     /// `protocol.toml` and `scene.toml` attachments, makes them durable, and starts the
-    /// writer thread.
+    /// writer thread. Its options are [`RecorderOptions::from_env`]: the defaults unless the
+    /// daemon's environment sets the flush interval.
     pub fn create(path: &Path, info: &RunInfo) -> Result<Recorder, RecorderError> {
+        Self::create_with(path, info, RecorderOptions::from_env()?)
+    }
+
+    /// [`Self::create`] with explicit options.
+    pub fn create_with(
+        path: &Path,
+        info: &RunInfo,
+        options: RecorderOptions,
+    ) -> Result<Recorder, RecorderError> {
         let create = |source| RecorderError::Create {
             path: path.to_path_buf(),
             source,
@@ -308,6 +383,7 @@ impl Recorder {
             BufWriter::with_capacity(1 << 20, file),
             Some(sync),
             info,
+            options,
         )
     }
 
@@ -317,22 +393,25 @@ impl Recorder {
         sink: W,
         sync: Option<File>,
         info: &RunInfo,
+        options: RecorderOptions,
     ) -> Result<Recorder, RecorderError> {
         let mcap_err = |source| RecorderError::Mcap {
             path: path.to_path_buf(),
             source,
         };
-        let options = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(CHUNK_SIZE))
-            .compression_threads(COMPRESSION_THREADS)
-            .library(format!(
+        let mut mcap = write_options(
+            format!(
                 "kovacsd/{} {}",
                 env!("CARGO_PKG_VERSION"),
                 mcap::LIBRARY_IDENTIFIER
-            ));
-        let mut mcap = options.create(sink).map_err(mcap_err)?;
-        let started = unix_ns();
+            ),
+            options.message_indexes,
+        )
+        .create(sink)
+        .map_err(mcap_err)?;
+        // The origin of the run clock, the log time of every message (see the module doc).
+        let clock = RunClock::start();
+        let started = u128::from(clock.origin_unix_ns);
         let run = mcap::records::Metadata {
             name: "run".into(),
             metadata: BTreeMap::from([
@@ -344,6 +423,8 @@ impl Recorder {
                     info.software_version.clone(),
                 ),
                 ("started_unix_ns".to_string(), started.to_string()),
+                ("log_time".to_string(), LOG_TIME_CLOCK.to_string()),
+                ("flush_interval_s".to_string(), options.metadata_value()),
             ]),
         };
         mcap.write_metadata(&run).map_err(mcap_err)?;
@@ -370,10 +451,23 @@ impl Recorder {
 
         let shared = Arc::new(Shared::new(path));
         let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);
-        let thread = WriterThread::new(shared.clone(), mcap, sync, rx);
+        // The writer waits on its channel and on the flush deadline at once: a runtime of
+        // its own, with only a timer, so that no runtime of the caller's is needed.
+        let timer = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .map_err(RecorderError::Spawn)?;
+        let thread = WriterThread::new(
+            shared.clone(),
+            mcap,
+            sync,
+            rx,
+            clock,
+            options.flush_interval,
+        );
         std::thread::Builder::new()
             .name("mcap-recorder".into())
-            .spawn(move || thread.run())
+            .spawn(move || thread.run(&timer))
             .map_err(RecorderError::Spawn)?;
         Ok(Recorder { tx, shared })
     }
@@ -398,8 +492,11 @@ impl Recorder {
         self.shared.dropped_after_close.load(Ordering::Relaxed)
     }
 
-    /// Records `message` as JSON on a low-rate topic at rig time `log_time`. A message that
-    /// cannot be serialized (e.g. a map with non-string keys) is logged and dropped.
+    /// Records `message` as JSON on a low-rate topic, stamped with rig time `log_time` (the
+    /// publish time; see the module doc). A message that is not an object is wrapped into one
+    /// (`{"items": [...]}` for a list, `{"value": ...}` otherwise), since Foxglove reads JSON
+    /// objects only. A message that cannot be serialized (e.g. a map with non-string keys) is
+    /// logged and dropped.
     pub async fn json<T: serde::Serialize + ?Sized>(
         &self,
         topic: Topic,
@@ -411,6 +508,7 @@ impl Recorder {
             tracing::error!(%topic, "cannot serialize a message, dropped: {e}");
             return;
         }
+        wrap_non_object(&mut batch.data);
         batch.end_message(log_time.as_nanos());
         self.send(batch).await;
     }
@@ -567,7 +665,8 @@ impl Recorder {
         path: &Path,
         sink: W,
         info: &RunInfo,
+        options: RecorderOptions,
     ) -> Result<Recorder, RecorderError> {
-        Self::start(path, sink, None, info)
+        Self::start(path, sink, None, info, options)
     }
 }

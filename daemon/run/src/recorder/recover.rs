@@ -1,8 +1,9 @@
 //! Recovery of a recording that a crash (SIGKILL, power loss) left without its summary and
 //! footer.
 //!
-//! The recorder closes a chunk and fsyncs at every step boundary, so such a file is whole up
-//! to its last complete chunk and ends in a torn one. [`recover`] streams it with the `mcap`
+//! The recorder closes a chunk and fsyncs at every step boundary and at least every flush
+//! interval (one second by default), so such a file is whole up to its last complete chunk and
+//! ends in a torn one. [`recover`] streams it with the `mcap`
 //! crate's lenient [`LinearReader`] (end magic not required), decompresses every complete
 //! chunk whole (CRC checked; the first bad or torn record ends the read), and writes what it
 //! read into a new, finished file at the original path, keeping the schema and channel ids,
@@ -19,7 +20,7 @@
 //! recovery first takes the same lock.
 
 use super::topics::Stream;
-use super::{CHUNK_SIZE, COMPRESSION_THREADS, RecorderError, Topic, unix_ns};
+use super::{RecorderError, Topic, unix_ns, write_options};
 use mcap::read::{ChunkReader, LinearReader, Options};
 use mcap::records::{MessageHeader, Metadata, Record};
 use serde::Serialize;
@@ -187,15 +188,14 @@ pub fn recover(path: &Path, note: &Interruption) -> Result<Option<Recovery>, Rec
         path: tmp.clone(),
         source,
     };
-    let options = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .chunk_size(Some(CHUNK_SIZE))
-        .compression_threads(COMPRESSION_THREADS)
-        .library(format!(
+    let options = write_options(
+        format!(
             "kovacsd/{} (recovered) {}",
             env!("CARGO_PKG_VERSION"),
             mcap::LIBRARY_IDENTIFIER
-        ));
+        ),
+        false,
+    );
     let mut out = options
         .create(BufWriter::with_capacity(1 << 20, file))
         .map_err(mcap_err)?;
@@ -242,6 +242,7 @@ struct Copy {
     /// The next sequence number of every channel.
     sequences: HashMap<u16, u32>,
     latest_log_time: u64,
+    latest_publish_time: u64,
     messages: u64,
     chunks: u64,
 }
@@ -301,6 +302,7 @@ impl Copy {
                 let next = self.sequences.entry(header.channel_id).or_insert(0);
                 *next = (*next).max(header.sequence.wrapping_add(1));
                 self.latest_log_time = self.latest_log_time.max(header.log_time);
+                self.latest_publish_time = self.latest_publish_time.max(header.publish_time);
                 self.messages += 1;
             }
             Record::Metadata(m) => out.write_metadata(&m)?,
@@ -340,7 +342,7 @@ impl Copy {
             channel_id,
             sequence: *sequence,
             log_time: self.latest_log_time,
-            publish_time: self.latest_log_time,
+            publish_time: self.latest_publish_time,
         };
         *sequence = sequence.wrapping_add(1);
         let data = serde_json::to_vec(message).expect("JSON values serialize");

@@ -220,12 +220,20 @@ async fn round_trip_every_topic() {
     }
 
     // Every message, with its channel's topic and encodings.
+    // Log times are the run clock: never back in file order, within the run's wall time.
     let mut by_topic: BTreeMap<String, Vec<mcap::Message>> = BTreeMap::new();
+    let (mut previous, mut last) = (0, 0);
+    let started: u64 = inspect(&file.0).unwrap().run()["started_unix_ns"]
+        .parse()
+        .unwrap();
     for m in mcap::MessageStream::new(&buf).unwrap() {
         let m = m.unwrap();
-        assert_eq!(m.log_time, m.publish_time);
+        assert!(m.log_time >= previous && m.log_time >= started);
+        previous = m.log_time;
+        last = last.max(m.log_time);
         by_topic.entry(m.channel.topic.clone()).or_default().push(m);
     }
+    assert!(u128::from(last) <= unix_ns());
     let n: usize = by_topic.values().map(Vec::len).sum();
     assert_eq!(n as u64, total);
     for topic in Topic::ALL {
@@ -236,7 +244,7 @@ async fn round_trip_every_topic() {
         assert_eq!(schema.name, topic.schema_name());
         let got: Vec<(u64, Value)> = msgs
             .iter()
-            .map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap()))
+            .map(|m| (m.publish_time, serde_json::from_slice(&m.data).unwrap()))
             .collect();
         assert_eq!(got, expected_json[topic.name()], "{topic}");
     }
@@ -254,9 +262,9 @@ async fn round_trip_every_topic() {
     for m in camera {
         let d = decode_frame(&m.data);
         if d.realization == 0 {
-            r0.push((m.log_time, d))
+            r0.push((m.publish_time, d))
         } else {
-            r1.push((m.log_time, d))
+            r1.push((m.publish_time, d))
         }
     }
     assert_eq!((r0.len(), r1.len()), (2500, 1500));
@@ -290,7 +298,7 @@ async fn round_trip_every_topic() {
             (schema.name.as_str(), schema.encoding.as_str()),
             (SCOPE_TRACE_SCHEMA, "ros2msg")
         );
-        assert_eq!(msgs[0].log_time, sent.t0.as_nanos());
+        assert_eq!(msgs[0].publish_time, sent.t0.as_nanos());
         let (r, step, signal, t0, dt, volts) = decode_trace(&msgs[0].data);
         assert_eq!((r, step.as_str()), (realization, "quench"));
         assert_eq!(signal, cdr::signal_name(sent.signal));
@@ -342,11 +350,11 @@ async fn round_trip_every_topic() {
         ),
         (CAMERA_FRAME_SCHEMA, "ros2msg", "cdr")
     );
-    assert_eq!(i.first_log_time_s, Some(0.25));
-    assert_eq!(
-        i.last_log_time_s,
-        Some((trigger + 2499.0 / 2000.0).as_nanos() as f64 * 1e-9)
-    );
+    let first = by_topic.values().flatten().map(|m| m.log_time).min();
+    assert_eq!(i.first_log_time_s, first.map(|t| t as f64 * 1e-9));
+    assert_eq!(i.last_log_time_s, Some(last as f64 * 1e-9));
+    assert_eq!(run["log_time"], LOG_TIME_CLOCK);
+    assert_eq!(run["flush_interval_s"], "1");
     assert_eq!(i.run(), run);
     assert_eq!(i.metadata["run_end"]["messages"], total.to_string());
     assert_eq!(i.attachments.len(), 2);
@@ -483,7 +491,7 @@ async fn a_writer_error_is_kept_for_the_next_flush_and_finish() {
         limit: limit.clone(),
     };
     let path = Path::new("/nonexistent/disk-full.mcap");
-    let rec = Recorder::with_sink(path, sink, &run_info()).unwrap();
+    let rec = Recorder::with_sink(path, sink, &run_info(), RecorderOptions::default()).unwrap();
     rec.flush().await.unwrap();
     limit.store(0, Ordering::Relaxed); // the disk is full from now on
 
@@ -575,7 +583,7 @@ fn log_messages(buf: &[u8]) -> Vec<(u64, Value)> {
         .unwrap()
         .map(Result::unwrap)
         .filter(|m| m.channel.topic == "/log")
-        .map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap()))
+        .map(|m| (m.publish_time, serde_json::from_slice(&m.data).unwrap()))
         .collect()
 }
 
@@ -609,9 +617,14 @@ async fn log_layer_records_events_with_their_fields_and_rig_time() {
     assert_eq!(logs.len(), 2, "{logs:?}");
     let (t, first) = &logs[0];
     assert_eq!(*t, 3_500_000_000);
-    assert_eq!(first["level"], "INFO");
+    assert_eq!(first["level"], 2, "foxglove's INFO");
     assert_eq!(first["message"], "hello world");
-    assert_eq!(first["target"], "kovacs_run::protocol");
+    assert_eq!(first["name"], "kovacs_run::protocol");
+    assert_eq!(first["file"], file!());
+    assert!(first["line"].as_u64().unwrap() > 0);
+    let stamp = first["timestamp"]["sec"].as_u64().unwrap() as u128 * 1_000_000_000
+        + first["timestamp"]["nsec"].as_u64().unwrap() as u128;
+    assert!(stamp > 1_600_000_000_000_000_000 && stamp <= unix_ns());
     assert_eq!(
         first["fields"],
         json!({"answer": 42, "ratio": 0.5, "flag": true})
@@ -624,7 +637,7 @@ async fn log_layer_records_events_with_their_fields_and_rig_time() {
     let (_, second) = &logs[1];
     assert_eq!(
         (&second["level"], &second["realization"], &second["step"]),
-        (&json!("WARN"), &json!(7), &json!("quench"))
+        (&json!(3), &json!(7), &json!("quench"))
     );
     let schema = mcap::MessageStream::new(&buf)
         .unwrap()
@@ -635,7 +648,7 @@ async fn log_layer_records_events_with_their_fields_and_rig_time() {
         .schema
         .clone()
         .unwrap();
-    assert_eq!(schema.name, "kovacs/LogEntry");
+    assert_eq!(schema.name, "foxglove.Log");
 }
 
 /// A sink whose writes wait while its gate is closed: a disk that stalls.
@@ -684,7 +697,13 @@ async fn log_layer_never_blocks_on_a_stalled_writer() {
         inner: Cursor::new(Vec::new()),
         gate: gate.clone(),
     };
-    let rec = Recorder::with_sink(Path::new("stalled.mcap"), sink, &run_info()).unwrap();
+    let rec = Recorder::with_sink(
+        Path::new("stalled.mcap"),
+        sink,
+        &run_info(),
+        RecorderOptions::default(),
+    )
+    .unwrap();
     *gate.0.lock().unwrap() = false;
     // The writer thread opens a chunk for this and stalls in the write.
     rec.json(Topic::ProtocolEvents, RigTime::EPOCH, &json!({}))
@@ -718,4 +737,126 @@ async fn log_layer_never_blocks_on_a_stalled_writer() {
         .unwrap()
         .unwrap();
     assert_eq!(summary.messages, 1 + EVENTS - dropped);
+}
+
+/// Messages whose top level is not an object are wrapped into one; objects pass unchanged.
+#[tokio::test]
+async fn json_messages_are_always_objects() {
+    let file = TempFile::new("objects");
+    let rec = Recorder::create(&file.0, &run_info()).unwrap();
+    rec.json(
+        Topic::AnalysisResults,
+        RigTime::EPOCH,
+        &json!([1, {"a": 2}]),
+    )
+    .await;
+    rec.json(Topic::AnalysisResults, RigTime::EPOCH, &json!(3.5))
+        .await;
+    rec.json(Topic::AnalysisResults, RigTime::EPOCH, &json!({"k": [1]}))
+        .await;
+    rec.finish().await.unwrap();
+    let got: Vec<Value> = mcap::MessageStream::new(&std::fs::read(&file.0).unwrap())
+        .unwrap()
+        .map(|m| serde_json::from_slice(&m.unwrap().data).unwrap())
+        .collect();
+    assert_eq!(
+        got,
+        [
+            json!({"items": [1, {"a": 2}]}),
+            json!({"value": 3.5}),
+            json!({"k": [1]})
+        ]
+    );
+}
+
+/// Messages on disk, as a crash would leave the file: what `inspect` reads of it.
+fn on_disk(path: &Path) -> u64 {
+    inspect(path).unwrap().messages
+}
+
+/// The writer flushes by time on its own, with no step boundary: what was written is on disk
+/// within about the interval. Without the timed flush, nothing is (the control).
+#[tokio::test]
+async fn the_writer_flushes_by_time_without_a_boundary() {
+    let timed = TempFile::new("timed");
+    let options = RecorderOptions::with_flush_interval(0.05).unwrap();
+    let rec = Recorder::create_with(&timed.0, &run_info(), options).unwrap();
+    let control = TempFile::new("untimed");
+    let untimed =
+        Recorder::create_with(&control.0, &run_info(), RecorderOptions::boundaries_only()).unwrap();
+    for r in [&rec, &untimed] {
+        send_some(r, 0, 100).await;
+    }
+    // Generous: the bound is 50 ms, a loaded CI machine may take longer to schedule it.
+    let start = std::time::Instant::now();
+    while on_disk(&timed.0) < 101 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "never flushed by time"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    // A second burst after an idle writer is flushed too: the deadline restarts with it.
+    send_some(&rec, 1, 50).await;
+    while on_disk(&timed.0) < 152 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the second burst never flushed"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(on_disk(&control.0), 0, "nothing flushes the control");
+    rec.finish().await.unwrap();
+    untimed.finish().await.unwrap();
+    let i = inspect(&timed.0).unwrap();
+    assert!(
+        i.metadata["run_end"]["timed_flushes"]
+            .parse::<u64>()
+            .unwrap()
+            >= 2
+    );
+    assert_eq!(i.run()["flush_interval_s"], "0.05");
+    assert_eq!(
+        inspect(&control.0).unwrap().run()["flush_interval_s"],
+        "none"
+    );
+}
+
+/// Log times never decrease in file order, with many tasks sending at once, and chunks carry
+/// no message indexes (see `write_options`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn log_times_never_decrease_in_file_order() {
+    let file = TempFile::new("order");
+    let rec = Recorder::create(&file.0, &run_info()).unwrap();
+    let tasks: Vec<_> = (0..8u32)
+        .map(|r| {
+            let rec = rec.clone();
+            tokio::spawn(async move {
+                for _ in 0..20 {
+                    send_some(&rec, r, 300).await;
+                }
+            })
+        })
+        .collect();
+    for t in tasks {
+        t.await.unwrap();
+    }
+    rec.finish().await.unwrap();
+    let buf = std::fs::read(&file.0).unwrap();
+    let mut previous = 0;
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&buf).unwrap() {
+        let m = m.unwrap();
+        assert!(m.log_time >= previous, "a log time went back");
+        previous = m.log_time;
+        n += 1;
+    }
+    assert_eq!(n, 8 * 20 * 301);
+    let summary = mcap::Summary::read(&buf).unwrap().unwrap();
+    assert!(
+        summary
+            .chunk_indexes
+            .iter()
+            .all(|c| c.message_index_length == 0 && c.message_index_offsets.is_empty())
+    );
 }

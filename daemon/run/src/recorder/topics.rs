@@ -1,8 +1,10 @@
 //! The recording's topic tree and the schema of every topic.
 //!
 //! Low-rate topics are JSON with a permissive JSON Schema: the schema names the message kind
-//! and the fields every reader may rely on (`realization`, `step`), and leaves the rest to the
-//! producer's `serde` types, which change more often than readers care. High-rate topics use
+//! and the fields every reader may rely on (`realization` and `step`, required on the topics
+//! whose every message has them, see [`Topic::placement`]), and leaves the rest to the
+//! producer's `serde` types, which change more often than readers care. Every JSON message is
+//! an object (Foxglove reads nothing else); `/log` is Foxglove's own `foxglove.Log`. High-rate topics use
 //! the ROS 2 `ros2msg` schema encoding with `cdr` messages (see [`super::cdr`]), which Foxglove,
 //! the `mcap` CLI and the Python `mcap-ros2-support` package all decode without help.
 
@@ -66,7 +68,7 @@ impl Topic {
             Topic::Accel => "kovacs/AccelReading",
             Topic::AnalysisCurve => "kovacs/AnalysisCurve",
             Topic::AnalysisResults => "kovacs/AnalysisResults",
-            Topic::Log => "kovacs/LogEntry",
+            Topic::Log => LOG_SCHEMA,
             Topic::CameraExact => "kovacs/CameraExact",
         }
     }
@@ -82,11 +84,22 @@ impl Topic {
             Topic::AnalysisCurve => {
                 "A curve of the analysis, e.g. T(t) averaged over realizations."
             }
-            Topic::AnalysisResults => "Numbers derived by the analysis.",
+            Topic::AnalysisResults => {
+                "Numbers derived by the analysis; a list of them (the final table) as {\"items\": [...]}."
+            }
             Topic::Log => "A tracing event of the daemon.",
             Topic::CameraExact => {
                 "Exact moments beside the frame-difference ones of a clip, with the bias of T."
             }
+        }
+    }
+
+    /// Which of `realization` and `step` every message of the topic carries.
+    pub fn placement(self) -> Placement {
+        match self {
+            Topic::ShakerCommand | Topic::Accel | Topic::CameraExact => Placement::Both,
+            Topic::ProtocolEvents | Topic::ShakerStatus => Placement::Step,
+            Topic::AnalysisCurve | Topic::AnalysisResults | Topic::Log => Placement::Neither,
         }
     }
 
@@ -96,21 +109,29 @@ impl Topic {
             "realization": {
                 "type": "integer",
                 "minimum": 0,
-                "description": "Realization the message belongs to; log times of different realizations overlap."
+                "description": "Realization the message belongs to; with step, what separates the realizations."
             },
             "step": { "type": "string", "description": "Protocol step the message belongs to." }
         });
-        if self == Topic::Log {
-            let extra = json!({
-                "level": { "type": "string", "enum": ["TRACE", "DEBUG", "INFO", "WARN", "ERROR"] },
-                "target": { "type": "string" },
-                "message": { "type": "string" },
-                "fields": { "type": "object", "description": "The event's other fields, formatted." },
-                "spans": { "type": "array", "items": { "type": "string" }, "description": "Enclosing spans, outermost first." }
-            });
-            if let (Some(p), Some(e)) = (properties.as_object_mut(), extra.as_object()) {
-                p.extend(e.clone());
+        let mut required: Vec<&str> = match self.placement() {
+            Placement::Both => vec!["realization", "step"],
+            Placement::Step => vec!["step"],
+            Placement::Neither => vec![],
+        };
+        let extra = match self {
+            Topic::Log => {
+                required.extend(["timestamp", "level", "message", "name", "file", "line"]);
+                Some(foxglove_log_properties())
             }
+            Topic::AnalysisResults => Some(json!({
+                "items": { "type": "array", "description": "A list of results (the final table)." }
+            })),
+            _ => None,
+        };
+        if let (Some(p), Some(e)) = (properties.as_object_mut(), extra)
+            && let Some(e) = e.as_object()
+        {
+            p.extend(e.clone());
         }
         let mut schema = json!({
             "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -120,11 +141,62 @@ impl Topic {
             "properties": properties,
             "additionalProperties": true
         });
-        if self == Topic::Log {
-            schema["required"] = json!(["level", "target", "message"]);
+        if !required.is_empty() {
+            schema["required"] = json!(required);
         }
         schema.to_string()
     }
+}
+
+/// Schema name of `/log`: Foxglove's log message, which its Log panel shows.
+pub const LOG_SCHEMA: &str = "foxglove.Log";
+
+/// The fields of `foxglove.Log` (Foxglove's JSON schema of it, `schemas/jsonschema/Log.json`
+/// of foxglove-sdk) and the daemon's own beside them.
+fn foxglove_log_properties() -> serde_json::Value {
+    let level = |title: &str, value: u8| json!({ "title": title, "const": value });
+    json!({
+        "timestamp": {
+            "type": "object",
+            "title": "time",
+            "properties": {
+                "sec": { "type": "integer", "minimum": 0 },
+                "nsec": { "type": "integer", "minimum": 0, "maximum": 999_999_999 }
+            },
+            "description": "Unix time of the event"
+        },
+        "level": {
+            "title": "foxglove.LogLevel",
+            "description": "Log level (tracing's trace and debug are both DEBUG)",
+            "oneOf": [
+                level("UNKNOWN", 0),
+                level("DEBUG", 1),
+                level("INFO", 2),
+                level("WARNING", 3),
+                level("ERROR", 4),
+                level("FATAL", 5)
+            ]
+        },
+        "message": { "type": "string", "description": "Log message" },
+        "name": { "type": "string", "description": "The event's target (module path)" },
+        "file": { "type": "string", "description": "Source file, empty when unknown" },
+        "line": { "type": "integer", "minimum": 0, "description": "Line in the file, 0 when unknown" },
+        "fields": { "type": "object", "description": "The event's other fields, formatted." },
+        "spans": { "type": "array", "items": { "type": "string" }, "description": "Enclosing spans, outermost first." }
+    })
+}
+
+/// Which of `realization` and `step` the messages of a JSON topic carry, every one of them
+/// (docs/RECORDING.md lists the same).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Placement {
+    /// Both, on every message.
+    Both,
+    /// `step` on every message; `realization` on some (see docs/RECORDING.md).
+    Step,
+    /// Required on none: ensemble results of the run, or log events (which carry what their
+    /// spans say, when they say it).
+    Neither,
 }
 
 impl fmt::Display for Topic {
@@ -148,7 +220,8 @@ pub const SCOPE_TRACE_SCHEMA: &str = "kovacs/ScopeTrace";
 /// The `ros2msg` definition of `kovacs/CameraFrame`; [`super::cdr::encode_camera_frame`] writes
 /// these fields in this order.
 pub const CAMERA_FRAME_MSG: &str = "\
-# One camera frame's moments. t is camera time from the trigger; the MCAP log time is rig time.
+# One camera frame's moments. t is camera time from the trigger; the MCAP publish time is the
+# rig time trigger + t, the log time the recording's run clock.
 uint32 realization
 string step
 uint64 index
@@ -270,6 +343,19 @@ mod tests {
             assert_eq!(v["title"], t.schema_name());
             assert_eq!(v["type"], "object");
             assert!(t.name().starts_with('/'));
+            let required = v["required"].as_array().cloned().unwrap_or_default();
+            let has = |f: &str| required.iter().any(|r| r == f);
+            match t.placement() {
+                Placement::Both => assert!(has("realization") && has("step"), "{t}"),
+                Placement::Step => assert!(!has("realization") && has("step"), "{t}"),
+                Placement::Neither => assert!(!has("realization") && !has("step"), "{t}"),
+            }
         }
+        let log: serde_json::Value = serde_json::from_str(&Topic::Log.json_schema()).unwrap();
+        assert_eq!(Topic::Log.schema_name(), "foxglove.Log");
+        assert_eq!(
+            log["required"],
+            json!(["timestamp", "level", "message", "name", "file", "line"])
+        );
     }
 }

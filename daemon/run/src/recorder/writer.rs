@@ -3,16 +3,24 @@
 //! A dedicated OS thread rather than a tokio task because every MCAP write is blocking file
 //! I/O plus zstd compression; on a runtime worker it would stall the realizations scheduled
 //! there. The channel is a tokio `mpsc`, so async senders await its capacity (backpressure)
-//! while this thread blocks on `blocking_recv`.
+//! while this thread waits on it. The wait is also on the flush deadline: once the oldest
+//! message not yet on disk is `flush_interval` old, the writer closes the chunk and fsyncs,
+//! so a crash loses at most about that much, whatever the producers are doing. That wait
+//! runs on a current-thread runtime with only a timer, owned by this thread.
+//!
+//! The writer also stamps every message's log time, on the recording's run clock
+//! ([`RunClock`]) as it writes it: log times then never decrease in file order, whichever
+//! task sent what first.
 
 use super::topics::{STREAMS, Stream};
-use super::{RecorderError, RecordingSummary, Shared};
+use super::{RecorderError, RecordingSummary, RunClock, Shared};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot};
 
 /// Messages of one stream, encoded by the sender so that encoding runs in parallel on the
@@ -21,7 +29,8 @@ pub(crate) struct Batch {
     pub stream: Stream,
     /// The message bodies, back to back.
     pub data: Vec<u8>,
-    /// Per message: its log time (ns) and the end of its body in `data`.
+    /// Per message: its rig time (ns), recorded as the publish time, and the end of its body
+    /// in `data`. The log time is the writer's (see the module doc).
     pub messages: Vec<(u64, usize)>,
 }
 
@@ -34,9 +43,10 @@ impl Batch {
         }
     }
 
-    /// Marks the bytes appended since the previous message as one message at `log_time`.
-    pub fn end_message(&mut self, log_time: u64) {
-        self.messages.push((log_time, self.data.len()));
+    /// Marks the bytes appended since the previous message as one message of rig time
+    /// `rig_time` (ns).
+    pub fn end_message(&mut self, rig_time: u64) {
+        self.messages.push((rig_time, self.data.len()));
     }
 
     pub fn latest(&self) -> u64 {
@@ -65,6 +75,22 @@ pub(crate) enum Command {
     Abandon(oneshot::Sender<()>),
 }
 
+/// How the writer's wait on its channel ended.
+enum Ending {
+    /// `finish` (or a test's abandon) closed the file; what is still queued is refused.
+    Closed,
+    /// Every handle was dropped without `finish`.
+    Dropped,
+}
+
+/// Waits until `deadline`, or for ever without one.
+async fn sleep_until(deadline: Option<Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(tokio::time::Instant::from_std(d)).await,
+        None => std::future::pending().await,
+    }
+}
+
 /// The first error, kept whole for the first `flush`/`finish` that asks, then as text.
 enum Failure {
     None,
@@ -83,6 +109,13 @@ pub(crate) struct WriterThread<W: Sink> {
     sequences: [u32; STREAMS],
     failure: Failure,
     written: u64,
+    clock: RunClock,
+    /// The last log time stamped, ns on the run clock.
+    last_log_time: u64,
+    flush_interval: Option<Duration>,
+    /// When the oldest message not yet flushed was written.
+    dirty_since: Option<Instant>,
+    timed_flushes: u64,
 }
 
 impl<W: Sink> WriterThread<W> {
@@ -91,8 +124,15 @@ impl<W: Sink> WriterThread<W> {
         mcap: mcap::Writer<W>,
         sync: Option<File>,
         rx: mpsc::Receiver<Command>,
+        clock: RunClock,
+        flush_interval: Option<Duration>,
     ) -> Self {
         WriterThread {
+            clock,
+            last_log_time: clock.origin_unix_ns,
+            flush_interval,
+            dirty_since: None,
+            timed_flushes: 0,
             shared,
             mcap: Some(mcap),
             sync,
@@ -104,8 +144,47 @@ impl<W: Sink> WriterThread<W> {
         }
     }
 
-    pub fn run(mut self) {
-        while let Some(cmd) = self.rx.blocking_recv() {
+    pub fn run(mut self, timer: &tokio::runtime::Runtime) {
+        match timer.block_on(self.serve()) {
+            Ending::Closed => self.drain(),
+            Ending::Dropped => {
+                // A caller bug (or a panic) the docs warn about. Finishing here still leaves
+                // a complete file rather than a recovery job.
+                tracing::warn!(
+                    path = %self.shared.path.display(),
+                    "every recorder handle was dropped without finish(); finishing the recording now"
+                );
+                if let Err(e) = self.finish() {
+                    tracing::error!(
+                        path = %self.shared.path.display(),
+                        "cannot finish the recording: {}",
+                        super::with_causes(&e)
+                    );
+                }
+            }
+        }
+    }
+
+    /// When the next timed flush is due: `flush_interval` after the oldest unflushed write.
+    fn flush_due(&self) -> Option<Instant> {
+        Some(self.dirty_since? + self.flush_interval?)
+    }
+
+    async fn serve(&mut self) -> Ending {
+        loop {
+            let due = self.flush_due();
+            let cmd = tokio::select! {
+                // The deadline first, so that a writer never idle still flushes in time.
+                biased;
+                () = sleep_until(due) => {
+                    self.timed_flush();
+                    continue;
+                }
+                cmd = self.rx.recv() => cmd,
+            };
+            let Some(cmd) = cmd else {
+                return Ending::Dropped;
+            };
             for parked in super::Recorder::take_log_overflow(&self.shared) {
                 self.write_batch(parked);
             }
@@ -120,8 +199,7 @@ impl<W: Sink> WriterThread<W> {
                     // returned fails at once, in the sender, instead of being queued.
                     self.rx.close();
                     let _ = reply.send(result);
-                    self.drain();
-                    return;
+                    return Ending::Closed;
                 }
                 #[cfg(test)]
                 Command::Abandon(reply) => {
@@ -136,24 +214,44 @@ impl<W: Sink> WriterThread<W> {
                     self.shared.finished.store(true, Ordering::Release);
                     self.rx.close();
                     let _ = reply.send(());
-                    self.drain();
-                    return;
+                    return Ending::Closed;
                 }
             }
         }
-        // Every handle was dropped without `finish`: a caller bug (or a panic) the docs warn
-        // about. Finishing here still leaves a complete file rather than a recovery job.
-        tracing::warn!(
-            path = %self.shared.path.display(),
-            "every recorder handle was dropped without finish(); finishing the recording now"
-        );
-        if let Err(e) = self.finish() {
-            tracing::error!(
-                path = %self.shared.path.display(),
-                "cannot finish the recording: {}",
-                super::with_causes(&e)
-            );
+    }
+
+    /// The flush by time: as a step boundary's, but an error is kept for the next
+    /// `flush`/`finish` to return, since nobody waits on this one.
+    fn timed_flush(&mut self) {
+        self.dirty_since = None;
+        if !matches!(self.failure, Failure::None) || self.mcap.is_none() {
+            return;
         }
+        if let Err(e) = self.sync_to_disk() {
+            self.fail(e);
+        } else {
+            self.timed_flushes += 1;
+        }
+    }
+
+    /// Closes the open chunk (so a reader can stream up to here), flushes the BufWriter and
+    /// fsyncs.
+    fn sync_to_disk(&mut self) -> Result<(), RecorderError> {
+        let Some(mcap) = self.mcap.as_mut() else {
+            return Err(RecorderError::Finished {
+                path: self.shared.path.clone(),
+            });
+        };
+        if let Err(e) = mcap.flush() {
+            return Err(self.mcap_error(e));
+        }
+        if let Some(file) = &self.sync
+            && let Err(e) = file.sync_data()
+        {
+            return Err(self.io_error(e));
+        }
+        self.dirty_since = None;
+        Ok(())
     }
 
     fn fail(&mut self, error: RecorderError) {
@@ -242,13 +340,19 @@ impl<W: Sink> WriterThread<W> {
             .mcap
             .as_mut()
             .ok_or(mcap::McapError::AttemptedWriteAfterFailure)?;
+        // One stamp per batch: its messages were handed over together.
+        let log_time = self.clock.now_ns().max(self.last_log_time);
+        self.last_log_time = log_time;
+        if self.dirty_since.is_none() && !batch.messages.is_empty() {
+            self.dirty_since = Some(Instant::now());
+        }
         let mut start = 0;
-        for &(log_time, end) in &batch.messages {
+        for &(rig_time, end) in &batch.messages {
             let header = MessageHeader {
                 channel_id,
                 sequence: self.sequences[i],
                 log_time,
-                publish_time: log_time,
+                publish_time: rig_time,
             };
             mcap.write_to_known_channel(&header, &batch.data[start..end])?;
             self.sequences[i] = self.sequences[i].wrapping_add(1);
@@ -262,21 +366,10 @@ impl<W: Sink> WriterThread<W> {
         if let Some(e) = self.take_failure() {
             return Err(e);
         }
-        let Some(mcap) = self.mcap.as_mut() else {
-            return Err(RecorderError::Finished {
-                path: self.shared.path.clone(),
-            });
-        };
-        // Closes the open chunk (so a reader can stream up to here) and flushes the BufWriter.
-        if let Err(e) = mcap.flush() {
-            let e = self.mcap_error(e);
-            self.fail(e);
-            return Err(self.take_failure().expect("just failed"));
-        }
-        if let Some(file) = &self.sync
-            && let Err(e) = file.sync_data()
-        {
-            let e = self.io_error(e);
+        if let Err(e) = self.sync_to_disk() {
+            if matches!(e, RecorderError::Finished { .. }) {
+                return Err(e);
+            }
             self.fail(e);
             return Err(self.take_failure().expect("just failed"));
         }
@@ -305,6 +398,7 @@ impl<W: Sink> WriterThread<W> {
                     "dropped_log_events".to_string(),
                     dropped_log_events.to_string(),
                 ),
+                ("timed_flushes".to_string(), self.timed_flushes.to_string()),
             ]),
         };
         let summary = mcap.write_metadata(&end).and_then(|()| mcap.finish());
