@@ -107,3 +107,44 @@ fn an_independent_reader_reads_the_file_whole() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The layout rules, checked by independent readers (`scripts/check_recording_layout.py`:
+/// Python's `mcap`, `jsonschema` and `mcap-ros2-support`): every JSON message an object that
+/// its channel's schema accepts, log times that never decrease within a channel in file
+/// order, index records under a fifth of the file, and every `cdr` message decodable.
+#[test]
+fn the_recording_is_laid_out_for_foxglove() {
+    let python = match std::env::var("KOVACS_PYTHON") {
+        Ok(p) => p,
+        Err(_) if std::env::var_os("CI").is_some() => {
+            panic!("KOVACS_PYTHON is not set: run the tests through scripts/test")
+        }
+        Err(_) => {
+            eprintln!("skipped: KOVACS_PYTHON not set (scripts/test sets it)");
+            return;
+        }
+    };
+    let run = small_run();
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scripts/check_recording_layout.py"
+    );
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .arg(&run.mcap)
+        .args([
+            "--require-topic",
+            "/camera/frames",
+            "--require-topic",
+            "/analysis/results",
+            "--decode-ros2",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "check_recording_layout.py failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
