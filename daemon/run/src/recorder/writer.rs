@@ -174,7 +174,7 @@ impl<W: Sink> WriterThread<W> {
         loop {
             let due = self.flush_due();
             let cmd = tokio::select! {
-                // The deadline first, so that a writer never idle still flushes in time.
+                // The deadline first, so that a writer that is never idle still flushes in time.
                 biased;
                 () = sleep_until(due) => {
                     self.timed_flush();
