@@ -40,6 +40,8 @@ const SLACK: Duration = Duration::from_millis(500);
 /// The kills, as fractions of an uninterrupted run's wall time, drawn from this seed.
 const SEED: u64 = 0x6b6f_7661_6373;
 const KILLS: usize = 3;
+/// Kill moments drawn at most: a run that ends (or fails) before its moment is not counted.
+const DRAWS: usize = 6;
 
 /// The rig's topics: what a crash must not lose more of than the bound.
 const RIG_TOPICS: [&str; 6] = [
@@ -193,13 +195,23 @@ fn a_kill_loses_at_most_the_flush_interval() {
     let protocol = dir.join("emulated-smoke.toml");
     std::fs::write(&protocol, PROTOCOL).unwrap();
 
-    // An uninterrupted run: how long a run takes, and the layout of its finished file.
-    let whole_dir = dir.join("whole");
-    let started = Instant::now();
-    let mut whole = Run::start(&protocol, &whole_dir, None);
-    let status = whole.child.wait().unwrap();
-    let length = started.elapsed();
-    assert!(status.success(), "{:?}", whole.lines());
+    // An uninterrupted run: how long a run takes, and the layout of its finished file. A
+    // paced run on a loaded machine can fail now and then (the scope trace misses the
+    // trigger when the rig falls behind the wall clock): that is not what this test is
+    // about, so a failed run is tried again.
+    let mut attempt = 0;
+    let (whole_dir, length) = loop {
+        attempt += 1;
+        let whole_dir = dir.join(format!("whole-{attempt}"));
+        let started = Instant::now();
+        let mut whole = Run::start(&protocol, &whole_dir, None);
+        let status = whole.child.wait().unwrap();
+        let length = started.elapsed();
+        if status.success() {
+            break (whole_dir, length);
+        }
+        assert!(attempt < 3, "three runs failed: {:?}", whole.lines());
+    };
     let whole_file = mcap_in(&whole_dir);
     let bytes = std::fs::read(&whole_file).unwrap();
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
@@ -227,7 +239,10 @@ fn a_kill_loses_at_most_the_flush_interval() {
 
     let bound = INTERVAL + SLACK;
     let mut killed = 0;
-    for (i, u) in draws(SEED, KILLS).into_iter().enumerate() {
+    for (i, u) in draws(SEED, DRAWS).into_iter().enumerate() {
+        if killed == KILLS {
+            break;
+        }
         // Inside the run, clear of its start and its end.
         let at = length.mul_f64(0.2 + 0.6 * u);
         let out = dir.join(format!("kill-{i}"));
@@ -309,7 +324,7 @@ fn a_kill_loses_at_most_the_flush_interval() {
         );
         killed += 1;
     }
-    assert!(killed >= 2, "only {killed} kills landed inside a run");
+    assert_eq!(killed, KILLS, "kills that landed inside a run");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
