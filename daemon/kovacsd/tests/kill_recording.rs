@@ -18,6 +18,7 @@
 
 mod support;
 
+use kovacs_run::recorder::FLUSH_INTERVAL_ENV;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -88,8 +89,8 @@ impl Run {
             .arg("--out")
             .arg(out);
         match flush {
-            Some(seconds) => command.env(kovacs_flush_env(), seconds),
-            None => command.env_remove(kovacs_flush_env()),
+            Some(seconds) => command.env(FLUSH_INTERVAL_ENV, seconds),
+            None => command.env_remove(FLUSH_INTERVAL_ENV),
         };
         let mut child = command
             .env("RUST_LOG", "info")
@@ -129,10 +130,6 @@ impl Drop for Run {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-fn kovacs_flush_env() -> &'static str {
-    "KOVACSD_FLUSH_INTERVAL"
 }
 
 fn mcap_in(dir: &Path) -> PathBuf {
@@ -340,7 +337,7 @@ fn an_invalid_flush_interval_is_refused() {
             .arg(&protocol)
             .arg("--out")
             .arg(dir.join("out"))
-            .env(kovacs_flush_env(), bad)
+            .env(FLUSH_INTERVAL_ENV, bad)
             .output()
             .unwrap();
         assert!(!out.status.success(), "{bad} accepted");
