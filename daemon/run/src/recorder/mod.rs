@@ -11,13 +11,15 @@
 //! # Topics
 //! | topic | schema | encoding |
 //! | --- | --- | --- |
-//! | `/protocol/events`, `/shaker/command`, `/shaker/status`, `/accel`, `/analysis/curves`, `/analysis/results`, `/log` | `kovacs/...` ([`Topic::schema_name`]), `jsonschema` | `json` |
+//! | `/protocol/events`, `/shaker/command`, `/shaker/status`, `/accel`, `/camera/exact`, `/analysis/curves`, `/analysis/results` | `kovacs/...` ([`Topic::schema_name`]), `jsonschema` | `json` |
+//! | `/log` | `foxglove.Log` ([`LOG_SCHEMA`]), `jsonschema` | `json` |
 //! | `/camera/frames` | `kovacs/CameraFrame`, `ros2msg` | `cdr` |
 //! | `/scope/drive`, `/scope/trigger` | `kovacs/ScopeTrace`, `ros2msg` | `cdr` |
 //!
 //! The binary topics use ROS 2's schema and wire formats (little-endian CDR) so that Foxglove, the
 //! `mcap` CLI and Python's `mcap-ros2-support` decode them with no plugin. Chunks are zstd
-//! compressed, [`CHUNK_SIZE`] bytes before compression.
+//! compressed, [`CHUNK_SIZE`] bytes before compression, and carry no message indexes
+//! (see `write_options`). Every JSON message is an object ([`Recorder::json`]).
 //!
 //! # Time
 //! A message's log time is the recording's run clock when the writer thread wrote it: ns since

@@ -26,7 +26,7 @@ pub enum Topic {
     AnalysisCurve,
     /// `/analysis/results`: the derived numbers (H_min, t_min, ...).
     AnalysisResults,
-    /// `/log`: the daemon's own tracing events, by [`super::LogLayer`].
+    /// `/log`: the daemon's own tracing events as `foxglove.Log`, by [`super::LogLayer`].
     Log,
     /// `/camera/exact`: per clip of position frames, the exact moments beside the
     /// frame-difference ones (simulations only), for the bias of the measured temperature.
