@@ -48,6 +48,7 @@ async fn abort_case(case: &Case) -> (Duration, Outcome, usize) {
                     cancel,
                     progress: Some(progress),
                     log_layer: None,
+                    recorder: kovacs_run::recorder::RecorderOptions::default(),
                 },
             )
             .await

@@ -7,7 +7,7 @@ use kovacs_run::admission::{self, Budget};
 use kovacs_run::executor::{self, Experiment, Outcome, RunRequest};
 use kovacs_run::files;
 use kovacs_run::progress::Progress;
-use kovacs_run::recorder::{self, Interruption, LogLayer};
+use kovacs_run::recorder::{self, Interruption, LogLayer, RecorderOptions};
 use kovacs_run::target::{self, RigSpec, Target};
 use kovacs_sim::Scene;
 use kovacs_sim::kinetic::LinearTheory;
@@ -35,6 +35,10 @@ struct Cli {
     /// Seconds between progress lines when stderr is not a terminal [default: 10; 0.1..=3600].
     #[arg(long, global = true)]
     progress_every: Option<f64>,
+    /// Seconds a recorded message may wait before it is flushed to disk: what a crash can
+    /// lose [default: 1, or KOVACSD_FLUSH_INTERVAL; 0.05..=60].
+    #[arg(long, global = true)]
+    flush_interval: Option<f64>,
 }
 
 #[derive(Subcommand)]
@@ -228,10 +232,14 @@ fn command(cli: Cli) -> Result<ExitCode> {
         .with(LOG_HUB.clone())
         .init();
     progress_cli::configure(cli.quiet, progress_cli::line_every(cli.progress_every)?);
+    let recorder = match cli.flush_interval {
+        Some(s) => RecorderOptions::with_flush_interval(s).context("--flush-interval")?,
+        None => RecorderOptions::from_env()?,
+    };
     match cli.command {
-        Command::Run(args) => run(args),
+        Command::Run(args) => run(args, recorder),
         Command::Emulate(args) => emulate(args),
-        Command::Serve(args) => serve_daemon(args),
+        Command::Serve(args) => serve_daemon(args, recorder),
         Command::Recover { path, json } => recover(&path, json),
         Command::Theory(args) => theory(args),
         Command::Track(args) => kovacsd::track_cli::track(&args)
@@ -301,7 +309,7 @@ fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-fn run(args: RunArgs) -> Result<ExitCode> {
+fn run(args: RunArgs, recorder: RecorderOptions) -> Result<ExitCode> {
     // Everything that can be wrong with the input is refused before anything is created.
     let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
     let pace = target::check_pace(args.pace)?;
@@ -313,10 +321,11 @@ fn run(args: RunArgs) -> Result<ExitCode> {
     tracing::info!("{}", kovacsd::budget_cli::describe(&estimate));
     let progress = Progress::new();
     let (mode, every) = progress_cli::settings();
-    let report = ProgressReport {
+    let report = RunSettings {
         progress: progress.clone(),
         mode,
         every,
+        recorder,
     };
     let out = args.out.clone();
     if let Some(phase) = &args.phase {
@@ -367,11 +376,12 @@ fn run(args: RunArgs) -> Result<ExitCode> {
     )
 }
 
-/// Where a run reports its progress, and how it is shown.
-struct ProgressReport {
+/// Where a run reports its progress, how it is shown, and how its recording is written.
+struct RunSettings {
     progress: Progress,
     mode: progress_cli::Mode,
     every: std::time::Duration,
+    recorder: RecorderOptions,
 }
 
 /// `kovacsd run` of any experiment through the one executor: the rig connected, what an
@@ -386,7 +396,7 @@ fn run_experiment<E: Experiment>(
     pace: Option<f64>,
     out: &Path,
     (base, output): (String, PathBuf),
-    report: ProgressReport,
+    report: RunSettings,
     table: impl Fn(&E::Output) -> Option<String>,
 ) -> Result<ExitCode> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -427,6 +437,7 @@ fn run_experiment<E: Experiment>(
                 cancel,
                 progress: Some(report.progress),
                 log_layer: Some(&LOG_LAYER),
+                recorder: report.recorder,
             },
         )
         .await;
@@ -486,7 +497,7 @@ async fn recover_out_dir(out: &Path, rig: &RigSpec, target: &Target) {
 /// still a bound a typing slip cannot pass.
 const MAX_SERVE_JOBS: usize = 1024;
 
-fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
+fn serve_daemon(args: ServeArgs, recorder: RecorderOptions) -> Result<ExitCode> {
     let config = match &args.config {
         Some(path) => ConfigFile::load(path)?,
         None => ConfigFile::default(),
@@ -534,6 +545,7 @@ fn serve_daemon(args: ServeArgs) -> Result<ExitCode> {
             queue_cap: args.queue_cap.or(config.queue_cap),
         },
         budget: args.budget.over(config.budget.unwrap_or_default())?,
+        recorder,
     };
     if let Some(token) = &options.token
         && token.trim().is_empty()

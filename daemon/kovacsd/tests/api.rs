@@ -32,6 +32,7 @@ fn options(data: &Path, pace: Option<f64>) -> DaemonOptions {
         protocol_dir: Some(PROTOCOLS.into()),
         http: HttpOptions::default(),
         budget: Default::default(),
+        recorder: Default::default(),
     }
 }
 

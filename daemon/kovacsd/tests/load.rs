@@ -100,6 +100,7 @@ fn fifty_viewers_change_nothing_about_a_run() {
                 protocol_dir: None,
                 http: HttpOptions::default(),
                 budget: Default::default(),
+                recorder: Default::default(),
             },
             LogHub::new(),
             LogLayer::new(),

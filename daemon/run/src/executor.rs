@@ -13,7 +13,7 @@ use crate::error::RunError;
 pub use crate::error::RunnerError;
 use crate::progress::Progress;
 use crate::protocol::Acquisition;
-use crate::recorder::{LogLayer, Recorder, RecordingSummary, RunInfo, Topic};
+use crate::recorder::{LogLayer, Recorder, RecorderOptions, RecordingSummary, RunInfo, Topic};
 use crate::target::{RigSpec, Target};
 use kovacs_drivers::lab::Lab;
 use kovacs_drivers::{Instrument, RigKind, RigPool, RigTime};
@@ -119,6 +119,8 @@ pub struct RunRequest<'a> {
     pub progress: Option<Progress>,
     /// The log layer to attach the recording to, so that `/log` holds the run's logs.
     pub log_layer: Option<&'a LogLayer>,
+    /// How the recording is written: its flush interval (`--flush-interval`).
+    pub recorder: RecorderOptions,
 }
 
 /// What [`execute`] did.
@@ -145,7 +147,7 @@ pub async fn execute<E: Experiment>(
     experiment: &E,
     req: RunRequest<'_>,
 ) -> Result<RunReport<E::Output>, RunnerError> {
-    let recorder = Recorder::create(
+    let recorder = Recorder::create_with(
         &req.mcap,
         &RunInfo {
             run_id: req.id.clone(),
@@ -155,6 +157,7 @@ pub async fn execute<E: Experiment>(
             scene_toml: rig.source().to_string(),
             software_version: env!("CARGO_PKG_VERSION").to_string(),
         },
+        req.recorder,
     )?;
     if let Some(layer) = req.log_layer {
         layer.attach(&recorder);
@@ -343,6 +346,7 @@ mod tests {
             cancel: CancellationToken::new(),
             progress: None,
             log_layer: None,
+            recorder: RecorderOptions::default(),
         };
         if cancel {
             req.cancel.cancel();

@@ -40,6 +40,7 @@ use kovacs_run::admission::{Budget, Estimate};
 use kovacs_run::executor::RunnerError;
 use kovacs_run::files;
 use kovacs_run::protocol::{AnyProtocol, kinds::NAMED_PROTOCOLS};
+use kovacs_run::recorder::RecorderOptions;
 use kovacs_run::recorder::{Interruption, LogLayer};
 use kovacs_run::target::{RigSpec, Target};
 use logs::LogHub;
@@ -159,6 +160,8 @@ pub struct DaemonOptions {
     pub http: HttpOptions,
     /// What one run may cost: a run over it is refused at submission (docs/PROTOCOLS.md).
     pub budget: Budget,
+    /// How recordings are written (their flush interval).
+    pub recorder: RecorderOptions,
 }
 
 /// What the HTTP side allows a client; the numbers are checked against their ranges in
@@ -260,6 +263,7 @@ pub struct Shared {
     pub(crate) jobs: usize,
     /// Simulated seconds per wall second; `None`: as fast as possible.
     pub(crate) pace: Option<f64>,
+    pub(crate) recorder: RecorderOptions,
     runs: Mutex<Runs>,
     pub(crate) events: broadcast::Sender<ServerEvent>,
     wake: Notify,
@@ -451,6 +455,7 @@ impl Daemon {
             budget: opts.budget,
             jobs: opts.jobs,
             pace: opts.pace,
+            recorder: opts.recorder,
             runs: Mutex::new(runs),
             events: broadcast::channel(sse::EVENT_CAPACITY).0,
             wake: Notify::new(),

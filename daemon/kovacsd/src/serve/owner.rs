@@ -80,6 +80,7 @@ async fn run_one(shared: &Arc<Shared>, id: String) {
             cancel,
             progress: Some(progress),
             log_layer: Some(&shared.log_layer),
+            recorder: shared.recorder,
         },
     )
     .await;
