@@ -297,7 +297,12 @@ fn a_kill_loses_at_most_the_flush_interval() {
                 )
             })
             .collect();
-        let early: Vec<&String> = lines
+        // What is logged before the recording exists (the admission's estimate) is not in it.
+        let recorded_from = lines
+            .iter()
+            .position(|(_, line)| line.contains("recording to"))
+            .unwrap_or(0);
+        let early: Vec<&String> = lines[recorded_from..]
             .iter()
             .filter(|(received, _)| *received + bound.as_nanos() as u64 <= kill_ns)
             .map(|(_, line)| line)
