@@ -2,7 +2,7 @@
 //! `kovacsd serve` take it, and the line that reports a run's estimate.
 
 use clap::Args;
-use kovacs_run::admission::{Budget, Estimate};
+use kovacs_run::admission::{self, Budget, Estimate};
 
 /// `--max-rig-hours`, `--max-memory-gib`, `--max-recording-gib` (docs/PROTOCOLS.md).
 #[derive(Args, Debug, Clone, Default)]
@@ -34,15 +34,7 @@ impl BudgetArgs {
 
 /// One line for the log: what the run will take.
 pub fn describe(e: &Estimate) -> String {
-    let span = |s: f64| {
-        if s < 120.0 {
-            format!("{s:.1} s")
-        } else if s < 7200.0 {
-            format!("{:.1} min", s / 60.0)
-        } else {
-            format!("{:.1} h", s / 3600.0)
-        }
-    };
+    let span = admission::hours;
     let mut line = format!(
         "estimate: {} realizations, {} to {} of rig time, recording up to {:.1} MB, data in \
          memory up to {:.1} MB",

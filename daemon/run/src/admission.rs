@@ -179,7 +179,8 @@ impl Bounds<'_> {
         }
     }
 
-    /// A steady state, then a clip of `pre + delay + post` with the scope armed around it.
+    /// A steady state, then a clip of `pre + delay + post` with the scope armed around it;
+    /// `delay` (a waiting time) lies anywhere in `[0, delay]`.
     fn record(&self, step: &'static str, n: u64, pre: f64, delay: f64, post: f64) -> StepCost {
         let (min, max, window) = self.prepare();
         let clip = SCOPE_BEFORE_TRIGGER + pre + delay + post;
@@ -187,7 +188,7 @@ impl Bounds<'_> {
         StepCost {
             step,
             realizations: n,
-            each_min: min + clip,
+            each_min: min + clip - delay,
             each_max: max + clip,
             frames_each: fps * (max + clip),
             clip_frames: fps * clip.max(window),
@@ -467,7 +468,8 @@ fn over_time(protocol: &AnyProtocol, e: &Estimate, max_rig: f64) -> (&'static st
     (field, String::new())
 }
 
-fn hours(seconds: f64) -> String {
+/// A span of seconds as people read it: `12.3 s`, `4.5 min`, `6.7 h`.
+pub fn hours(seconds: f64) -> String {
     if seconds < 120.0 {
         format!("{seconds:.1} s")
     } else if seconds < 7200.0 {
@@ -520,6 +522,13 @@ mod tests {
             + n * (prep_max + clip3)
             + w * n * (prep_max + clip5);
         assert!((e.rig_seconds_max - want).abs() < 1e-9 * want, "{e:?}");
+        // At least: every steady state detected at once, every waiting time 0.
+        let prep_min = check + f64::from(s.consecutive + 1) * s.window;
+        let clip5_min = clip3 - k.relaxation.record + k.kovacs.record;
+        let least = (2.0 + w) * (prep_min + s.average)
+            + n * (prep_min + clip3)
+            + w * n * (prep_min + clip5_min);
+        assert!((e.rig_seconds_min - least).abs() < 1e-9 * least, "{e:?}");
         assert_eq!(e.realizations, 2 + 7 + k.realizations as u64 * 8);
         assert!(e.rig_seconds_min < e.rig_seconds_max);
         admit(&p, &kinetic(), 2, &Budget::default()).unwrap();
