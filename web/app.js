@@ -331,6 +331,31 @@ function renderLive(live) {
   $("gamma-set").textContent = fmt(live.gamma_setpoint);
   $("gamma-meas").textContent = fmt(live.gamma_measured);
   $("latest-t").textContent = live.latest_t === null || live.latest_t === undefined ? "–" : `${fmt(live.latest_t)} J`;
+  renderEta(live.eta);
+}
+
+/// `1h02m`, `3m20s`, `12s`: as the command line writes it.
+function duration(seconds) {
+  const s = Math.round(seconds);
+  if (s >= 3600) return `${Math.floor(s / 3600)}h${String(Math.floor((s % 3600) / 60)).padStart(2, "0")}m`;
+  if (s >= 60) return `${Math.floor(s / 60)}m${String(s % 60).padStart(2, "0")}s`;
+  return `${s}s`;
+}
+
+// The time left, from the run's cost estimate weighted by the realizations finished
+// (kovacs_run::eta); "estimate" until a rate has been measured. Kept in data-remaining (s)
+// for the browser test.
+function renderEta(eta) {
+  const el = $("eta");
+  if (!eta || eta.remaining === null || eta.remaining === undefined) {
+    el.textContent = eta ? `${(100 * eta.fraction).toFixed(1)} % done` : "–";
+    delete el.dataset.remaining;
+    return;
+  }
+  el.dataset.remaining = String(eta.remaining);
+  el.textContent = `${duration(eta.remaining)} left · ${(100 * eta.fraction).toFixed(1)} % done${
+    eta.measured ? "" : " (estimate)"
+  }`;
 }
 
 function renderInstruments(rig) {

@@ -254,6 +254,28 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     let first = number(&c, "document.getElementById('latest-t').textContent.length").await;
     assert!(first > 0.0);
 
+    // The time left is shown, and counts down.
+    until(
+        &c,
+        "the time left",
+        "Number(document.getElementById('eta').dataset.remaining) > 0 && \
+         document.getElementById('eta').textContent.includes('left')",
+        Duration::from_secs(30),
+    )
+    .await;
+    let left = number(
+        &c,
+        "Number(document.getElementById('eta').dataset.remaining)",
+    )
+    .await;
+    until(
+        &c,
+        "the time left to count down",
+        &format!("Number(document.getElementById('eta').dataset.remaining) < {left}"),
+        Duration::from_secs(30),
+    )
+    .await;
+
     // The table fills as the waiting times are found (step 4), while the Kovacs runs go on.
     until(
         &c,

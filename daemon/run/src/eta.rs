@@ -32,6 +32,9 @@ pub struct Eta {
     done: f64,
     realizations: u64,
     realizations_done: u64,
+    /// Seconds from the start to the latest realization's end: the rate is measured there,
+    /// and the time left counts down from it until the next one ends.
+    done_at: f64,
     started: Instant,
     /// Wall seconds the whole run is expected to take before any rate is measured.
     prior: Option<f64>,
@@ -53,6 +56,7 @@ impl Eta {
             done: 0.0,
             realizations,
             realizations_done: 0,
+            done_at: 0.0,
             started: Instant::now(),
             prior: prior.filter(|p| p.is_finite() && *p > 0.0),
         }
@@ -60,7 +64,12 @@ impl Eta {
 
     /// A realization of `step` ended.
     pub fn realization_done(&mut self, step: &str) {
+        self.realization_done_at(step, self.started.elapsed().as_secs_f64());
+    }
+
+    fn realization_done_at(&mut self, step: &str, elapsed: f64) {
         if let Some(w) = self.weights.get(step) {
+            self.done_at = elapsed;
             self.done = (self.done + w).min(self.total);
             self.realizations_done = (self.realizations_done + 1).min(self.realizations);
         }
@@ -77,7 +86,8 @@ impl Eta {
             0.0
         };
         let (remaining, measured) = if self.done > 0.0 {
-            (Some(elapsed * (self.total - self.done) / self.done), true)
+            let at_done = self.done_at * (self.total - self.done) / self.done;
+            (Some((at_done - (elapsed - self.done_at)).max(0.0)), true)
         } else {
             (self.prior.map(|p| (p - elapsed).max(0.0)), false)
         };
@@ -108,17 +118,20 @@ mod tests {
         let r = eta.reading_at(10.0);
         assert_eq!(r.remaining, Some(90.0));
         assert!(!r.measured && r.fraction == 0.0);
-        eta.realization_done("1-steady");
-        eta.realization_done("1-steady");
-        eta.realization_done("3-relaxation");
-        // 4 of 10 done in 20 s: 6 left at the same rate is 30 s.
+        eta.realization_done_at("1-steady", 5.0);
+        eta.realization_done_at("1-steady", 12.0);
+        eta.realization_done_at("3-relaxation", 20.0);
+        // 4 of 10 done in 20 s: 6 left at the same rate is 30 s...
         let r = eta.reading_at(20.0);
         assert!((r.fraction - 0.4).abs() < 1e-12);
         assert!((r.remaining.unwrap() - 30.0).abs() < 1e-9);
         assert!(r.measured);
+        // ...counting down until the next realization ends.
+        assert!((eta.reading_at(26.0).remaining.unwrap() - 24.0).abs() < 1e-9);
+        assert_eq!(eta.reading_at(90.0).remaining, Some(0.0));
         assert_eq!((r.realizations_done, r.realizations), (3, 6));
         // A step the plan does not know changes nothing.
-        eta.realization_done("9-unknown");
+        eta.realization_done_at("9-unknown", 21.0);
         assert!((eta.reading_at(20.0).fraction - 0.4).abs() < 1e-12);
     }
 

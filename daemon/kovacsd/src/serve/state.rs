@@ -293,7 +293,13 @@ impl Runs {
             gamma_setpoint: l.gamma_setpoint,
             gamma_measured: l.gamma_measured,
             latest_t: l.latest_t,
-            eta: active.progress.eta(),
+            // Whole seconds: the live state is published when it changes, and a clock that
+            // ticks in it would publish it every sampling period.
+            eta: active.progress.eta().map(|e| EtaReading {
+                elapsed: e.elapsed.round(),
+                remaining: e.remaining.map(f64::round),
+                ..e
+            }),
         }
     }
 }
