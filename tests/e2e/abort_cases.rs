@@ -54,28 +54,26 @@ pub fn cases() -> Vec<Case> {
         kovacs("3-relaxation", "step 3/5", "record = 1.0", "record = 60.0"),
         kovacs("5-kovacs", "step 5/5", "record = 0.3", "record = 60.0"),
     ];
-    for kind in ["step-down", "manifold"] {
+    // Both family kinds start their steady state at Gamma_s and their first curve together.
+    for (kind, names) in [
+        (
+            "step-down",
+            ["step-down 1-steady", "step-down 3-relaxation"],
+        ),
+        ("manifold", ["manifold 1-steady", "manifold 3-relaxation"]),
+    ] {
         let family = md_family(kind);
-        cases.push(Case {
-            name: if kind == "step-down" {
-                "step-down 1-steady"
-            } else {
-                "manifold 1-steady"
-            },
-            protocol: family.replace("average = 0.2", "average = 60.0"),
-            step: "1-steady",
-            log_line: "curves of 2 realizations",
-        });
-        cases.push(Case {
-            name: if kind == "step-down" {
-                "step-down 3-relaxation"
-            } else {
-                "manifold 3-relaxation"
-            },
-            protocol: family.replace("record = 0.5", "record = 60.0"),
-            step: "3-relaxation",
-            log_line: "curves of 2 realizations",
-        });
+        for (name, step, from, to) in [
+            (names[0], "1-steady", "average = 0.2", "average = 60.0"),
+            (names[1], "3-relaxation", "record = 0.5", "record = 60.0"),
+        ] {
+            cases.push(Case {
+                name,
+                protocol: family.replace(from, to),
+                step,
+                log_line: "curves of 2 realizations",
+            });
+        }
     }
     cases
 }

@@ -73,10 +73,10 @@ fn every_shaker_ends_stopped() {
     }
 }
 
-/// The Python `mcap` package, an implementation independent of the Rust crate, reads the file
-/// whole. `scripts/test` installs it and sets KOVACS_PYTHON; under CI its absence is a failure.
-#[test]
-fn an_independent_reader_reads_the_file_whole() {
+/// Runs `script` (in scripts/) with the project's Python on the small run's recording and
+/// `args`, failing on its failure. `scripts/test` installs the Python tools and sets
+/// KOVACS_PYTHON; under CI its absence is a failure, elsewhere the check is skipped.
+fn check_with_python(script: &str, args: &[&str]) {
     let python = match std::env::var("KOVACS_PYTHON") {
         Ok(p) => p,
         Err(_) if std::env::var_os("CI").is_some() => {
@@ -88,23 +88,33 @@ fn an_independent_reader_reads_the_file_whole() {
         }
     };
     let run = small_run();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check_mcap.py");
+    let path = format!("{}/../scripts/{script}", env!("CARGO_MANIFEST_DIR"));
     let out = std::process::Command::new(python)
-        .arg(script)
+        .arg(path)
         .arg(&run.mcap)
-        .args([
-            "--expect-topic",
-            "/camera/frames",
-            "--expect-topic",
-            "/scope/drive",
-        ])
+        .args(args)
         .output()
         .unwrap();
     assert!(
         out.status.success(),
-        "check_mcap.py failed:\n{}\n{}",
+        "{script} failed:\n{}\n{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The Python `mcap` package, an implementation independent of the Rust crate, reads the file
+/// whole.
+#[test]
+fn an_independent_reader_reads_the_file_whole() {
+    check_with_python(
+        "check_mcap.py",
+        &[
+            "--expect-topic",
+            "/camera/frames",
+            "--expect-topic",
+            "/scope/drive",
+        ],
     );
 }
 
@@ -114,37 +124,14 @@ fn an_independent_reader_reads_the_file_whole() {
 /// order, index records under a fifth of the file, and every `cdr` message decodable.
 #[test]
 fn the_recording_is_laid_out_for_foxglove() {
-    let python = match std::env::var("KOVACS_PYTHON") {
-        Ok(p) => p,
-        Err(_) if std::env::var_os("CI").is_some() => {
-            panic!("KOVACS_PYTHON is not set: run the tests through scripts/test")
-        }
-        Err(_) => {
-            eprintln!("skipped: KOVACS_PYTHON not set (scripts/test sets it)");
-            return;
-        }
-    };
-    let run = small_run();
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scripts/check_recording_layout.py"
-    );
-    let out = std::process::Command::new(python)
-        .arg(script)
-        .arg(&run.mcap)
-        .args([
+    check_with_python(
+        "check_recording_layout.py",
+        &[
             "--require-topic",
             "/camera/frames",
             "--require-topic",
             "/analysis/results",
             "--decode-ros2",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "check_recording_layout.py failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+        ],
     );
 }

@@ -30,6 +30,23 @@ pub fn settings() -> (Mode, Duration) {
     )
 }
 
+/// A bar of `len` ticks on stderr, drawn with `template`, that log lines print above.
+fn show_bar(len: u64, template: &str) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template(template)
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    *BAR.lock().unwrap_or_else(|p| p.into_inner()) = Some(bar.clone());
+    bar
+}
+
+fn hide_bar(bar: ProgressBar) {
+    *BAR.lock().unwrap_or_else(|p| p.into_inner()) = None;
+    bar.finish_and_clear();
+}
+
 /// How a command reports its progress.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -141,13 +158,7 @@ impl Reporter {
                 }
             }
             Mode::Bar => {
-                let bar = ProgressBar::with_draw_target(Some(TICKS), ProgressDrawTarget::stderr());
-                bar.set_style(
-                    ProgressStyle::with_template("{bar:30.cyan/blue} {msg}")
-                        .expect("a valid template")
-                        .progress_chars("=> "),
-                );
-                *BAR.lock().unwrap_or_else(|p| p.into_inner()) = Some(bar.clone());
+                let bar = show_bar(TICKS, "{bar:30.cyan/blue} {msg}");
                 let shown = bar.clone();
                 let task = tokio::spawn(async move {
                     let mut tick = tokio::time::interval(Duration::from_millis(200));
@@ -175,8 +186,7 @@ impl Drop for Reporter {
             t.abort();
         }
         if let Some(bar) = self.bar.take() {
-            *BAR.lock().unwrap_or_else(|p| p.into_inner()) = None;
-            bar.finish_and_clear();
+            hide_bar(bar);
         }
     }
 }
@@ -198,16 +208,11 @@ impl Counter {
     pub fn new(label: &str, total: u64) -> Counter {
         let (mode, every) = settings();
         let bar = (mode == Mode::Bar).then(|| {
-            let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "{bar:30.cyan/blue} {msg} {pos}/{len} · {per_sec} · ETA {eta}",
-                )
-                .expect("a valid template")
-                .progress_chars("=> "),
+            let bar = show_bar(
+                total,
+                "{bar:30.cyan/blue} {msg} {pos}/{len} · {per_sec} · ETA {eta}",
             );
             bar.set_message(label.to_string());
-            *BAR.lock().unwrap_or_else(|p| p.into_inner()) = Some(bar.clone());
             bar
         });
         let now = Instant::now();
@@ -253,8 +258,7 @@ impl Counter {
 impl Drop for Counter {
     fn drop(&mut self) {
         if let Some(bar) = self.bar.take() {
-            *BAR.lock().unwrap_or_else(|p| p.into_inner()) = None;
-            bar.finish_and_clear();
+            hide_bar(bar);
         }
     }
 }

@@ -158,15 +158,20 @@ fn submit_body(toml: &str) -> Vec<u8> {
         .into_bytes()
 }
 
-async fn submit(router: &Router, toml: &str) -> Value {
-    let a = ask(
+/// `POST /api/runs` of a protocol file's text, with the token.
+async fn post_protocol(router: &Router, toml: &str) -> Answer {
+    ask(
         router,
         "POST",
         "/api/runs",
         Some(TOKEN),
         Some(submit_body(toml)),
     )
-    .await;
+    .await
+}
+
+async fn submit(router: &Router, toml: &str) -> Value {
+    let a = post_protocol(router, toml).await;
     assert_eq!(
         a.status,
         StatusCode::CREATED,
@@ -338,25 +343,13 @@ fn every_bad_request_gets_a_json_4xx_and_queues_nothing() {
         );
 
         let bad = SMOKE.replace("gamma_s = 5.0", "gamma_s = -5.0");
-        let m = ask(
-            &r,
-            "POST",
-            "/api/runs",
-            Some(TOKEN),
-            Some(submit_body(&bad)),
-        )
-        .await
-        .refused(StatusCode::BAD_REQUEST);
+        let m = post_protocol(&r, &bad)
+            .await
+            .refused(StatusCode::BAD_REQUEST);
         assert!(m.contains("gamma_s"), "{m}");
-        let m = ask(
-            &r,
-            "POST",
-            "/api/runs",
-            Some(TOKEN),
-            Some(submit_body("name = ")),
-        )
-        .await
-        .refused(StatusCode::BAD_REQUEST);
+        let m = post_protocol(&r, "name = ")
+            .await
+            .refused(StatusCode::BAD_REQUEST);
         assert!(m.contains("protocol"), "{m}");
         let both =
             serde_json::json!({"protocol": "paper-simulation", "protocol_toml": SMOKE}).to_string();
@@ -1084,14 +1077,7 @@ fn the_server_accepts_what_the_document_allows_and_names_the_field_it_refuses() 
             ("unknown_protocol".into(), Some("protocol".into()))
         );
         let bad = SMOKE.replace("gamma_s = 5.0", "gamma_s = -5.0");
-        let a = ask(
-            &r,
-            "POST",
-            "/api/runs",
-            Some(TOKEN),
-            Some(submit_body(&bad)),
-        )
-        .await;
+        let a = post_protocol(&r, &bad).await;
         assert_eq!(
             a.code_and_field(StatusCode::BAD_REQUEST),
             ("invalid_protocol".into(), Some("gamma_s".into()))
@@ -1168,14 +1154,7 @@ fn the_server_accepts_what_the_document_allows_and_names_the_field_it_refuses() 
         ] {
             let bad = SMOKE.replace(from, to);
             assert_ne!(bad, SMOKE, "{from}");
-            let a = ask(
-                &r,
-                "POST",
-                "/api/runs",
-                Some(TOKEN),
-                Some(submit_body(&bad)),
-            )
-            .await;
+            let a = post_protocol(&r, &bad).await;
             assert_eq!(
                 a.code_and_field(StatusCode::BAD_REQUEST),
                 (code.into(), Some(field.into())),
@@ -1248,14 +1227,7 @@ fn a_long_name_makes_a_run_and_internal_errors_show_no_path() {
             (long, toml)
         };
         let (_, too_long) = named(300);
-        let a = ask(
-            &r,
-            "POST",
-            "/api/runs",
-            Some(TOKEN),
-            Some(submit_body(&too_long)),
-        )
-        .await;
+        let a = post_protocol(&r, &too_long).await;
         assert_eq!(
             a.code_and_field(StatusCode::BAD_REQUEST),
             ("invalid_protocol".into(), Some("name".into()))
@@ -1281,14 +1253,7 @@ fn a_long_name_makes_a_run_and_internal_errors_show_no_path() {
         let aside = dir.join("runs-aside");
         std::fs::rename(&runs, &aside).unwrap();
         std::fs::write(&runs, b"not a directory").unwrap();
-        let a = ask(
-            &r,
-            "POST",
-            "/api/runs",
-            Some(TOKEN),
-            Some(submit_body(SMOKE)),
-        )
-        .await;
+        let a = post_protocol(&r, SMOKE).await;
         let m = a.refused(StatusCode::INTERNAL_SERVER_ERROR);
         let text = String::from_utf8_lossy(&a.body);
         assert!(!text.contains(dir.to_str().unwrap()), "{text}");
@@ -1320,14 +1285,7 @@ fn beyond_the_queue_cap_a_run_is_refused_with_retry_after() {
             .as_str()
             .unwrap()
             .to_string();
-        let full = ask(
-            &r,
-            "POST",
-            "/api/runs",
-            Some(TOKEN),
-            Some(submit_body(SMOKE)),
-        )
-        .await;
+        let full = post_protocol(&r, SMOKE).await;
         assert_eq!(
             full.code_and_field(StatusCode::TOO_MANY_REQUESTS).0,
             "queue_full"

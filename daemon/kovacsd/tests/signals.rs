@@ -11,19 +11,9 @@ use std::time::{Duration, Instant};
 
 #[path = "../../../tests/e2e/abort_cases.rs"]
 mod abort_cases;
+mod support;
 
-const KOVACSD: &str = env!("CARGO_BIN_EXE_kovacsd");
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "kovacsd-signals-{}-{}",
-        std::process::id(),
-        name.replace(' ', "-")
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use support::KOVACSD;
 
 fn recording(dir: &Path) -> PathBuf {
     std::fs::read_dir(dir)
@@ -33,21 +23,12 @@ fn recording(dir: &Path) -> PathBuf {
         .expect("a recording")
 }
 
-/// The run is recorded as aborted, and every shaker stop it recorded says stopped.
+/// The run is recorded as aborted (the recording finished), and every shaker stop it
+/// recorded says stopped.
 fn check_recording(name: &str, path: &Path) {
-    let bytes = std::fs::read(path).unwrap();
-    assert!(
-        mcap::Summary::read(&bytes).unwrap().is_some(),
-        "{name}: the recording was not finished"
-    );
     let (mut aborted, mut stops) = (false, 0);
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        if m.channel.message_encoding != "json" {
-            continue;
-        }
-        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        match m.channel.topic.as_str() {
+    for (topic, v) in support::json_messages(&std::fs::read(path).unwrap()) {
+        match topic.as_str() {
             "/protocol/events" if v["event"] == "aborted" => aborted = true,
             "/shaker/status" => {
                 assert_eq!(v["running"], false, "{name}: {v}");
@@ -63,7 +44,7 @@ fn check_recording(name: &str, path: &Path) {
 #[test]
 fn sigterm_ends_a_run_within_five_seconds_in_every_step_of_every_kind() {
     for case in abort_cases::cases() {
-        let dir = scratch(case.name);
+        let dir = support::scratch(&format!("signals-{}", case.name.replace(' ', "-")));
         let file = dir.join("protocol.toml");
         std::fs::write(&file, &case.protocol).unwrap();
         let scene = dir.join("scene.toml");
@@ -107,22 +88,8 @@ fn sigterm_ends_a_run_within_five_seconds_in_every_step_of_every_kind() {
             case.name
         );
         let sent = Instant::now();
-        let status = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(status.success());
-        let code = loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                break s;
-            }
-            assert!(
-                sent.elapsed() < Duration::from_secs(5),
-                "{}: kovacsd still running 5 s after SIGTERM",
-                case.name
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        };
+        support::signal(&child, "TERM");
+        let code = support::wait_exit(&mut child, Duration::from_secs(5));
         eprintln!("{}: exited {:?} after SIGTERM", case.name, sent.elapsed());
         assert_eq!(code.code(), Some(130), "{}: exit status", case.name);
         check_recording(case.name, &recording(&out_dir));

@@ -317,10 +317,6 @@ pub fn eta_of(e: &Estimate, target: &TargetCost, lab: bool, jobs: usize, pace: O
     )
 }
 
-fn origin_of(protocol: &AnyProtocol) -> String {
-    protocol.name().to_string()
-}
-
 /// The levels and the frequency of `protocol`, which the rig must be rated for.
 fn levels(protocol: &AnyProtocol) -> (Vec<(String, f64)>, f64) {
     match protocol {
@@ -358,8 +354,9 @@ pub fn admit(
     jobs: usize,
     budget: &Budget,
 ) -> Result<Estimate, ProtocolError> {
-    let origin = origin_of(protocol);
-    let f = Fields { origin: &origin };
+    let f = Fields {
+        origin: protocol.name(),
+    };
     let (levels, frequency) = levels(protocol);
     for (field, g) in levels {
         if g > target.max_gamma {
@@ -460,12 +457,10 @@ fn over_time(protocol: &AnyProtocol, e: &Estimate, max_rig: f64) -> (&'static st
         ]),
         AnyProtocol::Family(f) => durations.push(("relaxation.record", f.relaxation.record)),
     }
-    let (field, _) = durations
+    let longest = durations
         .into_iter()
-        .fold(("steady.max_wait", f64::MIN), |best, d| {
-            if d.1 > best.1 { d } else { best }
-        });
-    (field, String::new())
+        .reduce(|best, d| if d.1 > best.1 { d } else { best });
+    (longest.map_or("steady.max_wait", |d| d.0), String::new())
 }
 
 /// A span of seconds as people read it: `12.3 s`, `4.5 min`, `6.7 h`.

@@ -52,6 +52,7 @@ fn fmt(v: f64) -> String {
     }
 }
 
+/// `[min, max]`.
 const fn closed(
     field: &'static str,
     min: f64,
@@ -69,6 +70,7 @@ const fn closed(
     }
 }
 
+/// `(min, max]`.
 const fn above(
     field: &'static str,
     min: f64,
@@ -77,12 +79,8 @@ const fn above(
     why: &'static str,
 ) -> Limit {
     Limit {
-        field,
-        min,
         min_allowed: false,
-        max,
-        unit,
-        why,
+        ..closed(field, min, max, unit, why)
     }
 }
 
