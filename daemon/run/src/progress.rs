@@ -48,8 +48,8 @@ pub struct LiveState {
     pub pause_requested: bool,
     /// The run waits at a step boundary.
     pub paused: bool,
-    /// The clip the camera records now (the latest started, when realizations run in
-    /// parallel): what the rig is busy with, and for how long.
+    /// The longest clip being recorded now (realizations run in parallel, and a short clip
+    /// started beside a long one must not hide it): what the rig is busy with longest.
     pub clip: Option<ClipInProgress>,
 }
 
@@ -358,12 +358,16 @@ impl Progress {
     }
 
     pub(crate) fn clip_started(&self, step: &str, realization: u32, seconds: f64) {
-        self.inner.live.send_modify(|l| {
-            l.clip = Some(ClipInProgress {
-                step: step.to_string(),
-                realization,
-                seconds,
-            })
+        self.inner.live.send_if_modified(|l| {
+            let longer = l.clip.as_ref().is_none_or(|c| seconds >= c.seconds);
+            if longer {
+                l.clip = Some(ClipInProgress {
+                    step: step.to_string(),
+                    realization,
+                    seconds,
+                });
+            }
+            longer
         });
     }
 
