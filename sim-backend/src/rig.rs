@@ -456,6 +456,7 @@ impl Camera for SimCamera {
         Ok(Clip {
             fps: rec.fps,
             frames: rec.frames,
+            source: None,
         })
     }
 }

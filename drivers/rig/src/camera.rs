@@ -27,6 +27,33 @@ pub enum FrameData {
     Particles(Particles),
     /// A top-view image, as the lab's camera takes it: positions, and so T, come from tracking.
     Image(CameraImage),
+    /// Sphere centres a tracker found in one image, without identities: the lab camera
+    /// locates each frame as it reads the clip (an image is dropped once located, so a clip
+    /// of thousands of megapixel frames never sits in memory), and linking, which needs
+    /// consecutive frames, is the analysis's.
+    Located(Located),
+}
+
+/// The centres of the spheres found in one top-view frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Located {
+    /// Centres, px: x along the columns, y down the rows, the top-left pixel's centre at
+    /// (0, 0) (the tracker's convention).
+    pub x_px: Vec<f32>,
+    pub y_px: Vec<f32>,
+    /// Width and height of the frame, px.
+    pub width: usize,
+    pub height: usize,
+    /// Metres per pixel in the plane of the spheres.
+    pub pixel_size_m: f64,
+    /// A sphere's apparent diameter, px.
+    pub sphere_diameter_px: f64,
+    /// Farthest a sphere may move between two frames and still be linked, px.
+    pub search_range_px: f64,
+    /// Mass of one sphere, kg.
+    pub mass: f64,
+    /// Moments of the exact velocities, where the source knows them (simulations).
+    pub exact: Option<Moments>,
 }
 
 /// A gray frame with what tracking needs to turn it into temperatures.
@@ -78,7 +105,7 @@ impl Frame {
     pub fn moments(&self) -> Option<&Moments> {
         match &self.data {
             FrameData::Moments(m) => Some(m),
-            FrameData::Particles(_) | FrameData::Image(_) => None,
+            FrameData::Particles(_) | FrameData::Image(_) | FrameData::Located(_) => None,
         }
     }
 }
@@ -89,6 +116,25 @@ pub struct Clip {
     /// Frames per second the clip was recorded at.
     pub fps: f64,
     pub frames: Vec<Frame>,
+    /// The file the camera saved the clip to, where it saved one (the lab's Phantom): the
+    /// recording references it rather than copying gigabytes of pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<ClipSource>,
+}
+
+/// Where a clip's pixels are kept, and how to know the file is the same one later.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClipSource {
+    /// Path as the daemon opened it.
+    pub path: String,
+    /// Size in bytes.
+    pub size: u64,
+    /// SHA-256 of the whole file, lowercase hex.
+    pub sha256: String,
+    /// Frames in the file, pre-trigger ones included.
+    pub frames_in_file: u64,
+    /// The camera's trigger time from the file's header, seconds since 1970 UTC.
+    pub trigger_unix_s: f64,
 }
 
 /// The TTL trigger box wired to the camera and to the oscilloscope.

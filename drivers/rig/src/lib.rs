@@ -22,7 +22,10 @@ pub mod shaker;
 pub mod units;
 
 pub use accelerometer::{AccelReading, Accelerometer};
-pub use camera::{Camera, CameraImage, CameraTrigger, Clip, Frame, FrameData, Moments, Particles};
+pub use camera::{
+    Camera, CameraImage, CameraTrigger, Clip, ClipSource, Frame, FrameData, Located, Moments,
+    Particles,
+};
 pub use clock::Clock;
 pub use error::{DriverError, ErrorKind, Instrument};
 pub use oscilloscope::{Oscilloscope, ScopeSignal, Trace};

@@ -237,6 +237,7 @@ mod tests {
                         }),
                     })
                     .collect(),
+                source: None,
             })
         }
     }

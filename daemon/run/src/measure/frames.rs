@@ -10,7 +10,7 @@
 //! Frames that carry images go through the tracker (`kovacs_tracking`): spheres located in
 //! every frame, linked between consecutive frames, velocities from the linked displacements.
 
-use kovacs_drivers::{CameraImage, Clip, Frame, FrameData, Moments, Particles};
+use kovacs_drivers::{CameraImage, Clip, Frame, FrameData, Located, Moments, Particles};
 use kovacs_tracking::{
     Calibration, Image, LinkParams, LocateParams, Locator, displacements, frame_moments,
     link_frames,
@@ -31,6 +31,8 @@ pub struct ExactBeside {
 pub struct Measured {
     pub clip: Clip,
     pub exact: Vec<ExactBeside>,
+    /// Every frame's positions: the true ones on the MD scenes, the located ones from images.
+    pub positions: Vec<PositionFrame>,
 }
 
 /// The shorter way from `a` to `b` in a periodic box of side `l` (`l` = 0: no wrapping).
@@ -76,12 +78,24 @@ pub struct TrackError {
     pub message: String,
 }
 
-/// Positions of the spheres found in a camera image, px.
+/// The positions of one frame as the recording keeps them: metres, in the frame's own
+/// coordinates (the periodic box for the MD scenes, the image from its top-left corner for
+/// tracked frames).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PositionFrame {
+    pub index: u64,
+    /// Seconds from the trigger, as the frame's.
+    pub t: f64,
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+}
+
+/// Centres of the spheres found in a camera image, as the lab camera reports them.
 fn locate(
     locator: &mut Option<Locator>,
     frame: &Frame,
     img: &CameraImage,
-) -> Result<Vec<[f64; 2]>, TrackError> {
+) -> Result<Located, TrackError> {
     let fail = |message: String| TrackError {
         index: frame.index,
         message,
@@ -105,37 +119,69 @@ fn locate(
         .expect("made above")
         .locate(&image)
         .map_err(|e| fail(e.to_string()))?;
-    Ok(features.iter().map(|f| [f.x, f.y]).collect())
+    Ok(Located {
+        x_px: features.iter().map(|f| f.x as f32).collect(),
+        y_px: features.iter().map(|f| f.y as f32).collect(),
+        width: img.width,
+        height: img.height,
+        pixel_size_m: img.pixel_size_m,
+        sphere_diameter_px: img.sphere_diameter_px,
+        // Far more than a sphere moves in one frame, far less than the gap between spheres.
+        search_range_px: 0.5 * img.sphere_diameter_px,
+        mass: img.mass,
+        exact: img.exact,
+    })
 }
 
-/// Images become moments as in the lab: spheres located in every frame, linked frame to frame,
-/// velocities from the linked displacements.
-fn tracked(clip: Clip) -> Result<Measured, TrackError> {
-    let mut locator = None;
-    let mut previous: Option<(Vec<[f64; 2]>, &Frame, &CameraImage)> = None;
-    let mut frames = Vec::with_capacity(clip.frames.len().saturating_sub(1));
+fn centres(l: &Located) -> Vec<[f64; 2]> {
+    l.x_px
+        .iter()
+        .zip(&l.y_px)
+        .map(|(&x, &y)| [f64::from(x), f64::from(y)])
+        .collect()
+}
+
+/// A frame's number and instant, without its data.
+#[derive(Debug, Clone, Copy)]
+struct Stamp {
+    index: u64,
+    t: f64,
+}
+
+fn position_frame(frame: Stamp, l: &Located) -> PositionFrame {
+    let s = l.pixel_size_m as f32;
+    PositionFrame {
+        index: frame.index,
+        t: frame.t,
+        x: l.x_px.iter().map(|&x| x * s).collect(),
+        y: l.y_px.iter().map(|&y| y * s).collect(),
+    }
+}
+
+/// Located frames become moments as in the lab: centres linked frame to frame, velocities
+/// from the linked displacements over one frame interval.
+fn linked(clip: Clip, located: Vec<(Stamp, Located)>) -> Measured {
+    let mut frames = Vec::with_capacity(located.len().saturating_sub(1));
     let mut exact = Vec::new();
-    for frame in &clip.frames {
-        let FrameData::Image(img) = &frame.data else {
-            continue;
-        };
-        let here = locate(&mut locator, frame, img)?;
-        if let Some((before, f0, img0)) = &previous {
+    let positions = located.iter().map(|(f, l)| position_frame(*f, l)).collect();
+    let mut previous: Option<(Vec<[f64; 2]>, Stamp, &Located)> = None;
+    for (frame, l) in &located {
+        let here = centres(l);
+        if let Some((before, f0, l0)) = &previous {
             let dt = frame.t - f0.t;
-            // Far more than a sphere moves in one frame, far less than the gap between spheres.
             let link = LinkParams {
-                search_range: 0.5 * img.sphere_diameter_px,
+                search_range: l.search_range_px,
                 ..LinkParams::default()
             };
             let links = link_frames(before, &here, &link);
             let cal = Calibration {
-                pixel_size_m: img.pixel_size_m,
+                pixel_size_m: l.pixel_size_m,
                 frame_interval_s: dt,
-                mass_kg: img.mass,
+                mass_kg: l.mass,
             };
             if let Some(m) = frame_moments(&displacements(before, &here, &links), &cal) {
                 let t = 0.5 * (f0.t + frame.t);
-                if let (Some(ea), Some(eb)) = (img0.exact, img.exact) {
+                if let (Some(ea), Some(eb)) = (l0.exact, l.exact) {
                     exact.push(ExactBeside {
                         index: f0.index,
                         t,
@@ -143,7 +189,7 @@ fn tracked(clip: Clip) -> Result<Measured, TrackError> {
                         exact: 0.5 * (ea.temperature + eb.temperature),
                     });
                 }
-                let tz = match (img0.exact.and_then(|e| e.tz), img.exact.and_then(|e| e.tz)) {
+                let tz = match (l0.exact.and_then(|e| e.tz), l.exact.and_then(|e| e.tz)) {
                     (Some(a), Some(b)) => Some(0.5 * (a + b)),
                     _ => None,
                 };
@@ -154,25 +200,42 @@ fn tracked(clip: Clip) -> Result<Measured, TrackError> {
                 });
             }
         }
-        previous = Some((here, frame, img));
+        previous = Some((here, *frame, l));
     }
-    Ok(Measured {
+    Measured {
         clip: Clip {
             fps: clip.fps,
             frames,
+            source: clip.source,
         },
         exact,
-    })
+        positions,
+    }
 }
 
-/// The clip in moments.
+/// The clip in moments, with the positions of every frame where it has any.
 pub fn measured(clip: Clip) -> Result<Measured, TrackError> {
-    if clip
+    let tracked = clip
         .frames
         .iter()
-        .any(|f| matches!(f.data, FrameData::Image(_)))
-    {
-        return tracked(clip);
+        .any(|f| matches!(f.data, FrameData::Image(_) | FrameData::Located(_)));
+    if tracked {
+        let mut locator = None;
+        let mut located = Vec::with_capacity(clip.frames.len());
+        let mut rest = clip;
+        for frame in std::mem::take(&mut rest.frames) {
+            let l = match &frame.data {
+                FrameData::Image(img) => locate(&mut locator, &frame, img)?,
+                FrameData::Located(l) => l.clone(),
+                _ => continue,
+            };
+            let stamp = Stamp {
+                index: frame.index,
+                t: frame.t,
+            };
+            located.push((stamp, l));
+        }
+        return Ok(linked(rest, located));
     }
     let has_particles = clip
         .frames
@@ -182,8 +245,22 @@ pub fn measured(clip: Clip) -> Result<Measured, TrackError> {
         return Ok(Measured {
             clip,
             exact: Vec::new(),
+            positions: Vec::new(),
         });
     }
+    let positions = clip
+        .frames
+        .iter()
+        .filter_map(|f| match &f.data {
+            FrameData::Particles(p) => Some(PositionFrame {
+                index: f.index,
+                t: f.t,
+                x: p.x.clone(),
+                y: p.y.clone(),
+            }),
+            _ => None,
+        })
+        .collect();
     let mut frames = Vec::with_capacity(clip.frames.len().saturating_sub(1));
     let mut exact = Vec::new();
     for pair in clip.frames.windows(2) {
@@ -214,8 +291,10 @@ pub fn measured(clip: Clip) -> Result<Measured, TrackError> {
         clip: Clip {
             fps: clip.fps,
             frames,
+            source: clip.source,
         },
         exact,
+        positions,
     })
 }
 
@@ -286,6 +365,7 @@ mod tests {
         let m = measured(Clip {
             fps: 1000.0,
             frames,
+            source: None,
         })
         .unwrap();
         assert_eq!(m.clip.frames.len(), 3);
