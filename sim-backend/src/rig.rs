@@ -432,6 +432,14 @@ pub struct SimCamera {
     world: Shared,
 }
 
+impl SimCamera {
+    /// Rig time of the trigger edge that started the armed recording, once it has come: what
+    /// a camera that records on its own trigger input (the emulated Phantom) waits for.
+    pub fn triggered_at(&self) -> Option<f64> {
+        self.world.lock().camera.as_ref().and_then(|r| r.trigger)
+    }
+}
+
 impl Camera for SimCamera {
     async fn start(&mut self, fps: Hertz) -> Result<()> {
         self.world.catch_up().await?;

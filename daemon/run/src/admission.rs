@@ -30,7 +30,21 @@ pub struct TargetCost {
     pub max_gamma: f64,
     pub min_frequency: f64,
     pub max_frequency: f64,
+    /// A camera that records at a rate and length set outside the daemon (the lab's Phantom,
+    /// set in its own software): the protocol must ask that rate, and no clip longer.
+    pub camera: Option<CameraLimits>,
 }
+
+/// What a camera set outside the daemon records.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CameraLimits {
+    pub fps: f64,
+    /// The longest clip it keeps from the trigger on, s.
+    pub longest_clip: f64,
+}
+
+/// Bytes one recorded sphere position takes (x and y as f32).
+pub const RECORDED_POSITION_BYTES: f64 = 8.0;
 
 /// Bytes a recorded frame takes at most: its message (t, T, Tz, K, realization, step) and its
 /// share of the index, and the exact moments recorded beside it where the source knows them.
@@ -378,6 +392,9 @@ pub fn admit(
             ),
         ));
     }
+    if let Some(camera) = target.camera {
+        check_camera(protocol, &camera, &f)?;
+    }
     let e = estimate(protocol, target, jobs);
     let max_rig = budget.max_rig_hours * 3600.0;
     if e.rig_seconds_max > max_rig {
@@ -420,6 +437,66 @@ pub fn admit(
         ));
     }
     Ok(e)
+}
+
+/// The longest clip of each kind the protocol records, with the field that sets it: the
+/// steady windows and averages, the relaxation (`pre` + `record`), and the Kovacs runs, whose
+/// clip spans `pre`, the waiting time (at most the relaxation record, where t_w is found)
+/// and `kovacs.record`.
+fn clips(protocol: &AnyProtocol) -> Vec<(&'static str, f64)> {
+    let a = match protocol {
+        AnyProtocol::Kovacs(p) => p.acquisition(),
+        AnyProtocol::Family(f) => f.acquisition(),
+    };
+    let mut v = vec![
+        ("steady.window", a.steady.window),
+        ("steady.average", a.steady.average),
+    ];
+    match protocol {
+        AnyProtocol::Kovacs(p) => v.extend([
+            ("relaxation.record", p.relaxation.pre + p.relaxation.record),
+            (
+                "kovacs.record",
+                p.relaxation.pre + p.relaxation.record + p.kovacs.record,
+            ),
+        ]),
+        AnyProtocol::Family(f) => {
+            v.push(("relaxation.record", f.relaxation.pre + f.relaxation.record))
+        }
+    }
+    v
+}
+
+fn check_camera(
+    protocol: &AnyProtocol,
+    camera: &CameraLimits,
+    f: &Fields<'_>,
+) -> Result<(), ProtocolError> {
+    let fps = match protocol {
+        AnyProtocol::Kovacs(p) => p.acquisition().camera_fps.value(),
+        AnyProtocol::Family(p) => p.acquisition().camera_fps.value(),
+    };
+    if (fps - camera.fps).abs() > 0.5 {
+        return Err(f.bad(
+            "camera_fps",
+            format!(
+                "= {fps} is not the {} fps the camera is set to (the rig's                  `camera.recording.fps`)",
+                camera.fps
+            ),
+        ));
+    }
+    for (field, seconds) in clips(protocol) {
+        if seconds > camera.longest_clip {
+            return Err(f.bad(
+                field,
+                format!(
+                    "makes a clip of up to {seconds} s, longer than the {} s the camera keeps                      after its trigger (the rig's `camera.recording.post_trigger_frames`)",
+                    camera.longest_clip
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Which field to name when the worst case is too long: the realizations when a run of one
@@ -489,6 +566,7 @@ mod tests {
             max_gamma: 25.0,
             min_frequency: 10.0,
             max_frequency: 5000.0,
+            camera: None,
         }
     }
 

@@ -1,9 +1,12 @@
 //! What a run drives: a scene of simulated rigs or the lab's rig config, as configured, and
 //! the rig pool built from it; and the stop that makes a rig safe after a crash.
 
-use crate::admission::{RECORDED_EXACT_BYTES, RECORDED_FRAME_BYTES, TargetCost};
+use crate::admission::{
+    CameraLimits, RECORDED_EXACT_BYTES, RECORDED_FRAME_BYTES, RECORDED_POSITION_BYTES, TargetCost,
+};
 use crate::error::RunnerError;
 use crate::recorder::ShakerStop;
+use kovacs_drivers::lab::config::CameraSection;
 use kovacs_drivers::lab::{Lab, RigConfig, SingleRig};
 use kovacs_drivers::{RigKind, RigPool, Shaker};
 use kovacs_sim::{Scene, Sim, SimPool};
@@ -67,7 +70,7 @@ impl RigSpec {
                 frame_bytes: s.frame_bytes() as f64,
                 recorded_frame_bytes: RECORDED_FRAME_BYTES
                     + if s.md_work_per_second().is_some() {
-                        RECORDED_EXACT_BYTES
+                        RECORDED_EXACT_BYTES + RECORDED_POSITION_BYTES * s.md.n as f64
                     } else {
                         0.0
                     },
@@ -77,21 +80,31 @@ impl RigSpec {
                 max_gamma: s.shaker.max_gamma,
                 min_frequency: s.shaker.min_frequency,
                 max_frequency: s.shaker.max_frequency,
+                camera: None,
             },
             RigSpec::Lab(c) => TargetCost {
                 frame_bytes: LAB_FRAME_BYTES,
-                recorded_frame_bytes: RECORDED_FRAME_BYTES,
+                recorded_frame_bytes: RECORDED_FRAME_BYTES + RECORDED_POSITION_BYTES * LAB_SPHERES,
                 scope_rate: 1e9,
                 scope_max_points: LAB_TRACE_POINTS,
                 md_work_per_second: None,
                 max_gamma: c.rated.max_gamma,
                 min_frequency: c.rated.min_frequency,
                 max_frequency: c.rated.max_frequency,
+                camera: match &c.camera {
+                    CameraSection::PhantomFolder(p) => Some(CameraLimits {
+                        fps: p.recording.fps.value(),
+                        longest_clip: p.longest_record(),
+                    }),
+                    CameraSection::FrameLink(_) => None,
+                },
             },
         }
     }
 }
 
+/// Spheres on the lab's plate (the paper's N), whose positions every frame records.
+const LAB_SPHERES: f64 = 4711.0;
 /// A lab frame in memory at most: the positions of the plate's 4711 spheres and their
 /// moments, rounded up.
 const LAB_FRAME_BYTES: f64 = 64.0 * 1024.0;

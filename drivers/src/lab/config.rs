@@ -4,6 +4,7 @@
 
 use crate::keysight::KeysightConfig;
 use crate::lab::frame_link::FrameLinkConfig;
+use crate::lab::phantom::PhantomFolderConfig;
 use crate::modbus::{LabJackConfig, ManualShakerConfig, ModbusShakerConfig};
 use crate::trigger_box::TriggerBoxConfig;
 use serde::Deserialize;
@@ -91,6 +92,8 @@ pub enum TriggerSection {
 pub enum CameraSection {
     /// Frames over a TCP frame link (`crate::lab::frame_link`).
     FrameLink(FrameLinkConfig),
+    /// The Phantom's clips, as its software saves them into a folder (`crate::lab::phantom`).
+    PhantomFolder(PhantomFolderConfig),
 }
 
 impl RigConfig {
@@ -201,9 +204,17 @@ impl RigConfig {
         if trigger.port.trim().is_empty() {
             return Err(bad("trigger.port", "is empty".into()));
         }
-        let CameraSection::FrameLink(camera) = &self.camera;
-        if camera.address.trim().is_empty() {
-            return Err(bad("camera.address", "is empty".into()));
+        match &self.camera {
+            CameraSection::FrameLink(camera) => {
+                if camera.address.trim().is_empty() {
+                    return Err(bad("camera.address", "is empty".into()));
+                }
+            }
+            CameraSection::PhantomFolder(camera) => {
+                camera
+                    .validate()
+                    .map_err(|e| bad(&format!("camera.{}", e.field), e.message))?;
+            }
         }
         Ok(())
     }

@@ -5,12 +5,15 @@ use super::config::{
     AccelerometerSection, CameraSection, RigConfig, ScopeSection, ShakerSection, TriggerSection,
 };
 use super::frame_link::FrameLinkCamera;
+use super::phantom::PhantomFolderCamera;
+use crate::camera::{Camera, Clip};
 use crate::error::Result;
 use crate::keysight::KeysightScope;
 use crate::modbus::{LabJackAccelerometer, LogOperator, ManualShaker, ModbusShaker};
 use crate::rig::{Rig, RigKind};
 use crate::shaker::{Drive, Shaker, ShakerLimits, ShakerStatus};
 use crate::trigger_box::SerialTriggerBox;
+use crate::units::Hertz;
 use crate::units::RigTime;
 use std::time::Instant;
 
@@ -23,7 +26,7 @@ impl RigKind for Lab {
     type Accelerometer = LabJackAccelerometer;
     type Oscilloscope = KeysightScope;
     type Trigger = SerialTriggerBox;
-    type Camera = FrameLinkCamera;
+    type Camera = LabCamera;
     type Clock = MonotonicClock;
 }
 
@@ -64,6 +67,29 @@ impl Shaker for LabShaker {
     }
 }
 
+/// The camera the config names: the Phantom's clip folder, or a frame link.
+#[derive(Debug)]
+pub enum LabCamera {
+    FrameLink(FrameLinkCamera),
+    Phantom(Box<PhantomFolderCamera>),
+}
+
+impl Camera for LabCamera {
+    async fn start(&mut self, fps: Hertz) -> Result<()> {
+        match self {
+            LabCamera::FrameLink(c) => c.start(fps).await,
+            LabCamera::Phantom(c) => c.start(fps).await,
+        }
+    }
+
+    async fn stop(&mut self) -> Result<Clip> {
+        match self {
+            LabCamera::FrameLink(c) => c.stop().await,
+            LabCamera::Phantom(c) => c.stop().await,
+        }
+    }
+}
+
 /// Connects every instrument of `config`, all on one rig clock starting now. The shaker is
 /// stopped first, so a rig always starts in its safe state.
 pub async fn connect(config: &RigConfig) -> Result<Rig<Lab>> {
@@ -85,8 +111,12 @@ pub async fn connect(config: &RigConfig) -> Result<Rig<Lab>> {
     let (scope, _identity) = KeysightScope::connect(scope.clone(), epoch).await?;
     let TriggerSection::SerialBox(trigger) = &config.trigger;
     let trigger = SerialTriggerBox::open(trigger.clone(), epoch).await?;
-    let CameraSection::FrameLink(camera) = &config.camera;
-    let camera = FrameLinkCamera::new(camera.clone());
+    let camera = match &config.camera {
+        CameraSection::FrameLink(c) => LabCamera::FrameLink(FrameLinkCamera::new(c.clone())),
+        CameraSection::PhantomFolder(c) => {
+            LabCamera::Phantom(Box::new(PhantomFolderCamera::new(c.clone())?))
+        }
+    };
     Ok(Rig {
         shaker,
         accelerometer,

@@ -12,8 +12,8 @@ use crate::recorder::Topic;
 pub use crate::series::{Series, SteadyValue};
 use kovacs_drivers::edges::{locate_rising_edge, locate_transition};
 use kovacs_drivers::{
-    Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, Gamma, Oscilloscope, Rig, RigKind,
-    RigTime, ScopeSignal, Shaker,
+    Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, FrameData, Gamma, Oscilloscope, Rig,
+    RigKind, RigTime, ScopeSignal, Shaker,
 };
 use serde::Serialize;
 use std::time::Duration;
@@ -150,8 +150,32 @@ pub async fn confirm_level<K: RigKind>(
     }
 }
 
-/// Stops the camera and turns its clip into moments (see [`frames`]); where the source
-/// knows the exact moments too, they are recorded beside, with the bias of T.
+/// The view's width and height, m, of the first frame that has positions.
+fn extent(clip: &Clip) -> [f64; 2] {
+    for f in &clip.frames {
+        match &f.data {
+            FrameData::Particles(p) => return [p.box_size, p.box_size],
+            FrameData::Image(i) => {
+                return [
+                    i.width as f64 * i.pixel_size_m,
+                    i.height as f64 * i.pixel_size_m,
+                ];
+            }
+            FrameData::Located(l) => {
+                return [
+                    l.width as f64 * l.pixel_size_m,
+                    l.height as f64 * l.pixel_size_m,
+                ];
+            }
+            _ => {}
+        }
+    }
+    [0.0, 0.0]
+}
+
+/// Stops the camera and turns its clip into moments (see [`frames`]); every frame's positions
+/// are recorded, the clip's source file referenced, and where the source knows the exact
+/// moments too, they are recorded beside, with the bias of T.
 async fn stop_camera<K: RigKind>(
     rig: &mut Rig<K>,
     ctx: &Ctx,
@@ -159,8 +183,34 @@ async fn stop_camera<K: RigKind>(
     realization: u32,
     fired: RigTime,
 ) -> Result<Clip, RunError> {
-    let measured = frames::measured(rig.camera.stop().await?)
+    let clip = rig.camera.stop().await?;
+    let view = extent(&clip);
+    let frames_in_clip = clip.frames.len();
+    let measured = frames::measured(clip)
         .map_err(|e| RunError::Task(format!("realization {realization} of {step}: {e}")))?;
+    if !measured.positions.is_empty() || measured.clip.source.is_some() {
+        ctx.recorder
+            .json(
+                Topic::CameraClips,
+                fired,
+                &serde_json::json!({
+                    "realization": realization,
+                    "step": step,
+                    "fps": measured.clip.fps,
+                    "frames": frames_in_clip,
+                    "positions": measured.positions.len(),
+                    "width": view[0],
+                    "height": view[1],
+                    "source": measured.clip.source,
+                }),
+            )
+            .await;
+    }
+    if !measured.positions.is_empty() {
+        ctx.recorder
+            .positions_at(realization, step, fired, view, &measured.positions)
+            .await;
+    }
     if !measured.exact.is_empty() {
         let exact = &measured.exact;
         ctx.recorder

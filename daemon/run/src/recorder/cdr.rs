@@ -1,5 +1,5 @@
-//! A minimal little-endian CDR (XCDR1, ROS 2's wire format) encoder for the two binary message
-//! types, `kovacs/CameraFrame` and `kovacs/ScopeTrace`.
+//! A minimal little-endian CDR (XCDR1, ROS 2's wire format) encoder for the binary message
+//! types, `kovacs/CameraFrame`, `kovacs/Positions` and `kovacs/ScopeTrace`.
 //!
 //! Hand-written rather than a dependency because two fixed layouts need only a few primitives,
 //! and the layout rules are what standard readers check:
@@ -10,6 +10,7 @@
 //!
 //! Padding bytes are zero, so equal messages encode to equal bytes.
 
+use crate::measure::frames::PositionFrame;
 use kovacs_drivers::{Frame, ScopeSignal, Trace};
 
 /// The encapsulation header of little-endian plain CDR.
@@ -97,6 +98,25 @@ pub fn encode_camera_frame(buf: &mut Vec<u8>, realization: u32, step: &str, fram
         .f64(temperature)
         .f64(tz)
         .f64(kurtosis);
+}
+
+/// Appends a `kovacs/Positions` to `buf`.
+pub fn encode_positions(
+    buf: &mut Vec<u8>,
+    realization: u32,
+    step: &str,
+    extent: [f64; 2],
+    frame: &PositionFrame,
+) {
+    CdrWriter::begin(buf)
+        .u32(realization)
+        .string(step)
+        .u64(frame.index)
+        .f64(frame.t)
+        .f64(extent[0])
+        .f64(extent[1])
+        .f32_seq(&frame.x)
+        .f32_seq(&frame.y);
 }
 
 /// The `signal` field of a `kovacs/ScopeTrace`, matching `ScopeSignal`'s serde names.

@@ -11,9 +11,10 @@
 //! # Topics
 //! | topic | schema | encoding |
 //! | --- | --- | --- |
-//! | `/protocol/events`, `/shaker/command`, `/shaker/status`, `/accel`, `/camera/exact`, `/analysis/curves`, `/analysis/results` | `kovacs/...` ([`Topic::schema_name`]), `jsonschema` | `json` |
+//! | `/protocol/events`, `/shaker/command`, `/shaker/status`, `/accel`, `/camera/exact`, `/camera/clips`, `/analysis/curves`, `/analysis/results` | `kovacs/...` ([`Topic::schema_name`]), `jsonschema` | `json` |
 //! | `/log` | `foxglove.Log` ([`LOG_SCHEMA`]), `jsonschema` | `json` |
 //! | `/camera/frames` | `kovacs/CameraFrame`, `ros2msg` | `cdr` |
+//! | `/camera/positions` | `kovacs/Positions`, `ros2msg` | `cdr` |
 //! | `/scope/drive`, `/scope/trigger` | `kovacs/ScopeTrace`, `ros2msg` | `cdr` |
 //!
 //! The binary topics use ROS 2's schema and wire formats (little-endian CDR) so that Foxglove, the
@@ -69,6 +70,7 @@ pub use topics::{
     SCOPE_TRIGGER, Topic,
 };
 
+use crate::measure::frames::PositionFrame;
 use kovacs_drivers::{Frame, RigTime, ScopeSignal, Trace};
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -550,6 +552,35 @@ impl Recorder {
             for frame in part {
                 cdr::encode_camera_frame(&mut batch.data, realization, step, frame);
                 batch.end_message(log_time(frame));
+            }
+            self.send(batch).await;
+        }
+    }
+
+    /// Records every frame's positions on `/camera/positions`, one `kovacs/Positions` each,
+    /// stamped at rig time `trigger + frame.t`; `extent` is the view's width and height, m.
+    pub async fn positions_at(
+        &self,
+        realization: u32,
+        step: &str,
+        trigger: RigTime,
+        extent: [f64; 2],
+        frames: &[PositionFrame],
+    ) {
+        // A batch of about 1 MB: the lab's 4711 spheres take 38 kB a frame.
+        let per = frames
+            .first()
+            .map_or(1, |f| (1 << 20) / (64 + 8 * f.x.len()).max(1))
+            .clamp(1, FRAMES_PER_BATCH);
+        for part in frames.chunks(per) {
+            let mut batch = Batch::new(Stream::CameraPositions);
+            batch
+                .data
+                .reserve(part.iter().map(|f| 64 + step.len() + 8 * f.x.len()).sum());
+            batch.messages.reserve(part.len());
+            for frame in part {
+                cdr::encode_positions(&mut batch.data, realization, step, extent, frame);
+                batch.end_message((trigger + frame.t).as_nanos());
             }
             self.send(batch).await;
         }

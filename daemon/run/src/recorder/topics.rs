@@ -31,10 +31,13 @@ pub enum Topic {
     /// `/camera/exact`: per clip of position frames, the exact moments beside the
     /// frame-difference ones (simulations only), for the bias of the measured temperature.
     CameraExact,
+    /// `/camera/clips`: one message per clip: where its frames came from (the file the camera
+    /// saved, with its size and SHA-256), how many, and the extent of the positions.
+    CameraClips,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 8] = [
+    pub const ALL: [Topic; 9] = [
         Topic::ProtocolEvents,
         Topic::ShakerCommand,
         Topic::ShakerStatus,
@@ -43,6 +46,7 @@ impl Topic {
         Topic::AnalysisResults,
         Topic::Log,
         Topic::CameraExact,
+        Topic::CameraClips,
     ];
 
     /// The MCAP topic name.
@@ -56,6 +60,7 @@ impl Topic {
             Topic::AnalysisResults => "/analysis/results",
             Topic::Log => "/log",
             Topic::CameraExact => "/camera/exact",
+            Topic::CameraClips => "/camera/clips",
         }
     }
 
@@ -70,6 +75,7 @@ impl Topic {
             Topic::AnalysisResults => "kovacs/AnalysisResults",
             Topic::Log => LOG_SCHEMA,
             Topic::CameraExact => "kovacs/CameraExact",
+            Topic::CameraClips => "kovacs/CameraClip",
         }
     }
 
@@ -91,13 +97,18 @@ impl Topic {
             Topic::CameraExact => {
                 "Exact moments beside the frame-difference ones of a clip, with the bias of T."
             }
+            Topic::CameraClips => {
+                "One camera clip: its source file (path, size, sha256) where the camera saved one, its frames and the extent of its positions."
+            }
         }
     }
 
     /// Which of `realization` and `step` every message of the topic carries.
     pub fn placement(self) -> Placement {
         match self {
-            Topic::ShakerCommand | Topic::Accel | Topic::CameraExact => Placement::Both,
+            Topic::ShakerCommand | Topic::Accel | Topic::CameraExact | Topic::CameraClips => {
+                Placement::Both
+            }
             Topic::ProtocolEvents | Topic::ShakerStatus => Placement::Step,
             Topic::AnalysisCurve | Topic::AnalysisResults | Topic::Log => Placement::Neither,
         }
@@ -207,6 +218,8 @@ impl fmt::Display for Topic {
 
 /// `/camera/frames`: one `kovacs/CameraFrame` per frame.
 pub const CAMERA_FRAMES: &str = "/camera/frames";
+/// `/camera/positions`: one `kovacs/Positions` per frame that has positions.
+pub const CAMERA_POSITIONS: &str = "/camera/positions";
 /// `/scope/drive`: one `kovacs/ScopeTrace` per captured drive trace.
 pub const SCOPE_DRIVE: &str = "/scope/drive";
 /// `/scope/trigger`: one `kovacs/ScopeTrace` per captured trigger trace.
@@ -214,6 +227,8 @@ pub const SCOPE_TRIGGER: &str = "/scope/trigger";
 
 /// Schema name of the camera frames.
 pub const CAMERA_FRAME_SCHEMA: &str = "kovacs/CameraFrame";
+/// Schema name of the positions.
+pub const POSITIONS_SCHEMA: &str = "kovacs/Positions";
 /// Schema name of the scope traces.
 pub const SCOPE_TRACE_SCHEMA: &str = "kovacs/ScopeTrace";
 
@@ -235,6 +250,25 @@ float64 tz
 float64 kurtosis
 ";
 
+/// The `ros2msg` definition of `kovacs/Positions`; [`super::cdr::encode_positions`] writes
+/// these fields in this order.
+pub const POSITIONS_MSG: &str = "\
+# The horizontal positions of the spheres in one camera frame: the true ones on the MD scenes,
+# the tracker's on images. Sphere i of x and y is the same sphere; between frames, only where
+# the source keeps identities (the MD scenes): tracked frames are linked by the analysis.
+uint32 realization
+string step
+uint64 index
+# Seconds from the trigger, camera clock (the publish time is the rig time trigger + t).
+float64 t
+# Extent of the view, m: the periodic box on the MD scenes, the image on tracked frames.
+float64 width
+float64 height
+# Metres from the view's corner (the image's top-left, x along the columns, y down the rows).
+float32[] x
+float32[] y
+";
+
 /// The `ros2msg` definition of `kovacs/ScopeTrace`; [`super::cdr::encode_scope_trace`] writes
 /// these fields in this order.
 pub const SCOPE_TRACE_MSG: &str = "\
@@ -248,7 +282,7 @@ float64 dt
 float32[] volts
 ";
 
-/// Every channel the recorder may open: the JSON topics and the three binary ones. Channels are
+/// Every channel the recorder may open: the JSON topics and the four binary ones. Channels are
 /// opened on their first message, so a file lists only the topics its run produced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Stream {
@@ -256,10 +290,11 @@ pub(crate) enum Stream {
     CameraFrames,
     ScopeDrive,
     ScopeTrigger,
+    CameraPositions,
 }
 
 /// How many [`Stream`]s there are, for per-stream tables.
-pub(crate) const STREAMS: usize = Topic::ALL.len() + 3;
+pub(crate) const STREAMS: usize = Topic::ALL.len() + 4;
 
 /// What a channel is declared with.
 pub(crate) struct ChannelSpec {
@@ -277,6 +312,7 @@ impl Stream {
             Stream::CameraFrames => Topic::ALL.len(),
             Stream::ScopeDrive => Topic::ALL.len() + 1,
             Stream::ScopeTrigger => Topic::ALL.len() + 2,
+            Stream::CameraPositions => Topic::ALL.len() + 3,
         }
     }
 
@@ -286,6 +322,7 @@ impl Stream {
             Stream::CameraFrames => CAMERA_FRAMES,
             Stream::ScopeDrive => SCOPE_DRIVE,
             Stream::ScopeTrigger => SCOPE_TRIGGER,
+            Stream::CameraPositions => CAMERA_POSITIONS,
         }
     }
 
@@ -303,6 +340,13 @@ impl Stream {
                 schema_name: CAMERA_FRAME_SCHEMA,
                 schema_encoding: "ros2msg",
                 schema_data: CAMERA_FRAME_MSG.as_bytes().to_vec(),
+                message_encoding: "cdr",
+            },
+            Stream::CameraPositions => ChannelSpec {
+                topic: CAMERA_POSITIONS,
+                schema_name: POSITIONS_SCHEMA,
+                schema_encoding: "ros2msg",
+                schema_data: POSITIONS_MSG.as_bytes().to_vec(),
                 message_encoding: "cdr",
             },
             Stream::ScopeDrive | Stream::ScopeTrigger => ChannelSpec {
@@ -327,6 +371,7 @@ mod tests {
             Stream::CameraFrames,
             Stream::ScopeDrive,
             Stream::ScopeTrigger,
+            Stream::CameraPositions,
         ]);
         let mut seen = [false; STREAMS];
         for s in streams {

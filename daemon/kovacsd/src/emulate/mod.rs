@@ -2,6 +2,8 @@
 //! emulator of its real counterpart, so that the lab's drivers run unchanged against the
 //! digital twin. The rig runs paced to the wall clock, as real hardware does.
 
+mod phantom;
+
 use anyhow::{Context, Result, bail};
 use kovacs_drivers::keysight::emulator::{EmulatorHandle, ScopeEmulator};
 use kovacs_drivers::lab::config::{
@@ -139,12 +141,32 @@ pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emula
             .with_context(|| format!("cannot link {} to {pty}", link.display()))?;
     }
 
-    let CameraSection::FrameLink(camera) = &config.camera;
-    let listener = tokio::net::TcpListener::bind(address("camera.address", &camera.address)?)
-        .await
-        .context("cannot serve the frame link")?;
-    let camera_addr = listener.local_addr()?;
-    let camera_task = tokio::spawn(frame_link::serve(listener, rig.camera));
+    let (camera_task, camera_at) = match &config.camera {
+        CameraSection::FrameLink(camera) => {
+            let listener =
+                tokio::net::TcpListener::bind(address("camera.address", &camera.address)?)
+                    .await
+                    .context("cannot serve the frame link")?;
+            let camera_addr = listener.local_addr()?;
+            let task = tokio::spawn(frame_link::serve(listener, rig.camera));
+            (task, camera_addr.to_string())
+        }
+        CameraSection::PhantomFolder(camera) => {
+            std::fs::create_dir_all(&camera.folder).with_context(|| {
+                format!("cannot create the clip folder {}", camera.folder.display())
+            })?;
+            let wall_epoch = std::time::SystemTime::now() - epoch.elapsed();
+            let phantom = phantom::EmulatedPhantom {
+                camera: rig.camera,
+                recording: camera.recording,
+                folder: camera.folder.clone(),
+                epoch,
+                wall_epoch,
+            };
+            let task = tokio::spawn(phantom.run());
+            (task, camera.folder.display().to_string())
+        }
+    };
 
     let set = |table: &mut toml::Table, section: &str, key: &str, value: String| {
         if let Some(toml::Value::Table(t)) = table.get_mut(section) {
@@ -164,13 +186,15 @@ pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emula
         "address",
         daq_emulator.address().to_string(),
     );
-    set(&mut table, "camera", "address", camera_addr.to_string());
+    if matches!(config.camera, CameraSection::FrameLink(_)) {
+        set(&mut table, "camera", "address", camera_at.clone());
+    }
     set(&mut table, "trigger", "port", pty.clone());
     tracing::info!(
         scope = %scope_addr,
         controller = %controller.address(),
         daq = %daq_emulator.address(),
-        camera = %camera_addr,
+        camera = %camera_at,
         trigger = %pty,
         "emulated rig served"
     );
