@@ -438,6 +438,13 @@ impl SimCamera {
     pub fn triggered_at(&self) -> Option<f64> {
         self.world.lock().camera.as_ref().and_then(|r| r.trigger)
     }
+
+    /// Brings a paced world up to the wall clock now. A camera that records on its own calls
+    /// this every few milliseconds, so that the world advances (and renders) in short steps
+    /// and never holds its lock for long against the other instruments.
+    pub async fn catch_up(&self) -> Result<()> {
+        self.world.catch_up().await
+    }
 }
 
 impl Camera for SimCamera {

@@ -268,10 +268,15 @@ impl PhantomFolderCamera {
     }
 
     fn judge(&self, path: &Path, armed: &Armed, stopped: SystemTime) -> Verdict {
-        let file = match CineFile::open(path) {
+        let mut file = match CineFile::open(path) {
             Ok(f) => f,
             Err(e) => return Verdict::Incomplete(e.to_string()),
         };
+        // The headers and offsets come first: a file is whole once its last image is there.
+        let last = file.frame_count().saturating_sub(1);
+        if let Err(e) = file.read_frame(last) {
+            return Verdict::Incomplete(e.to_string());
+        }
         let h = file.header();
         let trigger = h.trigger_time.as_secs_f64();
         let tol = self.config.clock_tolerance;

@@ -83,7 +83,7 @@ fn address(field: &str, text: &str) -> Result<SocketAddr> {
 pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emulation> {
     let config = RigConfig::from_toml(template, "emulated rig")?;
     let mut table: toml::Table = toml::from_str(template)?;
-    let rig = build_rig(scene, seed, Some(1.0))?;
+    let rig = build_rig(scene.clone(), seed, Some(1.0))?;
     let epoch = rig
         .clock
         .wall_epoch()
@@ -152,6 +152,14 @@ pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emula
             (task, camera_addr.to_string())
         }
         CameraSection::PhantomFolder(camera) => {
+            if scene.camera.output != kovacs_sim::scene::CameraOutput::Images {
+                bail!(
+                    "the rig's camera saves .cine clips (`camera.driver = \"phantom-folder\"`): \
+                     the scene {} must render images (`[camera] output = \"images\"`, e.g. \
+                     sim-backend/scenes/md-small-images.toml)",
+                    scene.name
+                );
+            }
             std::fs::create_dir_all(&camera.folder).with_context(|| {
                 format!("cannot create the clip folder {}", camera.folder.display())
             })?;

@@ -13,6 +13,9 @@ use kovacs_sim::rig::SimCamera;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+/// How often the recording world is brought up to the wall clock.
+const STEP: Duration = Duration::from_millis(10);
+
 pub(super) struct EmulatedPhantom {
     pub camera: SimCamera,
     pub recording: PhantomConfig,
@@ -40,7 +43,14 @@ impl EmulatedPhantom {
             };
             let end = trigger + f64::from(post) / fps.value();
             let at = self.epoch + Duration::from_secs_f64(end.max(0.0));
-            tokio::time::sleep_until(at.into()).await;
+            // Frames are rendered as the world advances: in steps of STEP, not all at the end.
+            while Instant::now() < at {
+                tokio::time::sleep(STEP.min(at - Instant::now())).await;
+                self.camera
+                    .catch_up()
+                    .await
+                    .map_err(std::io::Error::other)?;
+            }
             let clip = self.camera.stop().await.map_err(std::io::Error::other)?;
             let images: Vec<_> = clip
                 .frames
