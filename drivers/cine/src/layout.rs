@@ -38,6 +38,12 @@ pub mod bitmap {
     pub const BI_SIZE_IMAGE: usize = 20;
     /// `BI_RGB`: uncompressed.
     pub const BI_RGB: u32 = 0;
+    /// `BI_PACKED`: 10-bit samples, 4 in 5 bytes, most significant bit first.
+    pub const BI_PACKED: u32 = 256;
+    /// `BI_PACKED_12L`: 12-bit linear samples, 2 in 3 bytes, most significant bit first.
+    pub const BI_PACKED_12L: u32 = 1024;
+    /// `biBitCount` of a packed image: the depth it unpacks to, as Phantom software writes it.
+    pub const PACKED_BIT_COUNT: u16 = 16;
 }
 
 /// The fields of `SETUP` (at `OffSetup`) that are read or written.
@@ -59,21 +65,33 @@ pub mod setup {
     pub const FRAME_RATE: usize = 768;
     /// u32, frames recorded after the trigger.
     pub const POST_TRIGGER: usize = 780;
+    /// u32, the software version whose SETUP layout the file holds (pims drops the fields a
+    /// version did not have).
+    pub const SOFTWARE_VERSION: usize = 800;
     pub const CFA: usize = 808;
     /// u32, significant bits per pixel (8 to 16; stored on 8 or 16).
     pub const REAL_BPP: usize = 896;
     pub const SHUTTER_NS: usize = 1568;
+    /// i32, the sample value of black (software 691 on).
+    pub const BLACK_LEVEL: usize = 5732;
+    /// i32, the sample value of saturation (software 691 on).
+    pub const WHITE_LEVEL: usize = 5736;
     /// The shortest SETUP that holds `FrameRate` and `PostTrigger` (software 551, 2001 on).
     pub const MIN_LENGTH: usize = 804;
     /// The SETUP up to `CineName` (software 702, 2011), what the writer produces.
     pub const WRITTEN_LENGTH: usize = 7240;
+    /// The `SoftwareVersion` of that layout.
+    pub const WRITTEN_SOFTWARE_VERSION: u32 = 702;
     pub const MARK_BYTES: [u8; 2] = *b"ST";
 }
 
 /// Tagged information blocks, between the SETUP and the image offsets: `BlockSize` (u32,
-/// header included), `Type` (u16), `Reserved` (u16), data.
+/// header included), `Type` (u16), `Reserved` (u16), data. Phantom files hold 1 in `Reserved`
+/// where another block follows and 0 in the last; pims stops at the first 0.
 pub mod tagged {
     pub const HEADER: usize = 8;
+    /// Offset of `Reserved` in the block header.
+    pub const RESERVED: usize = 6;
     /// One TIME64 per image in the file.
     pub const TIME_ONLY: u16 = 1002;
     /// One u32, 0.32 fixed-point seconds, per image in the file.

@@ -52,11 +52,12 @@
 
 mod config;
 pub mod layout;
+mod packing;
 mod reader;
 mod writer;
 
 pub use config::{PhantomConfig, PhantomConfigError};
-pub use reader::{CineFile, CineHeader, CineSetup};
+pub use reader::{CineFile, CineHeader, CineSetup, Levels};
 pub use writer::{CineSpec, CineWriter, WriteError};
 
 use std::path::PathBuf;
@@ -124,7 +125,7 @@ pub enum RowOrder {
 pub struct Image {
     pub width: u32,
     pub height: u32,
-    /// Bits per sample as stored: 8 or 16.
+    /// Bits per sample as stored: 8 or 16, or 10 and 12 for packed images (unpacked here).
     pub bits: u8,
     /// `width * height` samples, row after row from the top.
     pub pixels: Vec<u16>,
@@ -168,7 +169,10 @@ pub enum CineError {
     OffsetOutOfRange { what: String, offset: u64, len: u64 },
     #[error("unsupported compression: {0}")]
     UnsupportedCompression(String),
-    #[error("unsupported bit depth: {0} bits per pixel (8- and 16-bit gray are read)")]
+    #[error(
+        "unsupported bit depth: {0} bits per pixel (8- and 16-bit gray, and packed 10- and \
+         12-bit gray, are read)"
+    )]
     UnsupportedBitDepth(u16),
     #[error("unsupported CINEFILEHEADER version {0} (version 1 is read)")]
     UnsupportedVersion(u16),

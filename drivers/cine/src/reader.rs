@@ -2,6 +2,7 @@
 
 use super::config::PhantomConfig;
 use super::layout::{annotation, bitmap, header, i32_at, setup, tagged, u16_at, u32_at};
+use super::packing;
 use super::{CineError, CineTime, Image, RowOrder};
 use kovacs_rig::Hertz;
 use std::fs::File;
@@ -31,6 +32,10 @@ pub struct CineSetup {
     pub real_bpp: Option<u32>,
     /// `ShutterNs`: exposure, nanoseconds.
     pub shutter_ns: Option<u32>,
+    /// `BlackLevel`: the stored sample value of no light (64 on a Phantom's 12-bit raw clips).
+    pub black_level: Option<i32>,
+    /// `WhiteLevel`: the stored sample value of saturation (4064 on the same clips).
+    pub white_level: Option<i32>,
 }
 
 /// The headers of a .cine file, decoded.
@@ -48,11 +53,13 @@ pub struct CineHeader {
     pub off_setup: u32,
     pub off_image_offsets: u32,
     pub trigger_time: CineTime,
-    /// `biWidth`, `|biHeight|`, and the order the sign of `biHeight` gives.
+    /// `biWidth`, `|biHeight|`, and the order the rows are stored in: the sign of `biHeight`
+    /// for 8- and 16-bit images; top row first for packed ones whatever the sign (Phantom
+    /// software stores them so under a positive `biHeight`, and pims and pycine read them so).
     pub width: u32,
     pub height: u32,
     pub row_order: RowOrder,
-    /// `biBitCount`: 8 or 16.
+    /// `biBitCount`: 8 or 16; 16 for packed images too (the depth they unpack to).
     pub bit_count: u16,
     pub bi_compression: u32,
     pub bi_size_image: u32,
@@ -71,9 +78,22 @@ impl CineHeader {
         self.image_count - self.pre_trigger_frames()
     }
 
-    /// Bytes of pixel data per image.
+    /// Bits per sample as stored: 8 or 16, or 10 and 12 for `BI_PACKED` and `BI_PACKED_12L`.
+    pub fn sample_bits(&self) -> u8 {
+        sample_bits(self.bit_count, self.bi_compression)
+    }
+
+    /// Whether the samples are packed (10 or 12 bits, no padding between rows).
+    pub fn is_packed(&self) -> bool {
+        self.bi_compression != bitmap::BI_RGB
+    }
+
+    /// Bytes of pixel data per image: `biSizeImage` in a well-formed file.
     pub fn frame_bytes(&self) -> u64 {
-        u64::from(self.width) * u64::from(self.height) * u64::from(self.bit_count / 8)
+        packing::packed_len(
+            u64::from(self.width) * u64::from(self.height),
+            self.sample_bits(),
+        )
     }
 }
 
@@ -199,18 +219,60 @@ impl<R: Read + Seek> CineFile<R> {
         let size_at = start + u64::from(ann) - 4;
         let image_size = u32_at(&at.read(size_at, 4, &what("size"))?, 0);
         let need = h.frame_bytes();
+        // Only a short size is refused: a P10 clip saved by Phantom software 800 (the
+        // CineFiles.jl test data) holds its 20480 bytes per image under an ImageSize whose
+        // high byte is not zero, and the next image starts right after those bytes.
         if u64::from(image_size) < need {
             return Err(CineError::Invalid {
                 field: "ImageSize",
                 message: format!(
-                    "image {i}: {image_size} bytes, {need} needed for {}x{} at {} bits \
-                     (packed pixels are not read)",
-                    h.width, h.height, h.bit_count
+                    "image {i}: {image_size} bytes, {need} needed for {}x{} at {} bits",
+                    h.width,
+                    h.height,
+                    h.sample_bits()
                 ),
             });
         }
         let raw = at.read(start + u64::from(ann), need as usize, &what("pixels"))?;
         Ok(decode(h, &raw))
+    }
+
+    /// How this file's samples map to the sensor's scale, from `BlackLevel`, `WhiteLevel` and
+    /// `RealBPP`. A SETUP too old to hold the levels leaves black at 0 and white at the full
+    /// scale. Packed 10-bit files are refused: their codes are not linear in light (pycine and
+    /// CineFiles.jl put them through a 1024-entry linearisation table from Vision Research
+    /// before applying fixed levels 64 and 4064), and that table is not part of this crate.
+    pub fn levels(&self) -> Result<Levels, CineError> {
+        let h = &self.header;
+        if h.bi_compression == bitmap::BI_PACKED {
+            return Err(CineError::UnsupportedCompression(
+                "levels of packed 10-bit images (biCompression 256): their codes need the \
+                 camera's linearisation table; read_frame returns the codes"
+                    .into(),
+            ));
+        }
+        let bits = match h.setup.real_bpp {
+            Some(b @ 1..=16) => b as u8,
+            _ => h.sample_bits(),
+        };
+        let black = h.setup.black_level.unwrap_or(0);
+        let white = h.setup.white_level.unwrap_or((1 << bits) - 1);
+        if white <= black {
+            return Err(CineError::Invalid {
+                field: "SETUP.WhiteLevel",
+                message: format!("{white}, not above BlackLevel {black}"),
+            });
+        }
+        Ok(Levels { black, white, bits })
+    }
+
+    /// Frame `i` as tracking should see it: black at 0 and saturation at the full scale of
+    /// `RealBPP` bits, whatever offset and range the camera stored, so that thresholds and
+    /// intensities mean the same in every clip. [`CineFile::read_frame`] keeps the samples as
+    /// stored.
+    pub fn read_frame_by_levels(&mut self, i: usize) -> Result<Image, CineError> {
+        let levels = self.levels()?;
+        Ok(levels.apply(&self.read_frame(i)?))
     }
 
     /// The underlying reader back.
@@ -221,12 +283,14 @@ impl<R: Read + Seek> CineFile<R> {
 
 /// Samples from stored bytes, rows turned top-down.
 fn decode(h: &CineHeader, raw: &[u8]) -> Image {
-    let pixels: Vec<u16> = match h.bit_count {
+    let n = h.width as usize * h.height as usize;
+    let pixels: Vec<u16> = match h.sample_bits() {
         8 => raw.iter().map(|&b| u16::from(b)).collect(),
-        _ => raw
+        16 => raw
             .chunks_exact(2)
             .map(|c| u16::from_le_bytes([c[0], c[1]]))
             .collect(),
+        bits => packing::unpack(raw, bits, n),
     };
     let pixels = match h.row_order {
         RowOrder::TopDown => pixels,
@@ -240,8 +304,64 @@ fn decode(h: &CineHeader, raw: &[u8]) -> Image {
     Image {
         width: h.width,
         height: h.height,
-        bits: h.bit_count as u8,
+        bits: h.sample_bits(),
         pixels,
+    }
+}
+
+/// Bits per stored sample for a `biBitCount` and `biCompression` already checked.
+fn sample_bits(bit_count: u16, bi_compression: u32) -> u8 {
+    match bi_compression {
+        bitmap::BI_PACKED => 10,
+        bitmap::BI_PACKED_12L => 12,
+        _ => bit_count as u8,
+    }
+}
+
+/// How stored samples map to the sensor's scale: `black` to 0, `white` to `2^bits - 1`,
+/// clamped. The arithmetic is that of numpy's `interp`, which pycine and CineFiles.jl apply
+/// (an f64 slope, then truncation), so the values equal what those readers show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Levels {
+    /// `BlackLevel`: the stored value that maps to 0.
+    pub black: i32,
+    /// `WhiteLevel`: the stored value that maps to the full scale.
+    pub white: i32,
+    /// The full scale's bits: `RealBPP`.
+    pub bits: u8,
+}
+
+impl Levels {
+    /// The full-scale value, `2^bits - 1`.
+    pub fn full_scale(&self) -> u16 {
+        ((1u32 << self.bits) - 1) as u16
+    }
+
+    pub fn map(&self, sample: u16) -> u16 {
+        let (x, black, white) = (
+            i64::from(sample),
+            i64::from(self.black),
+            i64::from(self.white),
+        );
+        let full = self.full_scale();
+        if x <= black {
+            0
+        } else if x >= white {
+            full
+        } else {
+            let slope = f64::from(full) / (white - black) as f64;
+            (slope * (x - black) as f64) as u16
+        }
+    }
+
+    /// `image` with every sample mapped, at the full scale's depth.
+    pub fn apply(&self, image: &Image) -> Image {
+        Image {
+            width: image.width,
+            height: image.height,
+            bits: self.bits,
+            pixels: image.pixels.iter().map(|&p| self.map(p)).collect(),
+        }
     }
 }
 
@@ -345,13 +465,38 @@ fn read_header<R: Read + Seek>(at: &mut At<'_, R>) -> Result<CineHeader, CineErr
             message: format!("{bi_height}, not an image height"),
         });
     }
-    if !matches!(bit_count, 8 | 16) {
-        return Err(CineError::UnsupportedBitDepth(bit_count));
+    match bi_compression {
+        bitmap::BI_RGB if !matches!(bit_count, 8 | 16) => {
+            return Err(CineError::UnsupportedBitDepth(bit_count));
+        }
+        bitmap::BI_RGB => {}
+        bitmap::BI_PACKED | bitmap::BI_PACKED_12L if bit_count != bitmap::PACKED_BIT_COUNT => {
+            return Err(CineError::UnsupportedCompression(format!(
+                "biCompression {bi_compression} (packed) with biBitCount {bit_count}: \
+                 Phantom software writes packed images with biBitCount 16"
+            )));
+        }
+        bitmap::BI_PACKED | bitmap::BI_PACKED_12L => {}
+        n => {
+            return Err(CineError::UnsupportedCompression(format!(
+                "biCompression {n} (256 and 1024, packed 10 and 12 bits, are read)"
+            )));
+        }
     }
-    if bi_compression != bitmap::BI_RGB {
-        return Err(CineError::UnsupportedCompression(format!(
-            "biCompression {bi_compression} (packed or compressed pixels)"
-        )));
+    let width = bi_width as u32;
+    let height = bi_height.unsigned_abs();
+    let bi_size_image = u32_at(&bi, bitmap::BI_SIZE_IMAGE);
+    let bits = sample_bits(bit_count, bi_compression);
+    let need = packing::packed_len(u64::from(width) * u64::from(height), bits);
+    // Zero is the DIB's "not given" for uncompressed images; a packed size must be stated.
+    let unstated = bi_size_image == 0 && bi_compression == bitmap::BI_RGB;
+    if u64::from(bi_size_image) != need && !unstated {
+        return Err(CineError::Invalid {
+            field: "biSizeImage",
+            message: format!(
+                "{bi_size_image} bytes, but {width}x{height} samples of {bits} bits take {need}"
+            ),
+        });
     }
     Ok(CineHeader {
         compression,
@@ -367,16 +512,16 @@ fn read_header<R: Read + Seek>(at: &mut At<'_, R>) -> Result<CineHeader, CineErr
             fractions: u32_at(&b, header::TRIGGER_TIME),
             seconds: u32_at(&b, header::TRIGGER_TIME + 4),
         },
-        width: bi_width as u32,
-        height: bi_height.unsigned_abs(),
-        row_order: if bi_height > 0 {
+        width,
+        height,
+        row_order: if bi_height > 0 && bi_compression == bitmap::BI_RGB {
             RowOrder::BottomUp
         } else {
             RowOrder::TopDown
         },
         bit_count,
         bi_compression,
-        bi_size_image: u32_at(&bi, bitmap::BI_SIZE_IMAGE),
+        bi_size_image,
         setup: read_setup(at, off_setup.into())?,
     })
 }
@@ -404,6 +549,7 @@ fn read_setup<R: Read + Seek>(at: &mut At<'_, R>, off: u64) -> Result<CineSetup,
     }
     let s = at.read(off, length.into(), "SETUP")?;
     let field = |at: usize| (at + 4 <= s.len()).then(|| u32_at(&s, at));
+    let signed = |at: usize| field(at).map(|v| v as i32);
     let frame_rate = match u32_at(&s, setup::FRAME_RATE) {
         0 => u32::from(u16_at(&s, setup::FRAME_RATE_16)),
         r => r,
@@ -428,6 +574,8 @@ fn read_setup<R: Read + Seek>(at: &mut At<'_, R>, off: u64) -> Result<CineSetup,
         cfa: field(setup::CFA),
         real_bpp: field(setup::REAL_BPP),
         shutter_ns: field(setup::SHUTTER_NS),
+        black_level: signed(setup::BLACK_LEVEL),
+        white_level: signed(setup::WHITE_LEVEL),
     })
 }
 

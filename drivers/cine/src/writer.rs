@@ -7,9 +7,14 @@
 //! The frame count is fixed up front ([`CineSpec::frame_count`]): the blocks sized by it come
 //! before the images, and are filled in by [`CineWriter::finish`]. A writer dropped before
 //! `finish` leaves a file with zero offsets and time stamps, which the reader refuses.
+//!
+//! Frames stream: each goes to the output as it is written and is not kept, so a clip of any
+//! length takes one frame's bytes of memory plus 16 bytes per frame (its offset and time
+//! stamp, written by `finish`).
 
 use super::config::{PhantomConfig, PhantomConfigError};
 use super::layout::{bitmap, header, put_i32, put_u16, put_u32, setup, tagged};
+use super::packing;
 use super::{CineTime, Image, RowOrder};
 use kovacs_rig::Hertz;
 use std::fs::File;
@@ -21,10 +26,24 @@ use std::path::Path;
 pub struct CineSpec {
     pub width: u32,
     pub height: u32,
-    /// Bits per stored sample: 8 or 16.
+    /// Bits per stored sample: 8 or 16, or 10 or 12 when `packed`.
     pub bits: u8,
+    /// Store the samples packed (`BI_PACKED` for 10 bits, `BI_PACKED_12L` for 12), as the
+    /// Phantom software saves a 12-bit sensor's clips to save space. Set by
+    /// [`CineSpec::pack`].
+    pub packed: bool,
     /// Significant bits (`RealBPP`), at most `bits`: 12 for a 12-bit sensor stored on 16.
     pub real_bits: u32,
+    /// `BlackLevel`: the sample value of no light. Readers that apply the levels (pycine,
+    /// CineFiles.jl, this crate's [`crate::CineFile::read_frame_by_levels`]) map it to 0.
+    pub black_level: i32,
+    /// `WhiteLevel`: the sample value of saturation, mapped to `2^real_bits - 1`; `None`
+    /// writes `2^real_bits - 1` itself, so the samples are shown as they are (a 0 here would
+    /// show every pixel saturated). A Phantom's own 12-bit clips hold 64 and 4064.
+    pub white_level: Option<i32>,
+    /// Rows as stored: bottom-up (a positive `biHeight`) or top-down (negative) for 8 and 16
+    /// bits; packed images are always top-down under a positive `biHeight`, as Phantom
+    /// software writes them.
     pub row_order: RowOrder,
     /// Stored rounded to whole frames per second, as the camera does.
     pub frame_rate: Hertz,
@@ -47,7 +66,10 @@ impl CineSpec {
             width,
             height,
             bits,
+            packed: false,
             real_bits: u32::from(bits),
+            black_level: 0,
+            white_level: None,
             row_order: RowOrder::BottomUp,
             frame_rate: Hertz::new(1000.0).expect("1000 Hz is a frequency"),
             first_image_no: 0,
@@ -77,6 +99,21 @@ impl CineSpec {
         })
     }
 
+    /// The same clip with its 10- or 12-bit samples packed, top row first.
+    pub fn pack(self) -> CineSpec {
+        CineSpec {
+            packed: true,
+            row_order: RowOrder::TopDown,
+            ..self
+        }
+    }
+
+    /// The `WhiteLevel` written: [`CineSpec::white_level`] or the full scale of `real_bits`.
+    pub fn white_level_written(&self) -> i32 {
+        self.white_level
+            .unwrap_or_else(|| ((1u64 << self.real_bits.min(31)) - 1) as i32)
+    }
+
     /// The nominal time stamp of frame `i`: the trigger time plus its image number over the
     /// frame rate.
     pub fn nominal_time(&self, i: u32) -> CineTime {
@@ -86,12 +123,20 @@ impl CineSpec {
             .unwrap_or_default()
     }
 
-    fn bytes_per_sample(&self) -> u64 {
-        u64::from(self.bits / 8)
+    fn samples(&self) -> u64 {
+        u64::from(self.width) * u64::from(self.height)
     }
 
     fn frame_bytes(&self) -> u64 {
-        u64::from(self.width) * u64::from(self.height) * self.bytes_per_sample()
+        packing::packed_len(self.samples(), self.bits)
+    }
+
+    fn bi_compression(&self) -> u32 {
+        match (self.packed, self.bits) {
+            (true, 10) => bitmap::BI_PACKED,
+            (true, _) => bitmap::BI_PACKED_12L,
+            (false, _) => bitmap::BI_RGB,
+        }
     }
 }
 
@@ -144,8 +189,8 @@ impl<W: Write + Seek> CineWriter<W> {
         write_header(&mut b, &spec, off_setup, off_image_offsets);
         write_bitmap(&mut b[off_image_header..off_setup], &spec);
         write_setup(&mut b[off_setup..times_at], &spec);
-        block_header(&mut b[times_at..], tagged::TIME_ONLY, 8 * n);
-        block_header(&mut b[exposures_at..], tagged::EXPOSURE_ONLY, 4 * n);
+        block_header(&mut b[times_at..], tagged::TIME_ONLY, 8 * n, true);
+        block_header(&mut b[exposures_at..], tagged::EXPOSURE_ONLY, 4 * n, false);
         let exposure = ((f64::from(spec.exposure_ns) * 1e-9 * 4_294_967_296.0).round() as u64)
             .min(u64::from(u32::MAX)) as u32;
         for i in 0..n {
@@ -199,7 +244,7 @@ impl<W: Write + Seek> CineWriter<W> {
                 s.height
             ));
         }
-        let max = if s.bits == 8 { 0xff } else { 0xffff };
+        let max = ((1u32 << s.bits) - 1) as u16;
         if let Some(p) = image.pixels.iter().find(|&&p| p > max) {
             return fail(format!("sample {p} does not fit in {} bits", s.bits));
         }
@@ -213,14 +258,11 @@ impl<W: Write + Seek> CineWriter<W> {
             RowOrder::TopDown => Box::new(image.pixels.chunks_exact(s.width as usize)),
             RowOrder::BottomUp => Box::new(image.pixels.chunks_exact(s.width as usize).rev()),
         };
-        for row in rows {
-            for &p in row {
-                if s.bits == 8 {
-                    bytes.push(p as u8);
-                } else {
-                    bytes.extend_from_slice(&p.to_le_bytes());
-                }
-            }
+        let samples = rows.flatten().copied();
+        match s.bits {
+            8 => bytes.extend(samples.map(|p| p as u8)),
+            16 => bytes.extend(samples.flat_map(u16::to_le_bytes)),
+            bits => packing::pack(samples, bits, &mut bytes),
         }
         self.out.seek(SeekFrom::Start(self.pos))?;
         self.out.write_all(&bytes)?;
@@ -261,8 +303,34 @@ impl<W: Write + Seek> CineWriter<W> {
 
 fn validate(s: &CineSpec) -> Result<(), WriteError> {
     let fail = |m: String| Err(WriteError::Spec(m));
-    if !matches!(s.bits, 8 | 16) {
-        return fail(format!("{} bits per sample (8 or 16 are written)", s.bits));
+    match (s.packed, s.bits) {
+        (false, 8 | 16) | (true, 10 | 12) => {}
+        (false, 10 | 12) => {
+            return fail(format!(
+                "{}-bit samples are written packed (CineSpec::pack), or on 16 bits",
+                s.bits
+            ));
+        }
+        (false, b) => return fail(format!("{b} bits per sample (8 or 16 are written)")),
+        (true, b) => return fail(format!("{b}-bit samples packed (10 or 12 are packed)")),
+    }
+    if s.packed {
+        if s.row_order != RowOrder::TopDown {
+            return fail(
+                "packed images are stored top row first (Phantom software, pims and pycine \
+                 know no other order)"
+                    .into(),
+            );
+        }
+        let group = packing::group(s.bits);
+        if !s.samples().is_multiple_of(u64::from(group)) {
+            return fail(format!(
+                "{}x{}: packed {}-bit images hold whole groups of {group} samples (the \
+                 packing runs across rows without padding, and no reader reads a partial \
+                 group)",
+                s.width, s.height, s.bits
+            ));
+        }
     }
     if s.real_bits == 0 || s.real_bits > u32::from(s.bits) {
         return fail(format!(
@@ -278,6 +346,13 @@ fn validate(s: &CineSpec) -> Result<(), WriteError> {
     }
     if s.frame_count == 0 {
         return fail("no frames".into());
+    }
+    if s.white_level_written() <= s.black_level {
+        return fail(format!(
+            "WhiteLevel {} not above BlackLevel {}",
+            s.white_level_written(),
+            s.black_level
+        ));
     }
     let fps = s.frame_rate.value().round();
     if !(1.0..=f64::from(u32::MAX)).contains(&fps) {
@@ -310,13 +385,18 @@ fn write_bitmap(b: &mut [u8], s: &CineSpec) {
         b,
         bitmap::BI_HEIGHT,
         match s.row_order {
-            RowOrder::BottomUp => height,
-            RowOrder::TopDown => -height,
+            RowOrder::TopDown if !s.packed => -height,
+            _ => height,
         },
     );
     put_u16(b, bitmap::BI_PLANES, 1);
-    put_u16(b, bitmap::BI_BIT_COUNT, u16::from(s.bits));
-    put_u32(b, bitmap::BI_COMPRESSION, bitmap::BI_RGB);
+    let bit_count = if s.packed {
+        bitmap::PACKED_BIT_COUNT
+    } else {
+        u16::from(s.bits)
+    };
+    put_u16(b, bitmap::BI_BIT_COUNT, bit_count);
+    put_u32(b, bitmap::BI_COMPRESSION, s.bi_compression());
     put_u32(b, bitmap::BI_SIZE_IMAGE, s.frame_bytes() as u32);
 }
 
@@ -340,13 +420,17 @@ fn write_setup(b: &mut [u8], s: &CineSpec) {
     );
     put_u32(b, setup::FRAME_RATE, fps);
     put_u32(b, setup::POST_TRIGGER, s.post_trigger);
+    put_u32(b, setup::SOFTWARE_VERSION, setup::WRITTEN_SOFTWARE_VERSION);
     put_u32(b, setup::CFA, 0);
     put_u32(b, setup::REAL_BPP, s.real_bits);
     put_u32(b, setup::SHUTTER_NS, s.exposure_ns);
+    put_i32(b, setup::BLACK_LEVEL, s.black_level);
+    put_i32(b, setup::WHITE_LEVEL, s.white_level_written());
 }
 
-fn block_header(b: &mut [u8], kind: u16, data_len: usize) {
+/// `more`: another block follows (1 in `Reserved`, as Phantom files have it).
+fn block_header(b: &mut [u8], kind: u16, data_len: usize, more: bool) {
     put_u32(b, 0, (tagged::HEADER + data_len) as u32);
     put_u16(b, 4, kind);
-    put_u16(b, 6, 0);
+    put_u16(b, tagged::RESERVED, u16::from(more));
 }
