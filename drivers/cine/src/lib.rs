@@ -12,7 +12,15 @@
 //! `pycine/cine.py` (ottomatic-io; the time-only block as `[fractions, seconds]` pairs and the
 //! ctypes SETUP), and a C transcription `vr_cine.h` (the packed SETUP with the software
 //! version each field appeared in). The SETUP offsets in [`layout::setup`] are sums of the
-//! packed field sizes and agree across those sources.
+//! packed field sizes and agree across those sources (`BlackLevel` at 5732 and `WhiteLevel` at
+//! 5736, both in pims' `SETUP_FIELDS` and pycine's ctypes SETUP).
+//!
+//! Packed pixels follow pims `pims/cine.py` (`_ten2sixteen`, `_twelve2sixteen`, picked by
+//! `ImageSize * 8 / pixel count` being 10 or 12) and pycine `pycine/raw.py` (`unpack_10bit`,
+//! `unpack_12bit`, picked by `biCompression` 256 and 1024), which agree bit for bit; and a P10
+//! clip saved by Phantom software 800 with its TIFF export (the CineFiles.jl test data,
+//! stillyslalom/CineFiles.jl `test/data/packed_10.*`) shows the row order and the start of
+//! the pixels.
 //!
 //! | at                  | structure                                         | read                  |
 //! |---------------------|---------------------------------------------------|-----------------------|
@@ -22,30 +30,61 @@
 //! | `OffSetup + Length` | tagged blocks, up to `OffImageOffsets`            | 1002, 1003            |
 //! | `OffImageOffsets`   | `ImageCount` u64 file offsets, one per image      | all                   |
 //! | each offset         | `AnnotationSize` u32, annotation, `ImageSize` u32 | size fields, pixels   |
-//! | ... `+ AnnotationSize` | pixels, `biWidth * abs(biHeight)` samples      | 8/16-bit gray         |
+//! | ... `+ AnnotationSize` | pixels, `biWidth * abs(biHeight)` samples      | 8/16, packed 10/12    |
 //!
-//! From `BITMAPINFOHEADER`: `biWidth`, `biHeight` (its sign is the row order), `biBitCount`,
-//! `biCompression`, `biSizeImage`. From `SETUP`: `Mark` ("ST", a check that `OffSetup` is
-//! right), `Length`, `FrameRate` (`FrameRate16` where it is 0), `PostTrigger`, `TrigFrame`,
-//! `ImWidth`/`ImHeight`, `bFlipV`, and where `Length` holds them `CFA`, `RealBPP`,
-//! `ShutterNs`. Tagged blocks are `BlockSize` u32 (header included), `Type` u16, `Reserved`
-//! u16, data: 1002 is the time-only block (one TIME64 per image of the file), 1003 the
-//! exposure-only block (one u32 of 0.32 fixed-point seconds per image); others are skipped.
+//! From `BITMAPINFOHEADER`: `biWidth`, `biHeight` (its sign is the row order of 8- and 16-bit
+//! images), `biBitCount`, `biCompression`, `biSizeImage` (the pixel bytes of one image,
+//! checked; 0, "not stated", is accepted for uncompressed images). From `SETUP`: `Mark` ("ST",
+//! a check that `OffSetup` is right), `Length`, `FrameRate` (`FrameRate16` where it is 0),
+//! `PostTrigger`, `TrigFrame`, `ImWidth`/`ImHeight`, `bFlipV`, and where `Length` holds them
+//! `CFA`, `RealBPP`, `ShutterNs`, `BlackLevel`, `WhiteLevel` (i32, software 691 on). Tagged
+//! blocks are `BlockSize` u32 (header included), `Type` u16, `Reserved` u16 (1 where another
+//! block follows, 0 in the last; pims stops at the first 0), data: 1002 is the time-only block
+//! (one TIME64 per image of the file), 1003 the exposure-only block (one u32 of 0.32
+//! fixed-point seconds per image); others are skipped.
+//!
+//! Pixels: 8-bit samples are bytes, 16-bit ones little-endian pairs, rows bottom-up under a
+//! positive `biHeight` and top-down under a negative one. Packed images have `biBitCount` 16
+//! (the depth they unpack to) and `biCompression` 256 (`BI_PACKED`, 10 bits, 4 samples in 5
+//! bytes) or 1024 (`BI_PACKED_12L`, 12 bits, 2 samples in 3 bytes): the whole image is one
+//! bit stream, each sample most significant bit first, rows top-down under a positive
+//! `biHeight` and not padded (a row whose samples do not fill a group ends inside a byte, and
+//! the next row goes on from there). `biSizeImage` is then `ceil(width * height * bits / 8)`;
+//! neither pims nor pycine reads a partial last group, so the writer only packs images of
+//! whole groups (`width * height` a multiple of 4, or of 2). `ImageSize` must be at least the
+//! image's bytes; it may say more (the P10 clip above holds a non-zero high byte there).
+//!
+//! Levels: `BlackLevel` is the stored value of no light and `WhiteLevel` that of saturation
+//! (the Phantom clips of the CineFiles.jl test data hold 64 and 4064 at 12 bits, 4 and 254 at
+//! 8). pycine maps them onto `0..2^RealBPP - 1` with numpy's `interp` (clamped, then
+//! truncated), CineFiles.jl onto 0..1, and [`CineFile::read_frame_by_levels`] as pycine does.
+//! That is what tracking should read, so that a threshold means the same in every clip;
+//! [`CineFile::read_frame`] keeps the samples as stored. P10 codes are not linear: pycine and
+//! CineFiles.jl put them through a 1024-entry table from Vision Research (pycine `linLUT`)
+//! onto 12 bits and then map 64..4064, whatever the file's levels say (64 and 1014, in the
+//! codes' scale, in the CineFiles.jl P10 clips). That table is not here, so P10 frames are
+//! read as codes and not mapped. The writer writes `BlackLevel` 0 and `WhiteLevel`
+//! `2^RealBPP - 1` unless told otherwise ([`CineSpec`]), so that those readers show its
+//! samples as they are (with both levels 0, pycine shows every pixel saturated).
 //!
 //! TIME64 is 32.32 fixed-point seconds since 1970, stored as `fractions` (u32, low word) then
 //! `seconds` (u32); the two lowest fraction bits carry IRIG flags and are read as part of the
 //! fraction (an error under 1 ns). Image numbers count from the trigger: image `i` of the file
 //! is number `FirstImageNo + i`, the trigger frame is 0, negative numbers are pre-trigger.
 //!
-//! Read: uncompressed gray images (`Compression` 0, `biCompression` 0), 8 or 16 bits per pixel
-//! as stored (16-bit samples little-endian, `RealBPP` significant bits), either row order;
-//! version 1 headers (64-bit image offsets). Not read: JPEG-compressed (1) and raw color
-//! (`Compression` 2, CFA) files, packed 10/12-bit images, 24/48-bit color, the annotation
-//! contents, the analog/binary signal, range and time-code blocks, and the SETUP fields not
-//! listed (lens, color processing, the 4 KB description). The pre-trigger frame count is not a
-//! SETUP field: it is what the file holds before image number 0 (`-FirstImageNo`), and
-//! `PostTrigger` is the camera's setting. `bFlipV` is reported but not applied: it is a viewer
-//! setting, and the row order is the `biHeight` sign.
+//! Read and written: gray images (`Compression` 0) uncompressed (`biCompression` 0) at 8 or 16
+//! bits per pixel (`RealBPP` significant bits), either row order, and packed at 10 bits
+//! (`biCompression` 256) or 12 (1024), unpacked to u16; `BlackLevel`/`WhiteLevel`; version 1
+//! headers (64-bit image offsets). Not read: JPEG-compressed (1) and raw color (`Compression`
+//! 2, CFA) files, the linearisation of P10 codes, 24/48-bit color, the annotation contents,
+//! the analog/binary signal, range and time-code blocks, and the SETUP fields not listed (lens,
+//! color processing, the 4 KB description). The pre-trigger frame count is not a SETUP field:
+//! it is what the file holds before image number 0 (`-FirstImageNo`), and `PostTrigger` is the
+//! camera's setting. `bFlipV` is reported but not applied: it is a viewer setting, and the row
+//! order is the `biHeight` sign (or top-down, for packed images).
+//!
+//! The writer's clips are read by pycine (pycine-lite 0.4.0) and pims 0.7 in every depth, to
+//! the pixel: `tests/third_party.rs` runs `scripts/check_cine_readers.py`.
 //!
 //! Frames are read one at a time with `Seek`: opening reads the headers, the offsets and the
 //! time blocks (20 bytes per frame); a frame costs its own bytes only.

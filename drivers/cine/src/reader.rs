@@ -319,8 +319,8 @@ fn sample_bits(bit_count: u16, bi_compression: u32) -> u8 {
 }
 
 /// How stored samples map to the sensor's scale: `black` to 0, `white` to `2^bits - 1`,
-/// clamped. The arithmetic is that of numpy's `interp`, which pycine and CineFiles.jl apply
-/// (an f64 slope, then truncation), so the values equal what those readers show.
+/// clamped. The arithmetic is that of numpy's `interp` as pycine applies it (an f64 slope,
+/// then truncation), so the values equal what pycine shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Levels {
     /// `BlackLevel`: the stored value that maps to 0.
