@@ -54,15 +54,23 @@ pub enum RunError {
     Cancelled,
     #[error("a realization task failed: {0}")]
     Task(String),
-    /// The realization ended (failed, or was cancelled), and the stop that followed was not
-    /// confirmed: what the operator must hear first.
-    #[error("{stop}; the realization had ended: {cause}")]
+    /// The stop that followed a realization (finished, failed or cancelled) was not
+    /// confirmed: what the operator must hear first, whatever else went wrong.
+    #[error("{stop}{ended}", ended = ended(.cause))]
     ShakerUnknown {
         stop: DriverError,
-        cause: Box<RunError>,
+        /// Why the realization had ended, where it failed.
+        cause: Option<Box<RunError>>,
     },
     #[error("internal error: {0}")]
     Internal(&'static str),
+}
+
+fn ended(cause: &Option<Box<RunError>>) -> String {
+    cause
+        .as_ref()
+        .map(|c| format!("; the realization had ended: {c}"))
+        .unwrap_or_default()
 }
 
 impl RunError {

@@ -247,11 +247,11 @@ where
     pool.release(rig).await;
     match (result, stopped) {
         (Ok(out), Ok(())) => Ok(out),
-        (Ok(_), Err(stop)) => Err(RunError::Driver(stop)),
+        (Ok(_), Err(stop)) => Err(RunError::ShakerUnknown { stop, cause: None }),
         (Err(cause), Ok(())) => Err(cause),
         (Err(cause), Err(stop)) => Err(RunError::ShakerUnknown {
             stop,
-            cause: Box::new(cause),
+            cause: Some(Box::new(cause)),
         }),
     }
 }

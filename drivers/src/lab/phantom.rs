@@ -277,8 +277,7 @@ impl PhantomFolderCamera {
         if let Err(e) = file.read_frame(last) {
             return Verdict::Incomplete(e.to_string());
         }
-        let h = file.header();
-        let trigger = h.trigger_time.as_secs_f64();
+        let trigger = file.header().trigger_time.as_secs_f64();
         let tol = self.config.clock_tolerance;
         let (from, to) = (unix(armed.at) - tol, unix(stopped) + tol);
         if trigger < from || trigger > to {
@@ -287,7 +286,17 @@ impl PhantomFolderCamera {
                 path.display()
             ));
         }
-        let rate = f64::from(h.setup.frame_rate);
+        if let Err(e) = file.levels() {
+            return Verdict::Refused(err(
+                ErrorKind::Protocol,
+                format!(
+                    "the clip {}: {e}; save clips as 12-bit packed, 8- or 16-bit in the \
+                     camera's software",
+                    path.display()
+                ),
+            ));
+        }
+        let rate = f64::from(file.header().setup.frame_rate);
         let want = armed.fps.value();
         // The camera stores the rate as a whole number of frames per second.
         if (rate - want).abs() > 0.5 {
@@ -302,6 +311,7 @@ impl PhantomFolderCamera {
         // Every frame interval of the record, from the trigger to the stop.
         let record = (unix(stopped) - trigger).max(0.0);
         let needed = (record * rate).floor() as u64 + 1;
+        let h = file.header();
         let post = u64::from(h.post_trigger_frames());
         if post < needed {
             return Verdict::Refused(err(
@@ -411,7 +421,7 @@ fn read_clip(
         if number as u64 >= needed {
             break;
         }
-        let img = file.read_frame(i).map_err(bad)?;
+        let img = file.read_frame_by_levels(i).map_err(bad)?;
         let (w, h) = (img.width as usize, img.height as usize);
         let image = Image::new(w, h, bits, img.pixels).map_err(|e| {
             err(

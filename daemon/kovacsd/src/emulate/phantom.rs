@@ -5,7 +5,8 @@
 //! Armed all the time: when the trigger box fires, the simulated camera (whose scene must
 //! render images) exposes `post_trigger_frames` frames, and the clip is written under a
 //! hidden name and then renamed to `clip-NNNNN.cine`, so that a reader never opens half a
-//! file. There are no pre-trigger frames: the simulated camera keeps no ring buffer.
+//! file. There are no pre-trigger frames: the simulated camera keeps no ring buffer. Images of
+//! 12 bits are saved packed (two samples in three bytes), as a VEO's software saves them.
 
 use kovacs_drivers::cine::{CineSpec, CineTime, CineWriter, Image, PhantomConfig};
 use kovacs_drivers::{Camera, FrameData};
@@ -103,7 +104,13 @@ fn save(
         post_trigger_frames: images.len() as u32,
         fps: recording.fps,
     };
-    let mut spec = CineSpec::recording(&camera, first.width as u32, first.height as u32, 16)?;
+    // As a VEO saves its 12-bit samples: packed, two in three bytes.
+    let packed = first.bit_depth == 12 && (first.width * first.height) % 2 == 0;
+    let bits = if packed { 12 } else { 16 };
+    let mut spec = CineSpec::recording(&camera, first.width as u32, first.height as u32, bits)?;
+    if packed {
+        spec = spec.pack();
+    }
     spec.real_bits = u32::from(first.bit_depth);
     spec.post_trigger = recording.post_trigger_frames;
     spec.trigger_time = CineTime::from_secs_f64(trigger_unix_s).unwrap_or_default();
@@ -114,7 +121,7 @@ fn save(
         let image = Image {
             width: img.width as u32,
             height: img.height as u32,
-            bits: 16,
+            bits,
             pixels: img.pixels,
         };
         writer.write_frame(&image, spec.nominal_time(i as u32))?;
