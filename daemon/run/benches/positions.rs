@@ -7,7 +7,7 @@
 //! `cargo bench -p kovacs-run --bench positions` (`KOVACS_BENCH_FRAMES` frames, default 10000).
 
 use kovacs_drivers::RigTime;
-use kovacs_run::measure::frames::PositionFrame;
+use kovacs_run::positions::PositionFrame;
 use kovacs_run::recorder::{Recorder, RunInfo};
 use rand::{Rng, SeedableRng};
 use std::time::Instant;

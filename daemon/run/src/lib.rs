@@ -19,6 +19,7 @@ pub mod executor;
 pub mod experiment;
 pub mod files;
 pub mod measure;
+pub mod positions;
 pub mod progress;
 pub mod protocol;
 pub mod recorder;

@@ -10,7 +10,7 @@
 //!
 //! Padding bytes are zero, so equal messages encode to equal bytes.
 
-use crate::measure::frames::PositionFrame;
+use crate::positions::PositionFrame;
 use kovacs_drivers::{Frame, ScopeSignal, Trace};
 
 /// The encapsulation header of little-endian plain CDR.

@@ -70,7 +70,7 @@ pub use topics::{
     SCOPE_TRIGGER, Topic,
 };
 
-use crate::measure::frames::PositionFrame;
+use crate::positions::PositionFrame;
 use kovacs_drivers::{Frame, RigTime, ScopeSignal, Trace};
 use std::borrow::Cow;
 use std::collections::BTreeMap;
