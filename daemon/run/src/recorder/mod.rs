@@ -234,6 +234,8 @@ pub enum RecorderError {
 /// State every handle and the writer thread share.
 pub(crate) struct Shared {
     path: PathBuf,
+    /// [`RecorderOptions::positions`].
+    positions: bool,
     /// The largest log time sent so far, in ns: the `/log` topic's clock.
     latest_ns: AtomicU64,
     /// Set by the writer thread on its first error.
@@ -254,9 +256,10 @@ pub(crate) struct Shared {
 pub(crate) const LOG_BACKLOG: usize = 65_536;
 
 impl Shared {
-    fn new(path: &Path) -> Self {
+    fn new(path: &Path, positions: bool) -> Self {
         Shared {
             path: path.to_path_buf(),
+            positions,
             latest_ns: AtomicU64::new(0),
             failed: AtomicBool::new(false),
             finished: AtomicBool::new(false),
@@ -453,7 +456,7 @@ impl Recorder {
             })?;
         }
 
-        let shared = Arc::new(Shared::new(path));
+        let shared = Arc::new(Shared::new(path, options.positions));
         let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);
         // The writer waits on its channel and on the flush deadline at once: a runtime of
         // its own, with only a timer, so that no runtime of the caller's is needed.
@@ -559,6 +562,8 @@ impl Recorder {
 
     /// Records every frame's positions on `/camera/positions`, one `kovacs/Positions` each,
     /// stamped at rig time `trigger + frame.t`; `extent` is the view's width and height, m.
+    /// Nothing where the recording was created without positions
+    /// ([`RecorderOptions::positions`]).
     pub async fn positions_at(
         &self,
         realization: u32,
@@ -567,6 +572,9 @@ impl Recorder {
         extent: [f64; 2],
         frames: &[PositionFrame],
     ) {
+        if !self.shared.positions {
+            return;
+        }
         // A batch of about 1 MB: the lab's 4711 spheres take 38 kB a frame.
         let per = frames
             .first()

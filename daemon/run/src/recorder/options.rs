@@ -1,4 +1,4 @@
-//! How often a recording is made durable: the one setting of the recorder.
+//! How often a recording is made durable, and whether it keeps the positions.
 //!
 //! A flush closes the open chunk and fsyncs the file, so it bounds what a crash (kill -9,
 //! power cut) can take: at step boundaries alone that was minutes of lab data (the last step
@@ -31,6 +31,11 @@ pub struct RecorderOptions {
     /// Whether chunks get MCAP message indexes. Off: no reader needs them (see
     /// [`super::write_options`]); on only to measure what they cost.
     pub message_indexes: bool,
+    /// Whether every frame's sphere positions go on `/camera/positions`. On by default: a run
+    /// in the lab is worth keeping only with its raw data. Off for planning runs on the twin,
+    /// whose true positions cost 8 bytes per sphere and frame (gigabytes over the paper's MD
+    /// protocol) and can be made again from the seed.
+    pub positions: bool,
 }
 
 impl Default for RecorderOptions {
@@ -38,6 +43,7 @@ impl Default for RecorderOptions {
         RecorderOptions {
             flush_interval: Some(DEFAULT_FLUSH_INTERVAL),
             message_indexes: false,
+            positions: true,
         }
     }
 }
