@@ -14,6 +14,7 @@ mod lanes;
 pub mod link;
 pub mod locate;
 mod refine;
+pub mod temperature;
 pub mod velocity;
 
 pub use bandpass::Peak;
@@ -21,4 +22,8 @@ pub use frames::{FrameError, FrameSource, read_image, write_image};
 pub use image::{Image, ImageError};
 pub use link::{LinkError, LinkParams, LinkStats, Linker, Links, Step, link_frames};
 pub use locate::{Feature, LocateError, LocateParams, Locator, StageTimes};
+pub use temperature::{
+    ClipTemperature, FrameTemperature, NoiseCorrection, NoiseFloor, TemperatureParams,
+    clip_temperature,
+};
 pub use velocity::{Calibration, displacements, frame_moments};

@@ -12,8 +12,7 @@
 
 use kovacs_drivers::{CameraImage, Clip, Frame, FrameData, Located, Moments, Particles};
 use kovacs_tracking::{
-    Calibration, Image, LinkParams, LocateParams, Locator, displacements, frame_moments,
-    link_frames,
+    Calibration, Image, LinkParams, LocateParams, Locator, TemperatureParams, clip_temperature,
 };
 use serde::Serialize;
 
@@ -159,48 +158,59 @@ fn position_frame(frame: Stamp, l: &Located) -> PositionFrame {
 }
 
 /// Located frames become moments as in the lab: centres linked frame to frame, velocities
-/// from the linked displacements over one frame interval.
+/// from the linked displacements over one frame interval, with the clip's localisation-noise
+/// floor taken off and centroids that jump between overlapping spheres left out
+/// (`kovacs_tracking::temperature`, docs/TRACKING.md).
 fn linked(clip: Clip, located: Vec<(Stamp, Located)>) -> Measured {
+    let positions = located.iter().map(|(f, l)| position_frame(*f, l)).collect();
+    let all: Vec<Vec<[f64; 2]>> = located.iter().map(|(_, l)| centres(l)).collect();
+    let params = TemperatureParams {
+        link: LinkParams {
+            search_range: located.first().map_or(5.0, |(_, l)| l.search_range_px),
+            ..LinkParams::default()
+        },
+        ..TemperatureParams::default()
+    };
+    // In pixels per frame: each interval's own length and scale are applied below.
+    let unit = Calibration {
+        pixel_size_m: 1.0,
+        frame_interval_s: 1.0,
+        mass_kg: 1.0,
+    };
+    let estimate = clip_temperature(&all, &unit, &params);
     let mut frames = Vec::with_capacity(located.len().saturating_sub(1));
     let mut exact = Vec::new();
-    let positions = located.iter().map(|(f, l)| position_frame(*f, l)).collect();
-    let mut previous: Option<(Vec<[f64; 2]>, Stamp, &Located)> = None;
-    for (frame, l) in &located {
-        let here = centres(l);
-        if let Some((before, f0, l0)) = &previous {
-            let dt = frame.t - f0.t;
-            let link = LinkParams {
-                search_range: l.search_range_px,
-                ..LinkParams::default()
-            };
-            let links = link_frames(before, &here, &link);
-            let cal = Calibration {
-                pixel_size_m: l.pixel_size_m,
-                frame_interval_s: dt,
-                mass_kg: l.mass,
-            };
-            if let Some(m) = frame_moments(&displacements(before, &here, &links), &cal) {
-                let t = 0.5 * (f0.t + frame.t);
-                if let (Some(ea), Some(eb)) = (l0.exact, l.exact) {
-                    exact.push(ExactBeside {
-                        index: f0.index,
-                        t,
-                        measured: m.temperature,
-                        exact: 0.5 * (ea.temperature + eb.temperature),
-                    });
-                }
-                let tz = match (l0.exact.and_then(|e| e.tz), l.exact.and_then(|e| e.tz)) {
-                    (Some(a), Some(b)) => Some(0.5 * (a + b)),
-                    _ => None,
-                };
-                frames.push(Frame {
-                    index: f0.index,
-                    t,
-                    data: FrameData::Moments(Moments { tz, ..m }),
-                });
-            }
+    for f in &estimate.frames {
+        let (Some(m), [(f0, l0), (f1, l)]) = (f.moments, &located[f.frame..f.frame + 2]) else {
+            continue;
+        };
+        let dt = f1.t - f0.t;
+        if !(dt > 0.0) {
+            continue;
         }
-        previous = Some((here, *frame, l));
+        let scale = l.mass * (l.pixel_size_m / dt).powi(2);
+        let m = Moments {
+            temperature: m.temperature * scale,
+            ..m
+        };
+        let t = 0.5 * (f0.t + f1.t);
+        if let (Some(ea), Some(eb)) = (l0.exact, l.exact) {
+            exact.push(ExactBeside {
+                index: f0.index,
+                t,
+                measured: m.temperature,
+                exact: 0.5 * (ea.temperature + eb.temperature),
+            });
+        }
+        let tz = match (l0.exact.and_then(|e| e.tz), l.exact.and_then(|e| e.tz)) {
+            (Some(a), Some(b)) => Some(0.5 * (a + b)),
+            _ => None,
+        };
+        frames.push(Frame {
+            index: f0.index,
+            t,
+            data: FrameData::Moments(Moments { tz, ..m }),
+        });
     }
     Measured {
         clip: Clip {
