@@ -121,11 +121,12 @@ fn the_five_steps_run_on_rendered_images_through_the_tracker() {
     )
     .unwrap();
     let (results, bias) = run_on(scene, "md-images.mcap");
-    // Tracked T runs high: on this layer a sphere moves only 0.1-0.3 px per frame at 9.5 px
-    // per diameter, so localisation noise (about 2 sigma_x^2 / dt^2 on <v^2>) and the blobs of
-    // spheres overlapping in the top view (the gap is 2 sigma) add to the displacements; about
-    // +30 % over the protocol here (docs/TRACKING.md). A wrong pixel size or frame interval, or
-    // mislinked spheres, would put it far outside this band.
-    assert!(bias > -0.2 && bias < 0.6, "bias {bias}");
+    // The tracked T has the clip's localisation-noise floor taken off and the centroids that
+    // jump between overlapping spheres left out (kovacs_tracking::temperature): within 3 % of
+    // the exact T over the protocol's range of T on this scene, -0.3 % over this run's 52
+    // clips, whose means scatter by a few per cent as the tracked spheres are a sample of the
+    // 96 (the uncorrected T was about +30 %; docs/TRACKING.md). A wrong pixel size or frame
+    // interval, or mislinked spheres, would put it far outside this band.
+    assert!(bias.abs() < 0.05, "bias {bias}");
     assert_eq!(results.kovacs.len(), 1);
 }

@@ -9,20 +9,25 @@
 //! correlation time in frames. So the floor is taken from trajectories linked over several
 //! frames of the clip itself:
 //!
-//! * [`NoiseCorrection::Ballistic { lags: 2 }`]: MSD(k) = N + a k², from lags 1 and 2: N = (4 M₁ − M₂)/3.
-//!   Collisions within two frames make M₂ short of 4a, and N comes out too high by 4/3 of
-//!   that shortfall.
-//! * [`NoiseCorrection::Cubic { lags: 3 }`]: MSD(k) = N + a k² + b k³, from lags 1 to 3 (the cubic
-//!   term is the collisions' first correction), solved exactly. Unbiased by collisions to
-//!   that order, at the price of a noisier N.
+//! * [`NoiseCorrection::Ballistic`] with 2 lags (the default): MSD(k) = N + a k², so
+//!   N = (4 M₁ − M₂)/3. Collisions within two frames make M₂ short of 4a, and N comes out
+//!   too high by 1/3 of that shortfall.
+//! * [`NoiseCorrection::Cubic`]: MSD(k) = N + a k² + b k³ (the cubic term is the
+//!   collisions' first correction), unbiased by collisions to that order, at the price of a
+//!   noisier N. On the MD twin's frames it read 2–4 % higher than the two-lag fit, and more
+//!   lags did worse either way (docs/TRACKING.md): the noise there is not independent
+//!   between frames.
 //!
 //! Each frame's moments then come from its own displacements with N taken off: for d = Δ + η,
 //! η isotropic Gaussian with <|η|²> = N, <|d|²> = <|Δ|²> + N and
 //! <|d|⁴> = <|Δ|⁴> + 4N<|Δ|²> + 2N², so <|Δ|⁴> = <|d|⁴> − 4N<|Δ|²> − 2N².
 //!
-//! Spheres at different heights in the gap overlap in a top view; a feature with another
-//! closer than `exclusion_px` in its frame is left out of every statistic (its centroid mixes
-//! two spheres and jumps as they part).
+//! Spheres at different heights in the gap overlap in a top view, and a centroid may shift
+//! by a fraction of a pixel for a few frames as two blobs merge and part. Such a shift adds
+//! more to MSD(2) than white noise does and no floor takes it off, so features whose second
+//! difference along the trajectory is an outlier are left out first
+//! ([`TemperatureParams::jump_sd`]); optionally, so are features with another closer than
+//! `exclusion_px` in their frame.
 
 use super::link::{LinkParams, link_frames};
 use super::velocity::Calibration;
@@ -132,7 +137,7 @@ pub struct ClipTemperature {
 /// For each feature of a frame, whether it stands clear of every other by `r` px.
 pub fn isolated(points: &[[f64; 2]], r: f64) -> Vec<bool> {
     let mut keep = vec![true; points.len()];
-    if !(r > 0.0) || points.len() < 2 {
+    if r.is_nan() || r <= 0.0 || points.len() < 2 {
         return keep;
     }
     let (mut x0, mut y0) = (f64::MAX, f64::MAX);
@@ -202,17 +207,16 @@ fn fit(noise: NoiseCorrection, msd: &[f64]) -> Option<(f64, f64, f64)> {
     // Gauss-Jordan on a small, well-posed system (lags are distinct).
     for c in 0..terms {
         let p = m[c][c];
-        if !(p.abs() > 0.0) {
+        if p == 0.0 || p.is_nan() {
             return None;
         }
-        for j in c..4 {
-            m[c][j] /= p;
-        }
-        for r in 0..terms {
+        m[c].iter_mut().skip(c).for_each(|v| *v /= p);
+        let pivot = m[c];
+        for (r, row) in m.iter_mut().enumerate().take(terms) {
             if r != c {
-                let f = m[r][c];
-                for j in c..4 {
-                    m[r][j] -= f * m[c][j];
+                let f = row[c];
+                for (v, q) in row.iter_mut().zip(pivot).skip(c) {
+                    *v -= f * q;
                 }
             }
         }
@@ -229,7 +233,7 @@ fn corrected(s2: f64, s4: f64, n: usize, noise: f64, cal: &Calibration) -> (Mome
     let m2 = d2 - noise;
     let m4 = d4 - 4.0 * noise * m2 - 2.0 * noise * noise;
     let k = cal.pixel_size_m / cal.frame_interval_s;
-    if !(m2 > 0.0) {
+    if m2.is_nan() || m2 <= 0.0 {
         let m = Moments {
             temperature: 0.0,
             tz: None,
@@ -640,6 +644,44 @@ mod tests {
                 assert_eq!(f.clamped, m.temperature == 0.0);
             }
         }
+    }
+
+    #[test]
+    fn centroids_that_jump_are_left_out() {
+        // 0.02 px rms per axis per frame, and at every frame one centroid in 100 displaced
+        // by 0.3 px for three frames (a blob taken for its overlapping neighbour while they
+        // overlap). A blip of one frame is white noise, which the floor takes off; a shift
+        // that lasts adds 2 J² to the lag-1 MSD and 4 J² to the lag-2 one, which the fit
+        // partly reads as motion: T about 1.8 times too high with the floor taken off. The
+        // shifts' second differences are 0.3 px against 0.05 px of noise and motion.
+        let (mut frames, d2, _) = clip(400, 60, 0.01, 0.0, 6, gaussian(0.02));
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for k in 0..frames.len() {
+            for i in 0..frames[k].len() {
+                if rng.random::<f64>() < 0.01 {
+                    for f in frames.iter_mut().skip(k).take(3) {
+                        f[i][0] += 0.3;
+                    }
+                }
+            }
+        }
+        let truth = 0.5 * d2;
+        let kept = TemperatureParams {
+            jump_sd: None,
+            ..TemperatureParams::default()
+        };
+        let with = mean_t(&clip_temperature(&frames, &unit(), &kept));
+        assert!(with / truth > 1.3, "jumps kept: {}", with / truth);
+        let t = mean_t(&clip_temperature(
+            &frames,
+            &unit(),
+            &TemperatureParams::default(),
+        ));
+        assert!(
+            (t / truth - 1.0).abs() < 0.03,
+            "jumps left out: {}",
+            t / truth
+        );
     }
 
     #[test]

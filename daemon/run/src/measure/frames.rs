@@ -185,7 +185,7 @@ fn linked(clip: Clip, located: Vec<(Stamp, Located)>) -> Measured {
             continue;
         };
         let dt = f1.t - f0.t;
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             continue;
         }
         let scale = l.mass * (l.pixel_size_m / dt).powi(2);
@@ -385,5 +385,63 @@ mod tests {
         assert!((t - 0.005).abs() < 1e-9, "{t}");
         assert_eq!(m.exact.len(), 3);
         assert!(temperature_bias(&m.exact).unwrap().abs() < 1e-6);
+    }
+
+    /// Clips of the MD twin's rendered frames, `clips` rigs settled at Gamma = `gamma`.
+    fn rendered_clips(gamma: f64, clips: u64, frames: usize) -> Vec<Clip> {
+        use kovacs_drivers::{Camera, CameraTrigger, Clock, Drive, Gamma, Hertz, Shaker};
+        use std::time::Duration;
+        let scene = std::sync::Arc::new(
+            kovacs_sim::Scene::from_toml(
+                include_str!("../../../../sim-backend/scenes/md-small-images.toml"),
+                "md-small-images",
+            )
+            .unwrap(),
+        );
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        (0..clips)
+            .map(|seed| {
+                rt.block_on(async {
+                    let mut rig = kovacs_sim::build_rig(scene.clone(), seed + 11, None).unwrap();
+                    let drive = Drive {
+                        frequency: Hertz::new(643.217).unwrap(),
+                        gamma: Gamma::new(gamma).unwrap(),
+                    };
+                    rig.shaker.set_drive(drive).await.unwrap();
+                    rig.clock.sleep(Duration::from_secs_f64(1.5)).await.unwrap();
+                    rig.camera.start(Hertz::new(1000.0).unwrap()).await.unwrap();
+                    rig.trigger.fire().await.unwrap();
+                    let d = Duration::from_secs_f64((frames as f64 - 0.5) * 1e-3);
+                    rig.clock.sleep(d).await.unwrap();
+                    rig.camera.stop().await.unwrap()
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn tracked_t_of_rendered_md_frames_is_close_to_the_exact_t() {
+        // Gamma = 3: the layer nearly still, 0.018 px rms per frame, where the raw frame
+        // differences gave T 2.7 times the exact one (tracked_bias example: +168 %) and the
+        // corrected T is +2.1 ± 1.4 % over 16 clips. Over these 4 clips of 100 frames the
+        // mean scatters by about 2.7 % (the tracked spheres are a sample of the 96), so 10 %
+        // is over 3 sigma and still far below what the uncorrected T gives.
+        let clips = rendered_clips(3.0, 4, 100);
+        let mut biases = Vec::new();
+        for clip in clips {
+            let m = measured(clip).unwrap();
+            assert_eq!(m.positions.len(), 100);
+            assert!(m.clip.frames.len() >= 95, "{} frames", m.clip.frames.len());
+            for f in &m.clip.frames {
+                let t = f.moments().unwrap().temperature;
+                assert!(t.is_finite() && t >= 0.0, "{t}");
+            }
+            biases.push(temperature_bias(&m.exact).unwrap());
+        }
+        let mean = biases.iter().sum::<f64>() / biases.len() as f64;
+        assert!(mean.abs() < 0.10, "bias {mean} over clips {biases:?}");
     }
 }
