@@ -12,8 +12,7 @@
 
 use kovacs_drivers::{CameraImage, Clip, Frame, FrameData, Located, Moments, Particles};
 use kovacs_tracking::{
-    Calibration, Image, LinkParams, LocateParams, Locator, displacements, frame_moments,
-    link_frames,
+    Calibration, Image, LinkParams, LocateParams, Locator, TemperatureParams, clip_temperature,
 };
 use serde::Serialize;
 
@@ -149,48 +148,59 @@ fn position_frame(frame: Stamp, l: &Located) -> PositionFrame {
 }
 
 /// Located frames become moments as in the lab: centres linked frame to frame, velocities
-/// from the linked displacements over one frame interval.
+/// from the linked displacements over one frame interval, with the clip's localisation-noise
+/// floor taken off and centroids that jump between overlapping spheres left out
+/// (`kovacs_tracking::temperature`, docs/TRACKING.md).
 fn linked(clip: Clip, located: Vec<(Stamp, Located)>) -> Measured {
+    let positions = located.iter().map(|(f, l)| position_frame(*f, l)).collect();
+    let all: Vec<Vec<[f64; 2]>> = located.iter().map(|(_, l)| centres(l)).collect();
+    let params = TemperatureParams {
+        link: LinkParams {
+            search_range: located.first().map_or(5.0, |(_, l)| l.search_range_px),
+            ..LinkParams::default()
+        },
+        ..TemperatureParams::default()
+    };
+    // In pixels per frame: each interval's own length and scale are applied below.
+    let unit = Calibration {
+        pixel_size_m: 1.0,
+        frame_interval_s: 1.0,
+        mass_kg: 1.0,
+    };
+    let estimate = clip_temperature(&all, &unit, &params);
     let mut frames = Vec::with_capacity(located.len().saturating_sub(1));
     let mut exact = Vec::new();
-    let positions = located.iter().map(|(f, l)| position_frame(*f, l)).collect();
-    let mut previous: Option<(Vec<[f64; 2]>, Stamp, &Located)> = None;
-    for (frame, l) in &located {
-        let here = centres(l);
-        if let Some((before, f0, l0)) = &previous {
-            let dt = frame.t - f0.t;
-            let link = LinkParams {
-                search_range: l.search_range_px,
-                ..LinkParams::default()
-            };
-            let links = link_frames(before, &here, &link);
-            let cal = Calibration {
-                pixel_size_m: l.pixel_size_m,
-                frame_interval_s: dt,
-                mass_kg: l.mass,
-            };
-            if let Some(m) = frame_moments(&displacements(before, &here, &links), &cal) {
-                let t = 0.5 * (f0.t + frame.t);
-                if let (Some(ea), Some(eb)) = (l0.exact, l.exact) {
-                    exact.push(ExactBeside {
-                        index: f0.index,
-                        t,
-                        measured: m.temperature,
-                        exact: 0.5 * (ea.temperature + eb.temperature),
-                    });
-                }
-                let tz = match (l0.exact.and_then(|e| e.tz), l.exact.and_then(|e| e.tz)) {
-                    (Some(a), Some(b)) => Some(0.5 * (a + b)),
-                    _ => None,
-                };
-                frames.push(Frame {
-                    index: f0.index,
-                    t,
-                    data: FrameData::Moments(Moments { tz, ..m }),
-                });
-            }
+    for f in &estimate.frames {
+        let (Some(m), [(f0, l0), (f1, l)]) = (f.moments, &located[f.frame..f.frame + 2]) else {
+            continue;
+        };
+        let dt = f1.t - f0.t;
+        if dt.is_nan() || dt <= 0.0 {
+            continue;
         }
-        previous = Some((here, *frame, l));
+        let scale = l.mass * (l.pixel_size_m / dt).powi(2);
+        let m = Moments {
+            temperature: m.temperature * scale,
+            ..m
+        };
+        let t = 0.5 * (f0.t + f1.t);
+        if let (Some(ea), Some(eb)) = (l0.exact, l.exact) {
+            exact.push(ExactBeside {
+                index: f0.index,
+                t,
+                measured: m.temperature,
+                exact: 0.5 * (ea.temperature + eb.temperature),
+            });
+        }
+        let tz = match (l0.exact.and_then(|e| e.tz), l.exact.and_then(|e| e.tz)) {
+            (Some(a), Some(b)) => Some(0.5 * (a + b)),
+            _ => None,
+        };
+        frames.push(Frame {
+            index: f0.index,
+            t,
+            data: FrameData::Moments(Moments { tz, ..m }),
+        });
     }
     Measured {
         clip: Clip {
@@ -365,5 +375,63 @@ mod tests {
         assert!((t - 0.005).abs() < 1e-9, "{t}");
         assert_eq!(m.exact.len(), 3);
         assert!(temperature_bias(&m.exact).unwrap().abs() < 1e-6);
+    }
+
+    /// Clips of the MD twin's rendered frames, `clips` rigs settled at Gamma = `gamma`.
+    fn rendered_clips(gamma: f64, clips: u64, frames: usize) -> Vec<Clip> {
+        use kovacs_drivers::{Camera, CameraTrigger, Clock, Drive, Gamma, Hertz, Shaker};
+        use std::time::Duration;
+        let scene = std::sync::Arc::new(
+            kovacs_sim::Scene::from_toml(
+                include_str!("../../../../sim-backend/scenes/md-small-images.toml"),
+                "md-small-images",
+            )
+            .unwrap(),
+        );
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        (0..clips)
+            .map(|seed| {
+                rt.block_on(async {
+                    let mut rig = kovacs_sim::build_rig(scene.clone(), seed + 11, None).unwrap();
+                    let drive = Drive {
+                        frequency: Hertz::new(643.217).unwrap(),
+                        gamma: Gamma::new(gamma).unwrap(),
+                    };
+                    rig.shaker.set_drive(drive).await.unwrap();
+                    rig.clock.sleep(Duration::from_secs_f64(1.5)).await.unwrap();
+                    rig.camera.start(Hertz::new(1000.0).unwrap()).await.unwrap();
+                    rig.trigger.fire().await.unwrap();
+                    let d = Duration::from_secs_f64((frames as f64 - 0.5) * 1e-3);
+                    rig.clock.sleep(d).await.unwrap();
+                    rig.camera.stop().await.unwrap()
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn tracked_t_of_rendered_md_frames_is_close_to_the_exact_t() {
+        // Gamma = 3: the layer nearly still, 0.018 px rms per frame, where the raw frame
+        // differences gave T 2.7 times the exact one (tracked_bias example: +168 %) and the
+        // corrected T is +2.1 ± 1.4 % over 16 clips. Over these 4 clips of 100 frames the
+        // mean scatters by about 2.7 % (the tracked spheres are a sample of the 96), so 10 %
+        // is over 3 sigma and still far below what the uncorrected T gives.
+        let clips = rendered_clips(3.0, 4, 100);
+        let mut biases = Vec::new();
+        for clip in clips {
+            let m = measured(clip).unwrap();
+            assert_eq!(m.positions.len(), 100);
+            assert!(m.clip.frames.len() >= 95, "{} frames", m.clip.frames.len());
+            for f in &m.clip.frames {
+                let t = f.moments().unwrap().temperature;
+                assert!(t.is_finite() && t >= 0.0, "{t}");
+            }
+            biases.push(temperature_bias(&m.exact).unwrap());
+        }
+        let mean = biases.iter().sum::<f64>() / biases.len() as f64;
+        assert!(mean.abs() < 0.10, "bias {mean} over clips {biases:?}");
     }
 }
