@@ -6,7 +6,7 @@
 //! never stalls the runtime.
 
 use crate::scene::Scene;
-use crate::world::{Recording, SimError, Truth, World};
+use crate::world::{Recording, Schedule, SimError, Truth, World};
 use kovacs_rig::error::Result;
 use kovacs_rig::{
     AccelReading, Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, DriverError, ErrorKind,
@@ -35,6 +35,34 @@ impl RigKind for Sim {
 struct Shared {
     world: Arc<Mutex<World>>,
     wall: Option<Wall>,
+    /// The drive as commanded and the world's time, copied out of the world whenever either
+    /// changes: what reads the drive only (the time, the plate's level and acceleration for
+    /// the emulated controller and DAQ, which run on the async runtime) takes from here, so
+    /// that it never waits for an advance holding the world's lock (rendering a clip's frames
+    /// takes a while, and a runtime's workers blocked on the lock starve the watchdog's
+    /// heartbeat).
+    drive: Arc<Mutex<DriveCopy>>,
+    /// The world's interrupt flag (see [`Shared::advance_now`]).
+    interrupt: Arc<AtomicBool>,
+}
+
+/// See [`Shared::drive`].
+#[derive(Debug, Clone)]
+struct DriveCopy {
+    schedule: Schedule,
+    running: bool,
+    /// The world's time.
+    t: f64,
+}
+
+impl DriveCopy {
+    fn of(w: &World) -> Self {
+        DriveCopy {
+            schedule: w.schedule().clone(),
+            running: w.running,
+            t: w.now(),
+        }
+    }
 }
 
 /// A paced rig's tie to the wall clock: rig time `pace * (now - start)`.
@@ -63,11 +91,21 @@ impl Shared {
         self.world.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    fn drive(&self) -> MutexGuard<'_, DriveCopy> {
+        self.drive.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Copies the drive out of `w` after a command changed it.
+    fn publish(&self, w: &World) {
+        *self.drive() = DriveCopy::of(w);
+    }
+
     /// Rig time now: the world's own time, or on a paced rig the wall clock's.
     fn now(&self) -> f64 {
+        let t = self.drive().t;
         match self.wall {
-            Some(w) => w.rig_now().max(self.lock().now()),
-            None => self.lock().now(),
+            Some(w) => w.rig_now().max(t),
+            None => t,
         }
     }
 
@@ -104,16 +142,18 @@ impl Shared {
     /// after the rest of a long segment. The flag is cleared under the world's lock, so only
     /// after an abandoned advance has let go of it.
     async fn advance_now(&self, t: f64) -> Result<()> {
-        if t <= self.lock().now() {
+        if t <= self.drive().t {
             return Ok(());
         }
         let world = self.world.clone();
-        let flag = self.lock().interrupt_flag();
-        let mut guard = InterruptOnDrop(Some(flag));
+        let drive = self.drive.clone();
+        let mut guard = InterruptOnDrop(Some(self.interrupt.clone()));
         let joined = tokio::task::spawn_blocking(move || {
             let mut w = world.lock().unwrap_or_else(|p| p.into_inner());
             w.interrupt_flag().store(false, Ordering::Relaxed);
-            w.advance_to(t)
+            let done = w.advance_to(t);
+            drive.lock().unwrap_or_else(|p| p.into_inner()).t = w.now();
+            done
         })
         .await;
         guard.0 = None;
@@ -142,6 +182,8 @@ fn sim_failure(message: String) -> DriverError {
 pub fn build_rig(scene: Arc<Scene>, seed: u64, pace: Option<f64>) -> Result<Rig<Sim>> {
     let world = World::new(scene.clone(), seed).map_err(|e| sim_failure(e.to_string()))?;
     let shared = Shared {
+        drive: Arc::new(Mutex::new(DriveCopy::of(&world))),
+        interrupt: world.interrupt_flag(),
         world: Arc::new(Mutex::new(world)),
         wall: pace.map(|pace| Wall {
             start: Instant::now(),
@@ -206,6 +248,7 @@ impl SimClock {
     pub fn plate(&self) -> SimPlate {
         SimPlate {
             world: self.world.clone(),
+            horizontal: self.world.lock().scene.accelerometer.horizontal,
         }
     }
 }
@@ -214,6 +257,8 @@ impl SimClock {
 #[derive(Debug, Clone)]
 pub struct SimPlate {
     world: Shared,
+    /// The scene's levelling error (x, y) per unit of vertical acceleration.
+    horizontal: [f64; 2],
 }
 
 impl SimPlate {
@@ -221,9 +266,9 @@ impl SimPlate {
     /// accelerometer measures).
     pub fn level(&self) -> f64 {
         let t = self.world.now();
-        let w = self.world.lock();
-        if w.running || w.ramping() {
-            w.level_at(t)
+        let d = self.world.drive();
+        if d.running || d.schedule.ramping_at(d.t) {
+            d.schedule.level_at(t)
         } else {
             0.0
         }
@@ -234,14 +279,14 @@ impl SimPlate {
     /// (levels are known ahead of the physics), so it never advances the world.
     pub fn acceleration(&self) -> [f64; 3] {
         let t = self.world.now();
-        let w = self.world.lock();
-        let level = if w.running || w.ramping() {
-            w.level_at(t)
+        let d = self.world.drive();
+        let level = if d.running || d.schedule.ramping_at(d.t) {
+            d.schedule.level_at(t)
         } else {
             0.0
         };
-        let phase = (std::f64::consts::TAU * w.frequency_at(t) * t).sin();
-        let h = w.scene.accelerometer.horizontal;
+        let phase = (std::f64::consts::TAU * d.schedule.frequency_at(t) * t).sin();
+        let h = self.horizontal;
         let g = kovacs_rig::units::G0;
         let tilt = if level > 0.0 { g * phase } else { 0.0 };
         [level * g * phase, h[0] * tilt, h[1] * tilt]
@@ -277,6 +322,7 @@ impl Shaker for SimShaker {
         w.command_level(drive.gamma.value(), Some(drive.frequency.value()));
         w.running = true;
         w.setpoint = Some(drive);
+        self.world.publish(&w);
         Ok(RigTime::from_secs(w.now()))
     }
 
@@ -288,6 +334,7 @@ impl Shaker for SimShaker {
         }
         w.running = false;
         w.setpoint = None;
+        self.world.publish(&w);
         Ok(())
     }
 
@@ -311,6 +358,7 @@ impl Drop for SimShaker {
             w.command_level(0.0, None);
             w.running = false;
             w.setpoint = None;
+            self.world.publish(&w);
         }
     }
 }
@@ -434,9 +482,11 @@ pub struct SimCamera {
 
 impl SimCamera {
     /// Rig time of the trigger edge that started the armed recording, once it has come: what
-    /// a camera that records on its own trigger input (the emulated Phantom) waits for.
+    /// a camera that records on its own trigger input (the emulated Phantom) polls for. Never
+    /// waits: while an advance holds the world, it answers `None` and the caller looks again.
     pub fn triggered_at(&self) -> Option<f64> {
-        self.world.lock().camera.as_ref().and_then(|r| r.trigger)
+        let w = self.world.world.try_lock().ok()?;
+        w.camera.as_ref().and_then(|r| r.trigger)
     }
 
     /// Brings a paced world up to the wall clock now. A camera that records on its own calls

@@ -58,9 +58,7 @@ pub(crate) struct World {
     engine: Engine,
     /// Level knots (t, Gamma): linear in between, constant after the last; two knots at one
     /// instant make a jump. History and the commanded future alike.
-    knots: Vec<(f64, f64)>,
-    /// Drive frequency, Hz, from each instant on.
-    frequencies: Vec<(f64, f64)>,
+    schedule: Schedule,
     pub running: bool,
     pub setpoint: Option<kovacs_rig::Drive>,
     pub camera: Option<Recording>,
@@ -82,6 +80,73 @@ pub(crate) struct World {
 pub struct SimError {
     pub t: f64,
     pub message: String,
+}
+
+/// The drive as commanded: the level's knots (linear between them) and the frequency's steps.
+/// Known ahead of the physics, so an instrument that only reads the drive (a controller's own
+/// accelerometer, the DAQ's plate accelerometer) can read a copy without waiting for an
+/// advance in progress.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// (instant, Gamma) knots, in time order.
+    knots: Vec<(f64, f64)>,
+    /// Drive frequency, Hz, from each instant on.
+    frequencies: Vec<(f64, f64)>,
+}
+
+impl Schedule {
+    /// The level just after `t` (the value a sample taken at `t` sees).
+    pub fn level_at(&self, t: f64) -> f64 {
+        self.level_on_segment(self.knots.partition_point(|&(tk, _)| tk <= t), t)
+    }
+
+    /// The level just before `t`: differs from [`Self::level_at`] only at a jump.
+    fn level_before(&self, t: f64) -> f64 {
+        self.level_on_segment(self.knots.partition_point(|&(tk, _)| tk < t), t)
+    }
+
+    /// The level at `t` on the segment ending at knot `i`.
+    fn level_on_segment(&self, i: usize, t: f64) -> f64 {
+        let k = &self.knots;
+        if i == 0 {
+            return k[0].1;
+        }
+        if i == k.len() {
+            return k[i - 1].1;
+        }
+        let ((t0, g0), (t1, g1)) = (k[i - 1], k[i]);
+        g0 + (g1 - g0) * (t - t0) / (t1 - t0)
+    }
+
+    pub fn frequency_at(&self, t: f64) -> f64 {
+        let i = self.frequencies.partition_point(|&(tk, _)| tk <= t);
+        self.frequencies[i.saturating_sub(1)].1
+    }
+
+    /// Mean level over [a, b], exact: the level is linear between knots, so the integral is a
+    /// sum of trapezoids between them.
+    pub fn mean_level(&self, a: f64, b: f64) -> f64 {
+        if b <= a {
+            return self.level_at(a);
+        }
+        let k = &self.knots;
+        let mut i = k.partition_point(|&(tk, _)| tk <= a);
+        let (mut x, mut sum) = (a, 0.0);
+        while x < b {
+            let next = if i < k.len() && k[i].0 < b { k[i].0 } else { b };
+            sum += (next - x) * (self.level_at(x) + self.level_before(next)) / 2.0;
+            x = next;
+            while i < k.len() && k[i].0 <= x {
+                i += 1;
+            }
+        }
+        sum / (b - a)
+    }
+
+    /// Whether, at `t`, the level is still moving towards the last command.
+    pub fn ramping_at(&self, t: f64) -> bool {
+        self.knots.last().is_some_and(|&(tk, _)| tk > t)
+    }
 }
 
 impl World {
@@ -115,8 +180,10 @@ impl World {
             scene,
             t: 0.0,
             engine,
-            knots: vec![(0.0, 0.0)],
-            frequencies: vec![(0.0, 100.0)],
+            schedule: Schedule {
+                knots: vec![(0.0, 0.0)],
+                frequencies: vec![(0.0, 100.0)],
+            },
             running: false,
             setpoint: None,
             camera: None,
@@ -151,50 +218,26 @@ impl World {
 
     /// The level just after `t` (the value a sample taken at `t` sees).
     pub fn level_at(&self, t: f64) -> f64 {
-        self.level_on_segment(self.knots.partition_point(|&(tk, _)| tk <= t), t)
+        self.schedule.level_at(t)
     }
 
     /// The level just before `t`: differs from [`Self::level_at`] only at a jump.
     fn level_before(&self, t: f64) -> f64 {
-        self.level_on_segment(self.knots.partition_point(|&(tk, _)| tk < t), t)
-    }
-
-    /// The level at `t` on the segment ending at knot `i`.
-    fn level_on_segment(&self, i: usize, t: f64) -> f64 {
-        let k = &self.knots;
-        if i == 0 {
-            return k[0].1;
-        }
-        if i == k.len() {
-            return k[i - 1].1;
-        }
-        let ((t0, g0), (t1, g1)) = (k[i - 1], k[i]);
-        g0 + (g1 - g0) * (t - t0) / (t1 - t0)
+        self.schedule.level_before(t)
     }
 
     pub fn frequency_at(&self, t: f64) -> f64 {
-        let i = self.frequencies.partition_point(|&(tk, _)| tk <= t);
-        self.frequencies[i.saturating_sub(1)].1
+        self.schedule.frequency_at(t)
     }
 
-    /// Mean level over [a, b] (for the accelerometer, and each scope sample), exact: the
-    /// level is linear between knots, so the integral is a sum of trapezoids between them.
+    /// Mean level over [a, b] (for the accelerometer, and each scope sample).
     pub fn mean_level(&self, a: f64, b: f64) -> f64 {
-        if b <= a {
-            return self.level_at(a);
-        }
-        let k = &self.knots;
-        let mut i = k.partition_point(|&(tk, _)| tk <= a);
-        let (mut x, mut sum) = (a, 0.0);
-        while x < b {
-            let next = if i < k.len() && k[i].0 < b { k[i].0 } else { b };
-            sum += (next - x) * (self.level_at(x) + self.level_before(next)) / 2.0;
-            x = next;
-            while i < k.len() && k[i].0 <= x {
-                i += 1;
-            }
-        }
-        sum / (b - a)
+        self.schedule.mean_level(a, b)
+    }
+
+    /// The drive as commanded, ahead of the physics.
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
     }
 
     /// Commands a new level at the current time: after the controller latency, at its next
@@ -210,17 +253,17 @@ impl World {
         }
         let from = self.level_at(onset);
         // The commanded future after the onset is replaced by the new command.
-        self.knots.retain(|&(tk, _)| tk <= onset);
-        self.knots.push((onset, from));
+        self.schedule.knots.retain(|&(tk, _)| tk <= onset);
+        self.schedule.knots.push((onset, from));
         let duration = if fidelity.ramp_rate > 0.0 {
             (gamma - from).abs() / fidelity.ramp_rate
         } else {
             0.0
         };
-        self.knots.push((onset + duration, gamma));
+        self.schedule.knots.push((onset + duration, gamma));
         if let Some(f) = frequency {
-            self.frequencies.retain(|&(tk, _)| tk <= onset);
-            self.frequencies.push((onset, f));
+            self.schedule.frequencies.retain(|&(tk, _)| tk <= onset);
+            self.schedule.frequencies.push((onset, f));
         }
         if (gamma - from).abs() > 0.0 {
             self.truth.drive_changes.push(DriveChange {
@@ -235,7 +278,7 @@ impl World {
 
     /// Whether the level is still moving towards the last command.
     pub fn ramping(&self) -> bool {
-        self.knots.last().is_some_and(|&(tk, _)| tk > self.t)
+        self.schedule.ramping_at(self.t)
     }
 
     /// The wall velocity the engine sees, from the level and the frequency.
@@ -261,10 +304,11 @@ impl World {
                 return Err(self.interrupted());
             }
             let next_break = self
+                .schedule
                 .knots
                 .iter()
                 .map(|k| k.0)
-                .chain(self.frequencies.iter().map(|f| f.0))
+                .chain(self.schedule.frequencies.iter().map(|f| f.0))
                 .filter(|&tk| tk > self.t)
                 .fold(t_end, f64::min);
             let (a, b) = (self.t, next_break);
@@ -443,9 +487,12 @@ impl World {
     }
 }
 
-/// The renderer of an MD scene's camera: the whole periodic box, wrapped, at the profile's
-/// sphere diameter in pixels.
-fn md_renderer(scene: &Scene) -> Result<(Renderer, f64), SimError> {
+/// The renderer of an MD scene's camera and the side of the box it shows, m: the whole
+/// periodic box, wrapped, at the profile's sphere diameter in pixels. Public for a camera
+/// that renders its frames itself, after the fact (the emulated Phantom, which renders a
+/// clip's frames on several threads when it saves them rather than one by one under the
+/// paced world, where 1000 frames a second do not keep up with the wall clock).
+pub fn md_renderer(scene: &Scene) -> Result<(Renderer, f64), SimError> {
     let fail = |message: String| SimError { t: 0.0, message };
     let mut config = scene.camera.render.clone();
     let box_m = scene.md.box_size();

@@ -122,7 +122,7 @@ async fn the_protocol_runs_on_cine_clips_found_read_and_tracked() {
     .unwrap();
     let (run, path) =
         run_emulated_within(&emulation, &protocol, &scene, "lab-emulated-cine.mcap", 240).await;
-    let run = run.unwrap();
+    let run = run.unwrap_or_else(|e| panic!("{e}; controller: {:?}", emulation.controller()));
     let k = &run.kovacs[0];
     assert!(k.h_min < 0.0, "{k:?}");
     assert!(!emulation.shaker_running(), "the shaker is left driven");

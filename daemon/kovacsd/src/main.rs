@@ -104,6 +104,10 @@ struct RunArgs {
     /// Rig config file: run on the lab rig through its drivers instead of a simulated rig.
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// Leave the sphere positions out of the recording (a planning run on the twin: the MD
+    /// scenes' true positions cost 8 bytes per sphere and frame).
+    #[arg(long)]
+    no_positions: bool,
     /// Directory for the MCAP file and results.json.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
@@ -309,7 +313,8 @@ fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-fn run(args: RunArgs, recorder: RecorderOptions) -> Result<ExitCode> {
+fn run(args: RunArgs, mut recorder: RecorderOptions) -> Result<ExitCode> {
+    recorder.positions = !args.no_positions;
     // Everything that can be wrong with the input is refused before anything is created.
     let rig = RigSpec::from_paths(args.rig.as_deref(), args.scene.as_deref())?;
     let pace = target::check_pace(args.pace)?;

@@ -17,8 +17,17 @@ use serde::Serialize;
 /// Why an instant could not be located.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EdgeError {
-    #[error("the search window [{from}, {to}] holds only {samples} samples of the trace")]
-    TooShort { from: f64, to: f64, samples: usize },
+    #[error(
+        "the search window [{from}, {to}] holds only {samples} samples of the trace, which \
+         spans [{trace_from}, {trace_to}]"
+    )]
+    TooShort {
+        from: f64,
+        to: f64,
+        samples: usize,
+        trace_from: f64,
+        trace_to: f64,
+    },
     #[error(
         "no clear level change between {from} s and {to} s: the step ({step:.3e} V) is not \
          above {min_snr} times its uncertainty ({noise:.3e} V)"
@@ -61,6 +70,8 @@ fn window(trace: &Trace, from: RigTime, to: RigTime) -> Result<(usize, usize), E
             from: from.secs(),
             to: to.secs(),
             samples: b.saturating_sub(a),
+            trace_from: trace.t0.secs(),
+            trace_to: trace.t0.secs() + n as f64 * trace.dt,
         });
     }
     Ok((a, b))
@@ -107,6 +118,8 @@ pub fn locate_transition(
             from: from.secs(),
             to: to.secs(),
             samples: start.min(n - start),
+            trace_from: trace.t0.secs(),
+            trace_to: trace.t0.secs() + n as f64 * trace.dt,
         });
     }
     let tail = ((n - start) / 10).max(4);

@@ -19,6 +19,7 @@ use kovacs_drivers::trigger_box::Emulator as TriggerEmulator;
 use kovacs_drivers::trigger_box::TriggerBackend;
 use kovacs_drivers::units::G0;
 use kovacs_sim::rig::{SimPlate, SimShaker};
+use kovacs_sim::scene::CameraOutput;
 use kovacs_sim::{Scene, build_rig};
 use serialport::SerialPort;
 use std::net::SocketAddr;
@@ -43,6 +44,11 @@ impl Emulation {
         self._scope.faults()
     }
 
+    /// The emulated controller's state now: running, levels, latched alarms.
+    pub fn controller(&self) -> kovacs_drivers::modbus::emulator::ControllerSnapshot {
+        self._controller.snapshot()
+    }
+
     /// Whether the emulated controller is driving the shaker now.
     pub fn shaker_running(&self) -> bool {
         self._controller.snapshot().running
@@ -53,6 +59,20 @@ impl std::fmt::Debug for Emulation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Emulation").finish_non_exhaustive()
     }
+}
+
+/// The renderer of the scene's camera, for an emulated Phantom: the scene must be an MD scene
+/// whose camera takes images.
+fn phantom_renderer(scene: &Scene) -> Result<(kovacs_sim::render::Renderer, f64)> {
+    if scene.camera.output != CameraOutput::Images {
+        bail!(
+            "the rig's camera saves .cine clips (`camera.driver = \"phantom-folder\"`): the \
+             scene {} must be an MD scene whose camera takes images (`[camera] output = \
+             \"images\"`, e.g. sim-backend/scenes/md-small-images.toml)",
+            scene.name
+        );
+    }
+    kovacs_sim::world::md_renderer(scene).map_err(|e| anyhow::anyhow!("scene {}: {e}", scene.name))
 }
 
 /// The accelerometer on the simulated plate, as the DAQ's analog inputs see it.
@@ -83,7 +103,20 @@ fn address(field: &str, text: &str) -> Result<SocketAddr> {
 pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emulation> {
     let config = RigConfig::from_toml(template, "emulated rig")?;
     let mut table: toml::Table = toml::from_str(template)?;
-    let rig = build_rig(scene.clone(), seed, Some(1.0))?;
+    // A Phantom renders its clips itself (see `phantom`): its world only keeps positions.
+    let phantom = match &config.camera {
+        CameraSection::PhantomFolder(_) => Some(phantom_renderer(&scene)?),
+        CameraSection::FrameLink(_) => None,
+    };
+    let world_scene = match &phantom {
+        Some(_) => {
+            let mut s = (*scene).clone();
+            s.camera.output = CameraOutput::Positions;
+            Arc::new(s)
+        }
+        None => scene.clone(),
+    };
+    let rig = build_rig(world_scene, seed, Some(1.0))?;
     let epoch = rig
         .clock
         .wall_epoch()
@@ -152,20 +185,27 @@ pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emula
             (task, camera_addr.to_string())
         }
         CameraSection::PhantomFolder(camera) => {
-            if scene.camera.output != kovacs_sim::scene::CameraOutput::Images {
-                bail!(
-                    "the rig's camera saves .cine clips (`camera.driver = \"phantom-folder\"`): \
-                     the scene {} must render images (`[camera] output = \"images\"`, e.g. \
-                     sim-backend/scenes/md-small-images.toml)",
-                    scene.name
-                );
-            }
+            let (renderer, box_m) = phantom.clone().expect("made above for this camera");
             std::fs::create_dir_all(&camera.folder).with_context(|| {
                 format!("cannot create the clip folder {}", camera.folder.display())
             })?;
             let wall_epoch = std::time::SystemTime::now() - epoch.elapsed();
+            // The camera's calibration, as the lab would measure it on this scene's frames.
+            let pixel = renderer.config().pixel_size_m;
+            let calibration = [
+                ("pixel_size", pixel),
+                ("sphere_diameter", scene.md.sigma / pixel),
+                ("sphere_mass", scene.md.mass()),
+            ];
+            if let Some(toml::Value::Table(t)) = table.get_mut("camera") {
+                for (key, value) in calibration {
+                    t.insert(key.to_string(), toml::Value::Float(value));
+                }
+            }
             let phantom = phantom::EmulatedPhantom {
                 camera: rig.camera,
+                renderer,
+                box_m,
                 recording: camera.recording,
                 folder: camera.folder.clone(),
                 epoch,

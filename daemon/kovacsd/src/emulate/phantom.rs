@@ -2,15 +2,20 @@
 //! into a folder, as the camera's software does in the lab. It never talks to the daemon; the
 //! lab camera driver (`kovacs_drivers::lab::phantom`) finds the clips in the folder.
 //!
-//! Armed all the time: when the trigger box fires, the simulated camera (whose scene must
-//! render images) exposes `post_trigger_frames` frames, and the clip is written under a
-//! hidden name and then renamed to `clip-NNNNN.cine`, so that a reader never opens half a
-//! file. There are no pre-trigger frames: the simulated camera keeps no ring buffer. Images of
-//! 12 bits are saved packed (two samples in three bytes), as a VEO's software saves them.
+//! Armed all the time: when the trigger box fires, the simulated camera exposes
+//! `post_trigger_frames` frames (the spheres' true positions), which are rendered as the scene's
+//! camera would see them when the clip is saved, on every core: rendered one by one inside the
+//! paced world, 1000 frames a second fall behind the wall clock (1.7 s of work per second on
+//! the small scene), and the instruments with them. The clip is written under a hidden name and
+//! then renamed to `clip-NNNNN.cine`, so that a reader never opens half a file. There are no
+//! pre-trigger frames: the simulated camera keeps no ring buffer. Images of 12 bits are saved
+//! packed (two samples in three bytes), as a VEO's software saves them.
 
 use kovacs_drivers::cine::{CineSpec, CineTime, CineWriter, Image, PhantomConfig};
-use kovacs_drivers::{Camera, FrameData};
+use kovacs_drivers::{Camera, FrameData, Particles};
+use kovacs_sim::render::{Image16, Renderer};
 use kovacs_sim::rig::SimCamera;
+use rayon::prelude::*;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -19,6 +24,9 @@ const STEP: Duration = Duration::from_millis(10);
 
 pub(super) struct EmulatedPhantom {
     pub camera: SimCamera,
+    /// The scene's camera renderer and the box it shows, m.
+    pub renderer: Renderer,
+    pub box_m: f64,
     pub recording: PhantomConfig,
     pub folder: PathBuf,
     /// The rig clock's zero, and the same instant on the wall clock.
@@ -36,11 +44,22 @@ impl EmulatedPhantom {
                 .start(fps)
                 .await
                 .map_err(std::io::Error::other)?;
+            // The world is kept up with the wall clock while waiting too: a trigger that found
+            // it seconds behind would wait for those seconds of physics, and every instrument
+            // with it.
+            let mut caught_up = Instant::now();
             let trigger = loop {
                 if let Some(t) = self.camera.triggered_at() {
                     break t;
                 }
                 tokio::time::sleep(Duration::from_millis(2)).await;
+                if caught_up.elapsed() >= STEP {
+                    self.camera
+                        .catch_up()
+                        .await
+                        .map_err(std::io::Error::other)?;
+                    caught_up = Instant::now();
+                }
             };
             let end = trigger + f64::from(post) / fps.value();
             let at = self.epoch + Duration::from_secs_f64(end.max(0.0));
@@ -53,17 +72,17 @@ impl EmulatedPhantom {
                     .map_err(std::io::Error::other)?;
             }
             let clip = self.camera.stop().await.map_err(std::io::Error::other)?;
-            let images: Vec<_> = clip
+            let frames: Vec<Particles> = clip
                 .frames
                 .into_iter()
                 .filter_map(|f| match f.data {
-                    FrameData::Image(img) => Some(img),
+                    FrameData::Particles(p) => Some(p),
                     _ => None,
                 })
                 .take(post as usize)
                 .collect();
-            if images.is_empty() {
-                tracing::error!("the emulated Phantom's scene renders no images: no clip saved");
+            if frames.is_empty() {
+                tracing::error!("the emulated Phantom's clip holds no positions: no clip saved");
                 continue;
             }
             let wall = self.wall_epoch + Duration::from_secs_f64(trigger.max(0.0));
@@ -73,10 +92,14 @@ impl EmulatedPhantom {
                 .unwrap_or(0.0);
             let folder = self.folder.clone();
             let recording = self.recording;
-            let saved =
-                tokio::task::spawn_blocking(move || save(&folder, n, &recording, unix, images))
-                    .await
-                    .map_err(std::io::Error::other)?;
+            let renderer = self.renderer.clone();
+            let box_m = self.box_m;
+            let saved = tokio::task::spawn_blocking(move || {
+                let images = render(&renderer, box_m, n, &frames);
+                save(&folder, n, &recording, unix, images)
+            })
+            .await
+            .map_err(std::io::Error::other)?;
             match saved {
                 Ok(path) => {
                     tracing::debug!(clip = %path.display(), "the emulated Phantom saved a clip")
@@ -91,12 +114,27 @@ impl EmulatedPhantom {
     }
 }
 
+/// The clip's frames as the scene's camera sees them, each with its own noise (seeded by the
+/// clip and the frame, so a clip renders alike on any number of threads).
+fn render(renderer: &Renderer, box_m: f64, clip: u32, frames: &[Particles]) -> Vec<Image16> {
+    frames
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let xs: Vec<f64> = p.x.iter().map(|&v| f64::from(v)).collect();
+            let ys: Vec<f64> = p.y.iter().map(|&v| f64::from(v)).collect();
+            let seed = (u64::from(clip) << 32) | i as u64;
+            renderer.render_m(&xs, &ys, [box_m, box_m], seed).0
+        })
+        .collect()
+}
+
 fn save(
     folder: &std::path::Path,
     n: u32,
     recording: &PhantomConfig,
     trigger_unix_s: f64,
-    images: Vec<kovacs_drivers::CameraImage>,
+    images: Vec<Image16>,
 ) -> anyhow::Result<PathBuf> {
     let first = &images[0];
     let camera = PhantomConfig {
