@@ -232,7 +232,8 @@ async fn a_clip_still_being_written_is_waited_for() {
 fn every_number_of_the_config_is_checked_naming_its_field() {
     let dir = folder("config");
     let good = config(&dir);
-    let cases: Vec<(&str, Box<dyn Fn(&mut PhantomFolderConfig)>)> = vec![
+    type Spoil = Box<dyn Fn(&mut PhantomFolderConfig)>;
+    let cases: Vec<(&str, Spoil)> = vec![
         ("pixel_size", Box::new(|c| c.pixel_size = 0.0)),
         ("sphere_diameter", Box::new(|c| c.sphere_diameter = 1.0)),
         ("sphere_mass", Box::new(|c| c.sphere_mass = f64::NAN)),

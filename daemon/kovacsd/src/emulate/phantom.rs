@@ -143,7 +143,7 @@ fn save(
         fps: recording.fps,
     };
     // As a VEO saves its 12-bit samples: packed, two in three bytes.
-    let packed = first.bit_depth == 12 && (first.width * first.height) % 2 == 0;
+    let packed = first.bit_depth == 12 && (first.width * first.height).is_multiple_of(2);
     let bits = if packed { 12 } else { 16 };
     let mut spec = CineSpec::recording(&camera, first.width as u32, first.height as u32, bits)?;
     if packed {
