@@ -115,6 +115,23 @@ async fn the_protocol_runs_on_cine_clips_found_read_and_tracked() {
     let emulation = emulate::start(scene.clone(), &cine_template(&clips), 5)
         .await
         .unwrap();
+    // The calibration written in deploy/lab-emulated-cine.toml is the scene's camera's.
+    let camera = |text: &str| match RigConfig::from_toml(text, "cine").unwrap().camera {
+        kovacs_drivers::lab::config::CameraSection::PhantomFolder(c) => {
+            [c.pixel_size, c.sphere_diameter, c.sphere_mass]
+        }
+        other => panic!("not the Phantom's folder: {other:?}"),
+    };
+    let (served, written) = (camera(&emulation.rig_toml), camera(&cine_template(&clips)));
+    for (key, (a, b)) in ["pixel_size", "sphere_diameter", "sphere_mass"]
+        .iter()
+        .zip(served.iter().zip(&written))
+    {
+        assert!(
+            (a / b - 1.0).abs() < 1e-5,
+            "camera.{key}: served {a}, written {b}"
+        );
+    }
     let protocol = Protocol::from_toml(
         include_str!("../../protocols/emulated-md-smoke.toml"),
         "emulated-md-smoke",
