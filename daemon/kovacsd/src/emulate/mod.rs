@@ -206,6 +206,8 @@ pub async fn start(scene: Arc<Scene>, template: &str, seed: u64) -> Result<Emula
                 camera: rig.camera,
                 renderer,
                 box_m,
+                pool: phantom::render_pool()
+                    .context("cannot start the Phantom's render threads")?,
                 recording: camera.recording,
                 folder: camera.folder.clone(),
                 epoch,

@@ -4,7 +4,7 @@
 //!
 //! Armed all the time: when the trigger box fires, the simulated camera exposes
 //! `post_trigger_frames` frames (the spheres' true positions), which are rendered as the scene's
-//! camera would see them when the clip is saved, on every core: rendered one by one inside the
+//! camera would see them when the clip is saved, on every core but one: rendered one by one inside the
 //! paced world, 1000 frames a second fall behind the wall clock (1.7 s of work per second on
 //! the small scene), and the instruments with them. The clip is written under a hidden name and
 //! then renamed to `clip-NNNNN.cine`, so that a reader never opens half a file. There are no
@@ -29,6 +29,9 @@ pub(super) struct EmulatedPhantom {
     pub box_m: f64,
     pub recording: PhantomConfig,
     pub folder: PathBuf,
+    /// Renders the clips: every core but one, which the paced world and the other emulated
+    /// instruments keep (a trigger box that answers late fails the run).
+    pub pool: std::sync::Arc<rayon::ThreadPool>,
     /// The rig clock's zero, and the same instant on the wall clock.
     pub epoch: Instant,
     pub wall_epoch: SystemTime,
@@ -94,8 +97,9 @@ impl EmulatedPhantom {
             let recording = self.recording;
             let renderer = self.renderer.clone();
             let box_m = self.box_m;
+            let pool = self.pool.clone();
             let saved = tokio::task::spawn_blocking(move || {
-                let images = render(&renderer, box_m, n, &frames);
+                let images = pool.install(|| render(&renderer, box_m, n, &frames));
                 save(&folder, n, &recording, unix, images)
             })
             .await
@@ -112,6 +116,17 @@ impl EmulatedPhantom {
         }
         Ok(())
     }
+}
+
+/// The render pool of [`EmulatedPhantom::pool`].
+pub(super) fn render_pool() -> std::io::Result<std::sync::Arc<rayon::ThreadPool>> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(cores.saturating_sub(1).max(1))
+        .thread_name(|i| format!("phantom-render-{i}"))
+        .build()
+        .map(std::sync::Arc::new)
+        .map_err(std::io::Error::other)
 }
 
 /// The clip's frames as the scene's camera sees them, each with its own noise (seeded by the
