@@ -528,6 +528,48 @@ function current() {
   return state.live && state.live.run_id;
 }
 
+// The spheres of the latest frame with positions, drawn as discs at their true size in the
+// view (m, the y axis down the image's rows). data-count holds how many are drawn.
+const SVG = "http://www.w3.org/2000/svg";
+function renderLayer(frame) {
+  const svg = $("layer");
+  if (!frame) return;
+  const n = Math.min(frame.x.length, frame.y.length);
+  svg.setAttribute("viewBox", `0 0 ${frame.width} ${frame.height}`);
+  let view = svg.querySelector("rect.view");
+  if (!view) {
+    view = document.createElementNS(SVG, "rect");
+    view.setAttribute("class", "view");
+    svg.appendChild(view);
+  }
+  view.setAttribute("width", frame.width);
+  view.setAttribute("height", frame.height);
+  const circles = svg.getElementsByTagName("circle");
+  while (circles.length < n) svg.appendChild(document.createElementNS(SVG, "circle"));
+  while (circles.length > n) svg.removeChild(circles[circles.length - 1]);
+  const r = String(frame.diameter / 2);
+  const stroke = String(frame.diameter / 20);
+  for (let i = 0; i < n; i++) {
+    const c = circles[i];
+    c.setAttribute("cx", frame.x[i]);
+    c.setAttribute("cy", frame.y[i]);
+    c.setAttribute("r", r);
+    c.setAttribute("stroke-width", stroke);
+  }
+  svg.dataset.count = String(n);
+  $("layer-caption").textContent = `${frame.step}, realization ${frame.realization + 1}, t = ${fmt(frame.t, 3)} s, ${n} spheres`;
+}
+
+async function refreshLayer() {
+  const id = current();
+  if (!id) return;
+  try {
+    renderLayer((await api("GET", `/api/runs/${encodeURIComponent(id)}/layer`)).frame);
+  } catch (_) {
+    /* shown by the connection state */
+  }
+}
+
 function connect() {
   const es = new EventSource("/api/events");
   es.onopen = () => ($("connection").textContent = "live");
@@ -577,6 +619,10 @@ async function init() {
   setInterval(() => {
     if (state.live && state.live.state !== "idle") refreshCurves();
   }, 1000);
+  // The layer changes with every clip: a few times a second.
+  setInterval(() => {
+    if (state.live && state.live.state !== "idle") refreshLayer();
+  }, 300);
   setInterval(async () => {
     try {
       renderInstruments((await api("GET", "/api/status")).rig);

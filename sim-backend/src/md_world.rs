@@ -102,6 +102,7 @@ impl MdLayer {
             y: y.iter().map(|&v| v as f32).collect(),
             box_size: self.sys.box_size(),
             mass: self.sys.mass(),
+            sphere_diameter: self.sys.params().sigma,
             exact: Some(Moments {
                 temperature: o.t,
                 tz: Some(o.tz),

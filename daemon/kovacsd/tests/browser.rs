@@ -52,6 +52,11 @@ fn scratch(name: &str) -> PathBuf {
 
 /// Starts `kovacsd serve` and returns it with the URL it printed.
 fn serve(data: &Path) -> (Reaped, String) {
+    serve_with(data, &[])
+}
+
+/// [`serve`] with more arguments (a scene).
+fn serve_with(data: &Path, extra: &[&str]) -> (Reaped, String) {
     let mut child = Command::new(KOVACSD)
         .args([
             "serve",
@@ -64,6 +69,7 @@ fn serve(data: &Path) -> (Reaped, String) {
         ])
         .arg("--data")
         .arg(data)
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -407,6 +413,120 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     assert_eq!(runs[1]["has_recording"], json!(true), "{runs}");
     assert_eq!(runs[0]["kind"], json!("step-down"), "{runs}");
     assert_eq!(runs[0]["has_results"], json!(true), "{runs}");
+}
+
+/// The view of the layer on the MD scene: every sphere of the latest frame drawn as a disc
+/// of its true size in the periodic box, and redrawn as the run goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_layer_view_draws_every_sphere_at_its_size() {
+    let required = std::env::var("KOVACS_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
+    let (Some(chromium), Some(driver)) = (
+        tool("KOVACS_CHROMIUM", "/usr/bin/chromium"),
+        tool("KOVACS_CHROMEDRIVER", "/usr/bin/chromedriver"),
+    ) else {
+        assert!(
+            !required,
+            "KOVACS_REQUIRE_BROWSER=1 but chromium or chromedriver is missing"
+        );
+        eprintln!("skipped: no chromium/chromedriver (apt-get install chromium chromium-driver)");
+        return;
+    };
+    let scene =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../sim-backend/scenes/md-small.toml");
+    let scene_text = std::fs::read_to_string(&scene).unwrap();
+    let dir = scratch("browser-layer");
+    let scene_arg = scene.canonicalize().unwrap().display().to_string();
+    let (_serve, url) = serve_with(&dir.join("data"), &["--scene", &scene_arg]);
+    let (_driver, webdriver) = chromedriver(&driver).await;
+    let c = browser(&webdriver, &chromium, &dir.join("profile")).await;
+    c.goto(&url).await.unwrap();
+    until(
+        &c,
+        "the protocol list",
+        "document.querySelectorAll('#protocol option').length",
+        Duration::from_secs(10),
+    )
+    .await;
+    c.find(Locator::Id("token"))
+        .await
+        .unwrap()
+        .send_keys(TOKEN)
+        .await
+        .unwrap();
+    let protocol = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../protocols/md-smoke.toml");
+    c.find(Locator::Id("protocol-file"))
+        .await
+        .unwrap()
+        .send_keys(&protocol.canonicalize().unwrap().display().to_string())
+        .await
+        .unwrap();
+    c.find(Locator::Id("start"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let n: usize = scene_text
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("n = "))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .expect("the scene's `n`");
+    let drawn = until(
+        &c,
+        "the layer drawn",
+        "Number(document.getElementById('layer').dataset.count)",
+        Duration::from_secs(60),
+    )
+    .await;
+    assert_eq!(drawn.as_f64(), Some(n as f64), "every sphere is drawn");
+    assert_eq!(
+        number(&c, "document.querySelectorAll('#layer circle').length").await,
+        n as f64
+    );
+    // Discs at their true size: the scene's sigma, in the box's metres.
+    let sigma: f64 = scene_text
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("sigma = "))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .expect("the scene's `sigma`");
+    let r = number(
+        &c,
+        "document.querySelector('#layer circle').getAttribute('r')",
+    )
+    .await;
+    assert!(
+        (r / (sigma / 2.0) - 1.0).abs() < 1e-6,
+        "r = {r}, sigma = {sigma}"
+    );
+    // Every centre lies in the view.
+    let outside = number(
+        &c,
+        "(() => { const s = document.getElementById('layer'); const [, , w, h] = \
+          s.getAttribute('viewBox').split(' ').map(Number); return [...s.querySelectorAll('circle')] \
+          .filter(c => { const x = +c.getAttribute('cx'), y = +c.getAttribute('cy'); \
+            return !(x >= 0 && x <= w && y >= 0 && y <= h); }).length; })()",
+    )
+    .await;
+    assert_eq!(outside, 0.0, "centres outside the view");
+    // It is redrawn from later frames as the run goes on.
+    let first = c
+        .execute(
+            "return document.getElementById('layer-caption').textContent;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    let script = format!("document.getElementById('layer-caption').textContent !== {first}");
+    until(&c, "the layer redrawn", &script, Duration::from_secs(30)).await;
+
+    let shot = c.screenshot().await.unwrap();
+    assert!(shot.starts_with(b"\x89PNG"), "a PNG screenshot");
+    let path = dir.join("panel-layer.png");
+    std::fs::write(&path, &shot).unwrap();
+    eprintln!("screenshot: {}", path.display());
+    c.close().await.unwrap();
 }
 
 /// A plain HTTP/1.1 GET on loopback, enough for the daemon's JSON.

@@ -135,10 +135,32 @@ pub struct LiveCurve {
     pub setpoint: Vec<(f64, f64)>,
 }
 
+/// The spheres of one frame, as a view of the layer draws them: the last frame of the latest
+/// clip that had positions.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LayerFrame {
+    pub step: String,
+    /// From 0.
+    pub realization: u32,
+    /// Frame number and seconds from its clip's trigger.
+    pub index: u64,
+    pub t: f64,
+    /// The view, m: the periodic box on the MD scenes, the image on tracked frames.
+    pub width: f64,
+    pub height: f64,
+    /// A sphere's diameter, m.
+    pub diameter: f64,
+    /// Centres, m from the view's corner.
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+}
+
 /// The curves and the table so far.
 #[derive(Debug, Clone, Default)]
 pub struct RunData {
     pub live: LiveCurve,
+    /// The layer as last seen.
+    pub layer: Option<std::sync::Arc<LayerFrame>>,
     /// Step 3's averaged T.
     pub relaxation: Option<AveragedCurve>,
     pub waiting_times: Vec<WaitingTime>,
@@ -414,6 +436,16 @@ impl Progress {
             live.at.drain(..cut);
             live.temperature.drain(..cut);
         }
+    }
+
+    /// The latest frame with positions, for the view of the layer.
+    pub(crate) fn layer(&self, frame: LayerFrame) {
+        self.data().layer = Some(std::sync::Arc::new(frame));
+    }
+
+    /// The layer as last seen, if any clip had positions.
+    pub fn latest_layer(&self) -> Option<std::sync::Arc<LayerFrame>> {
+        self.data().layer.clone()
     }
 
     pub(crate) fn relaxation(&self, curve: &AveragedCurve) {

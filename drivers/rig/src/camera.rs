@@ -85,6 +85,8 @@ pub struct Particles {
     pub box_size: f64,
     /// Mass of one sphere, kg: T = (m/2) <vx^2 + vy^2>.
     pub mass: f64,
+    /// Diameter of a sphere, m: what a view of the layer draws them at.
+    pub sphere_diameter: f64,
     /// Moments of the exact velocities at the frame's instant, where the source knows them
     /// (simulations): the reference the frame-difference temperature's bias is measured against.
     pub exact: Option<Moments>,

@@ -68,6 +68,7 @@ fn routes() -> Routes {
         .add("get", "/api/runs/{id}/recording.mcap", get(recording))
         .add("get", "/api/runs/{id}/curves", get(run_curves))
         .add("get", "/api/runs/{id}/table", get(table))
+        .add("get", "/api/runs/{id}/layer", get(layer))
         .add("get", "/api/events", get(sse::events))
         .add("get", "/api/logs", get(logs))
 }
@@ -419,6 +420,22 @@ async fn run_curves(
     Ok(Json(match read_results(&shared, &id).await {
         Some(r) => curves::from_results(&r, points),
         None => curves::Curves::default(),
+    }))
+}
+
+/// The answer of `/api/runs/{id}/layer`.
+#[derive(serde::Serialize)]
+struct Layer {
+    frame: Option<kovacs_run::progress::LayerFrame>,
+}
+
+async fn layer(State(shared): State<AppState>, RunId(id): RunId) -> ApiResult<Json<Layer>> {
+    record_of(&shared, &id)?;
+    let progress = shared.lock().progress_of(&id);
+    Ok(Json(Layer {
+        frame: progress
+            .and_then(|p| p.latest_layer())
+            .map(|f| (*f).clone()),
     }))
 }
 

@@ -183,6 +183,16 @@ pub fn document() -> Value {
                     "setpoint": {"type": "array", "description": "[t, Gamma] pairs",
                         "items": {"type": "array", "items": {"type": "number"},
                             "minItems": 2, "maxItems": 2}}}},
+                "Layer": {"type": "object", "required": ["frame"], "properties": {
+                    "frame": {"type": ["object", "null"], "description": "the last frame with positions of the latest clip; null before the first, and once the run is no longer the active or latest one",
+                        "required": ["step", "realization", "index", "t", "width", "height", "diameter", "x", "y"],
+                        "properties": {
+                            "step": {"type": "string"}, "realization": {"type": "integer", "minimum": 0},
+                            "index": {"type": "integer", "minimum": 0}, "t": {"type": "number"},
+                            "width": {"type": "number", "description": "m"}, "height": {"type": "number", "description": "m"},
+                            "diameter": {"type": "number", "description": "a sphere's, m"},
+                            "x": {"type": "array", "items": {"type": "number"}, "description": "centres, m from the view's top-left corner"},
+                            "y": {"type": "array", "items": {"type": "number"}}}}}},
                 "LogLine": {"type": "object", "properties": {
                     "level": {"type": "string"}, "target": {"type": "string"},
                     "message": {"type": "string"}, "time": {"type": "string", "format": "date-time"}}}
@@ -231,6 +241,8 @@ pub fn document() -> Value {
             "/api/runs/{id}/curves": {"get": read("the curves so far, decimated (min/max per bucket)",
                 json!([run_id_param(), {"name": "points", "in": "query", "schema": {"type": "integer", "minimum": MIN_POINTS, "maximum": MAX_POINTS, "default": DEFAULT_POINTS}}]),
                 json!({"200": json_response("curves", schema_ref("Curves")), "404": error_response("no such run")}))},
+            "/api/runs/{id}/layer": {"get": read("the spheres as last seen: the positions of the latest clip's last frame", json!([run_id_param()]),
+                json!({"200": json_response("layer", schema_ref("Layer")), "404": error_response("no such run")}))},
             "/api/runs/{id}/table": {"get": read("the Kovacs rows so far", json!([run_id_param()]),
                 json!({"200": json_response("rows", json!({"type": "array", "items": schema_ref("Row")})), "404": error_response("no such run")}))},
             "/api/events": {"get": read("server-sent events: live (LIVE, at most 10/s), run (RUN on a status change), row ({run_id} and a Row), curve ({run_id, name}), log (LogLine)",

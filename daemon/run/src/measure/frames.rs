@@ -318,6 +318,7 @@ mod tests {
             y,
             box_size,
             mass: 2.0,
+            sphere_diameter: 1e-3,
             exact: None,
         }
     }
@@ -354,6 +355,7 @@ mod tests {
                     y: vec![0.0],
                     box_size: 0.0,
                     mass: 1.0,
+                    sphere_diameter: 1e-3,
                     exact: Some(Moments {
                         temperature: 0.005,
                         tz: Some(1.0),

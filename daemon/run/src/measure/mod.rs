@@ -7,6 +7,7 @@ pub mod frames;
 use crate::analysis::{SteadyDetector, SteadyVerdict, WindowStats};
 use crate::context::Ctx;
 use crate::error::RunError;
+use crate::progress::LayerFrame;
 use crate::protocol::sections::Acquisition;
 use crate::recorder::Topic;
 pub use crate::series::{Series, SteadyValue};
@@ -150,27 +151,34 @@ pub async fn confirm_level<K: RigKind>(
     }
 }
 
-/// The view's width and height, m, of the first frame that has positions.
-fn extent(clip: &Clip) -> [f64; 2] {
+/// The view's width and height and a sphere's diameter, m, from the first frame that has
+/// positions.
+fn extent(clip: &Clip) -> ([f64; 2], f64) {
     for f in &clip.frames {
         match &f.data {
-            FrameData::Particles(p) => return [p.box_size, p.box_size],
+            FrameData::Particles(p) => return ([p.box_size, p.box_size], p.sphere_diameter),
             FrameData::Image(i) => {
-                return [
-                    i.width as f64 * i.pixel_size_m,
-                    i.height as f64 * i.pixel_size_m,
-                ];
+                return (
+                    [
+                        i.width as f64 * i.pixel_size_m,
+                        i.height as f64 * i.pixel_size_m,
+                    ],
+                    i.sphere_diameter_px * i.pixel_size_m,
+                );
             }
             FrameData::Located(l) => {
-                return [
-                    l.width as f64 * l.pixel_size_m,
-                    l.height as f64 * l.pixel_size_m,
-                ];
+                return (
+                    [
+                        l.width as f64 * l.pixel_size_m,
+                        l.height as f64 * l.pixel_size_m,
+                    ],
+                    l.sphere_diameter_px * l.pixel_size_m,
+                );
             }
             _ => {}
         }
     }
-    [0.0, 0.0]
+    ([0.0, 0.0], 0.0)
 }
 
 /// Stops the camera and turns its clip into moments (see [`frames`]); every frame's positions
@@ -184,7 +192,7 @@ async fn stop_camera<K: RigKind>(
     fired: RigTime,
 ) -> Result<Clip, RunError> {
     let clip = rig.camera.stop().await?;
-    let view = extent(&clip);
+    let (view, diameter) = extent(&clip);
     let frames_in_clip = clip.frames.len();
     let measured = frames::measured(clip)
         .map_err(|e| RunError::Task(format!("realization {realization} of {step}: {e}")))?;
@@ -210,6 +218,19 @@ async fn stop_camera<K: RigKind>(
         ctx.recorder
             .positions_at(realization, step, fired, view, &measured.positions)
             .await;
+    }
+    if let (Some(progress), Some(last)) = (&ctx.progress, measured.positions.last()) {
+        progress.layer(LayerFrame {
+            step: step.to_string(),
+            realization,
+            index: last.index,
+            t: last.t,
+            width: view[0],
+            height: view[1],
+            diameter,
+            x: last.x.clone(),
+            y: last.y.clone(),
+        });
     }
     if !measured.exact.is_empty() {
         let exact = &measured.exact;
