@@ -310,6 +310,7 @@ function renderLive(live) {
     state.rows.clear();
     renderTable();
     refreshCurves();
+    refreshEstimate();
   }
   $("run-id").textContent = live.run_id || "";
   $("pause").disabled = s !== "running";
@@ -332,6 +333,34 @@ function renderLive(live) {
   $("gamma-meas").textContent = fmt(live.gamma_measured);
   $("latest-t").textContent = live.latest_t === null || live.latest_t === undefined ? "–" : `${fmt(live.latest_t)} J`;
   renderEta(live.eta);
+}
+
+// The admission's estimate of the run (rig time at least / at most, the recording and the
+// memory at most), from its record: what it was admitted on.
+function bytes(b) {
+  const units = ["B", "kB", "MB", "GB", "TB"];
+  let i = 0;
+  while (b >= 1000 && i < units.length - 1) {
+    b /= 1000;
+    i++;
+  }
+  return `${b.toFixed(b < 10 && i > 0 ? 1 : 0)} ${units[i]}`;
+}
+
+async function refreshEstimate() {
+  const el = $("estimate");
+  const id = state.runId;
+  if (!id) return;
+  try {
+    const e = (await api("GET", `/api/runs/${encodeURIComponent(id)}`)).estimate;
+    if (!e || id !== state.runId) return;
+    el.dataset.rigMax = String(e.rig_seconds_max);
+    el.textContent = `${duration(e.rig_seconds_min)} to ${duration(e.rig_seconds_max)} of rig time, ${
+      e.realizations
+    } realizations, recording ≤ ${bytes(e.recording_bytes)}, memory ≤ ${bytes(e.memory_bytes)}`;
+  } catch (_) {
+    /* a run removed: nothing to show */
+  }
 }
 
 /// `1h02m`, `3m20s`, `12s`: as the command line writes it.

@@ -10,8 +10,8 @@ use crate::world::{Recording, Schedule, SimError, Truth, World};
 use kovacs_rig::error::Result;
 use kovacs_rig::{
     AccelReading, Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, DriverError, ErrorKind,
-    Gamma, Hertz, Instrument, Oscilloscope, Rig, RigKind, RigPool, RigTime, ScopeSignal, Shaker,
-    ShakerLimits, ShakerStatus, Trace,
+    Frame, Gamma, Hertz, Instrument, Oscilloscope, Rig, RigKind, RigPool, RigTime, ScopeSignal,
+    Shaker, ShakerLimits, ShakerStatus, Trace,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -507,6 +507,18 @@ impl Camera for SimCamera {
             frames: Vec::new(),
         });
         Ok(())
+    }
+
+    /// What the world has exposed so far: a paced world advances in slices as the wall clock
+    /// goes, so its frames come in as the clip runs. Nothing while an advance holds the world.
+    async fn peek(&mut self, from: usize) -> Result<Vec<Frame>> {
+        let Ok(w) = self.world.world.try_lock() else {
+            return Ok(Vec::new());
+        };
+        Ok(w.camera
+            .as_ref()
+            .map(|r| r.frames.get(from..).unwrap_or_default().to_vec())
+            .unwrap_or_default())
     }
 
     async fn stop(&mut self) -> Result<Clip> {

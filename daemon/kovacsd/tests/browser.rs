@@ -260,6 +260,31 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     let first = number(&c, "document.getElementById('latest-t').textContent.length").await;
     assert!(first > 0.0);
 
+    // The admission's estimate is shown.
+    until(
+        &c,
+        "the admission estimate",
+        "Number(document.getElementById('estimate').dataset.rigMax) > 0 && \
+         document.getElementById('estimate').textContent.includes('rig time')",
+        Duration::from_secs(20),
+    )
+    .await;
+
+    // T(t) of the realization in progress arrives while its clip runs, not only when it ends:
+    // the live curve's last frame, counted from its clip's trigger, is seen part way into a
+    // clip. No clip of this protocol ends between 0.15 s and 0.7 s (steady windows 0.05 s,
+    // averages 0.1 s, relaxations 0.82 s, Kovacs runs 1.52 s and more), so only a clip
+    // streamed as it runs shows such a time.
+    let partial = until(
+        &c,
+        "T(t) of a clip in progress",
+        "(() => { const c = state.curves; if (!c || !c.live || !c.live.t.length) return false; \
+          const t = Math.max(...c.live.t); return t > 0.15 && t < 0.7 ? t : false; })()",
+        Duration::from_secs(60),
+    )
+    .await;
+    eprintln!("live T(t) seen {partial} s into a clip");
+
     // The time left is shown, and counts down.
     until(
         &c,

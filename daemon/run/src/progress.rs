@@ -412,8 +412,31 @@ impl Progress {
             .send_modify(|l| l.gamma_measured = Some(gamma));
     }
 
-    /// Frames of a clip whose trigger fired at `trigger`.
+    /// Frames of a clip whose trigger fired at `trigger`: the whole clip once it has ended,
+    /// which replaces what [`Self::live_frames`] showed of it.
     pub(crate) fn frames(&self, step: &str, realization: u32, trigger: RigTime, frames: &[Frame]) {
+        self.add_frames(step, realization, trigger, frames, true);
+    }
+
+    /// Frames of a clip still being recorded, as the camera streams them.
+    pub(crate) fn live_frames(
+        &self,
+        step: &str,
+        realization: u32,
+        trigger: RigTime,
+        frames: &[Frame],
+    ) {
+        self.add_frames(step, realization, trigger, frames, false);
+    }
+
+    fn add_frames(
+        &self,
+        step: &str,
+        realization: u32,
+        trigger: RigTime,
+        frames: &[Frame],
+        whole: bool,
+    ) {
         let Some(last) = frames.iter().rev().find_map(|f| f.moments()) else {
             return;
         };
@@ -424,6 +447,12 @@ impl Progress {
             return;
         }
         let live = &mut data.live;
+        if whole && live.trigger == Some(trigger.secs()) {
+            // What was streamed of this clip gives way to the clip as measured.
+            let keep = live.at.partition_point(|&a| a < trigger.secs());
+            live.at.truncate(keep);
+            live.temperature.truncate(keep);
+        }
         live.trigger = Some(trigger.secs());
         for f in frames {
             if let Some(m) = f.moments() {

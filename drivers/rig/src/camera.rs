@@ -156,4 +156,14 @@ pub trait Camera: Send {
     /// Ends the recording and returns its frames, up to the current rig time. Fails with
     /// `State` when no recording was started.
     fn stop(&mut self) -> impl Future<Output = Result<Clip>> + Send;
+
+    /// The frames of the recording in progress from the `from`-th on, as far as the camera
+    /// has them now, for a live view: a camera that cannot stream (the lab's Phantom, which
+    /// hands its clip over only when saved) has none. Never waits for the camera, never moves
+    /// a simulated world: what a watcher sees must not change what is measured. The clip
+    /// [`Camera::stop`] returns stays the record.
+    fn peek(&mut self, from: usize) -> impl Future<Output = Result<Vec<Frame>>> + Send {
+        let _ = from;
+        async { Ok(Vec::new()) }
+    }
 }

@@ -252,6 +252,84 @@ async fn stop_camera<K: RigKind>(
     Ok(measured.clip)
 }
 
+/// How often the frames of a clip in progress are taken from the camera for the live view.
+const LIVE_PERIOD: Duration = Duration::from_millis(200);
+
+/// What the live view has been shown of the clip in progress.
+#[derive(Default)]
+struct LiveClip {
+    /// Frames taken from the camera so far.
+    seen: usize,
+    /// The latest position frame, to difference the next one against.
+    last: Option<(u64, f64, kovacs_drivers::Particles)>,
+}
+
+impl LiveClip {
+    /// Moment frames of what the camera streamed: moments as they are, positions differenced
+    /// frame to frame (as [`frames::measured`] does). Images are left to the clip's end: they
+    /// need the tracker.
+    fn moments(&mut self, new: Vec<kovacs_drivers::Frame>) -> Vec<kovacs_drivers::Frame> {
+        let mut out = Vec::with_capacity(new.len());
+        for f in new {
+            match f.data {
+                FrameData::Moments(_) => out.push(f),
+                FrameData::Particles(p) => {
+                    if let Some((index, t, before)) = &self.last
+                        && let Some(m) = frames::displacement_moments(before, &p, f.t - t)
+                    {
+                        out.push(kovacs_drivers::Frame {
+                            index: *index,
+                            t: 0.5 * (t + f.t),
+                            data: FrameData::Moments(m),
+                        });
+                    }
+                    self.last = Some((f.index, f.t, p));
+                }
+                _ => {}
+            }
+        }
+        out
+    }
+}
+
+/// Waits until `until` on the rig clock; meanwhile, where someone watches, hands the frames
+/// the camera streams of the clip in progress to the live view. Taking them never moves the
+/// world (see [`kovacs_drivers::Camera::peek`]): a watched run measures what an unwatched
+/// one does.
+async fn sleep_watching<K: RigKind>(
+    rig: &mut Rig<K>,
+    ctx: &Ctx,
+    step: &str,
+    realization: u32,
+    fired: RigTime,
+    until: RigTime,
+    live: &mut LiveClip,
+) -> Result<(), RunError> {
+    let Some(progress) = &ctx.progress else {
+        rig.clock.sleep_until(until).await?;
+        return Ok(());
+    };
+    let sleep = rig.clock.sleep_until(until);
+    tokio::pin!(sleep);
+    let mut tick = tokio::time::interval(LIVE_PERIOD);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    tick.tick().await;
+    loop {
+        tokio::select! {
+            done = &mut sleep => {
+                done?;
+                return Ok(());
+            }
+            _ = tick.tick() => {
+                let new = rig.camera.peek(live.seen).await?;
+                live.seen += new.len();
+                let moments = live.moments(new);
+                progress.live_frames(step, realization, fired, &moments);
+            }
+        }
+    }
+}
+
 /// Records a clip of `duration` (camera armed, trigger fired, wait, stop) and logs its frames.
 async fn record_clip<K: RigKind>(
     rig: &mut Rig<K>,
@@ -265,7 +343,9 @@ async fn record_clip<K: RigKind>(
     if let Some(progress) = &ctx.progress {
         progress.clip_started(step, realization, duration);
     }
-    rig.clock.sleep(Duration::from_secs_f64(duration)).await?;
+    let until = rig.clock.now() + duration;
+    let mut live = LiveClip::default();
+    sleep_watching(rig, ctx, step, realization, fired, until, &mut live).await?;
     let clip = stop_camera(rig, ctx, step, realization, fired).await?;
     if let Some(progress) = &ctx.progress {
         progress.clip_ended(step, realization);
@@ -408,17 +488,18 @@ pub async fn record_switches<K: RigKind>(
     }
     let mut at = rig.clock.now() + pre;
     let mut commanded = Vec::with_capacity(switches.len());
+    let mut live = LiveClip::default();
     for (i, &(delay, gamma)) in switches.iter().enumerate() {
         if i > 0 {
             at = at + delay;
         }
-        rig.clock.sleep_until(at).await?;
+        sleep_watching(rig, ctx, step, realization, fired, at, &mut live).await?;
         commanded.push(set_level(rig, ctx, step, realization, gamma).await?);
     }
     let last = *commanded
         .last()
         .ok_or(RunError::Internal("no switch to record"))?;
-    rig.clock.sleep_until(last + post).await?;
+    sleep_watching(rig, ctx, step, realization, fired, last + post, &mut live).await?;
     let clip = stop_camera(rig, ctx, step, realization, fired).await?;
     if let Some(progress) = &ctx.progress {
         progress.clip_ended(step, realization);
@@ -485,8 +566,45 @@ pub async fn record_switches<K: RigKind>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::progress::Progress;
     use crate::testing::{StubPool, context};
+    use std::sync::Arc;
     use kovacs_drivers::RigPool;
+
+    /// On a paced simulated rig the live view gets a clip's frames while it is recorded, and
+    /// the clip as measured then takes their place: as many live points as moment frames.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_clip_in_progress_streams_to_the_live_view_and_its_end_replaces_it() {
+        let scene = Arc::new(kovacs_sim::Scene::default_kinetic());
+        let mut rig = kovacs_sim::build_rig(scene, 1, Some(1.0)).unwrap();
+        let progress = Progress::new();
+        let (ctx, _) = context("live-clip", Some(progress.clone()));
+        let watcher = {
+            let progress = progress.clone();
+            tokio::spawn(async move {
+                // The most points seen while the clip was still in progress.
+                let mut during = 0;
+                for _ in 0..100 {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                    if progress.live().clip.is_some() {
+                        during = during.max(progress.with_data(|d| d.live.at.len()));
+                    }
+                }
+                during
+            })
+        };
+        let clip = record_clip(&mut rig, &ctx, "1-steady", 0, 1.0)
+            .await
+            .unwrap();
+        let during = watcher.await.unwrap();
+        let moments = clip.frames.iter().filter(|f| f.moments().is_some()).count();
+        assert!(moments > 900, "{moments} frames in 1 s at 1000 fps");
+        assert!(
+            during > 100 && during < moments,
+            "{during} live points while the clip ran, of {moments}"
+        );
+        assert_eq!(progress.with_data(|d| d.live.at.len()), moments);
+    }
 
     fn level() -> Gamma {
         Gamma::new(5.0).unwrap()
