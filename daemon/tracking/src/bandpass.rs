@@ -26,6 +26,10 @@ pub struct Bandpass {
     kernel: Vec<f32>,
     box_radius: usize,
     threshold: f32,
+    /// What lies past the frame's edges: `None` extends the edge pixels (trackpy's rule);
+    /// a value, the background, extends the frame with it, so that a sphere cut by the
+    /// edge is a peak against the background like any other.
+    pub edge: Option<u16>,
 }
 
 /// Padding of the rings' rows, samples: one cache line.
@@ -49,6 +53,7 @@ impl Bandpass {
             kernel: kernel.into_iter().map(|k| k as f32).collect(),
             box_radius: box_size / 2,
             threshold: threshold as f32,
+            edge: None,
         }
     }
 
@@ -107,7 +112,17 @@ impl Bandpass {
         let gr = self.g_radius();
         let n = 2 * gr + 1;
         let br = self.box_radius;
-        let row_of = |y: isize| &src[y.clamp(0, height as isize - 1) as usize * w..][..w];
+        // Past the edges: the edge's rows and columns repeated, or the constant `edge`.
+        // (Taken out of the scratch while the rows are filtered, and put back after.)
+        let mut edge_row = std::mem::take(&mut s.edge_row);
+        if let Some(v) = self.edge {
+            edge_row.clear();
+            edge_row.resize(w, v);
+        }
+        let row_of = |y: isize| match self.edge {
+            Some(_) if y < 0 || y >= height as isize => &edge_row[..],
+            _ => &src[y.clamp(0, height as isize - 1) as usize * w..][..w],
+        };
         // Output rows y0-1 ..= y1, output row j being image row fa + j (edges extended); it
         // needs the horizontal Gaussians of image rows fa+j-gr ..= fa+j+gr, the ring slot of
         // image row fa-gr+i being i % n.
@@ -121,8 +136,12 @@ impl Bandpass {
         s.pad.resize(w + 2 * gr, 0.0);
         let hgauss_row = |s: &mut BandScratch, i: usize| {
             let row = row_of(fa - gr as isize + i as isize);
-            s.pad[..gr].fill(f32::from(row[0]));
-            s.pad[gr + w..].fill(f32::from(row[w - 1]));
+            let (left, right) = match self.edge {
+                Some(v) => (v, v),
+                None => (row[0], row[w - 1]),
+            };
+            s.pad[..gr].fill(f32::from(left));
+            s.pad[gr + w..].fill(f32::from(right));
             for (p, &v) in s.pad[gr..gr + w].iter_mut().zip(row) {
                 *p = f32::from(v);
             }
@@ -165,7 +184,13 @@ impl Bandpass {
                     cols[x] = cols[x] + u32::from(add[x]) - u32::from(sub[x]);
                 }
             }
-            let (first, last) = (s.cols[br], s.cols[br + w - 1]);
+            let (first, last) = match self.edge {
+                Some(v) => (
+                    u32::from(v) * (2 * br + 1) as u32,
+                    u32::from(v) * (2 * br + 1) as u32,
+                ),
+                None => (s.cols[br], s.cols[br + w - 1]),
+            };
             s.cols[..br].fill(first);
             s.cols[br + w..].fill(last);
             quads(&s.cols, &mut s.quads);
@@ -197,6 +222,7 @@ impl Bandpass {
                 row_peaks(up, mid, dn, &mut s.vmax, xa, xb, y as u32, out);
             }
         }
+        s.edge_row = edge_row;
     }
 }
 
@@ -417,6 +443,8 @@ pub struct BandScratch {
     bp: Vec<f32>,
     vmax: Vec<f32>,
     taps: Vec<usize>,
+    /// A row of [`Bandpass::edge`], for the rows past the frame's edges.
+    edge_row: Vec<u16>,
 }
 
 /// The band-passed image itself, for inspection and tests (the locator never stores it).

@@ -255,6 +255,8 @@ impl Locator {
             None => self.background(img),
         };
         let noise = self.noise(img);
+        // The frame extended by its background: a sphere cut by the edge peaks inside.
+        self.bandpass.edge = Some(bg.round().clamp(0.0, f32::from(u16::MAX)) as u16);
         let peaks = self.peaks(img, noise);
         self.timings = StageTimes {
             peaks: t0.elapsed(),
@@ -283,6 +285,11 @@ impl Locator {
     /// The candidates of stage 1 (before refinement), for inspection.
     pub fn candidates(&mut self, img: &Image) -> Vec<Peak> {
         self.in_pool(|loc| {
+            let bg = match loc.params.background {
+                Some(b) => b as f32,
+                None => loc.background(img),
+            };
+            loc.bandpass.edge = Some(bg.round().clamp(0.0, f32::from(u16::MAX)) as u16);
             let noise = loc.noise(img);
             loc.peaks(img, noise)
         })
@@ -364,7 +371,8 @@ impl Locator {
             .step_by(BAND_ROWS)
             .map(|y0| (y0, (y0 + BAND_ROWS).min(h)))
             .collect();
-        let margin = self.resolved.margin;
+        // Down to the frame's edge: a sphere cut by it peaks a pixel or two inside.
+        let margin = 1;
         let bp = &self.bandpass;
         let src = img.pixels();
         let serial = self.params.threads == 1;
@@ -439,6 +447,7 @@ fn refine_all(
     let m = r.margin as i64;
     let mask = SoftMask::new((r.mask_radius + 0.5) as f32);
     // Stage 2, in parallel on the locator's pool.
+    let edge = r.margin;
     let coarse: Vec<(f64, f64, f64)> = peaks
         .par_iter()
         .enumerate()
@@ -451,7 +460,24 @@ fn refine_all(
                     patch.prefetch(f, i64::from(n.x), i64::from(n.y));
                 }
                 patch.load(f, i64::from(pk.x), i64::from(pk.y));
-                integer_centroid(patch, rmi, f, m)
+                let c = integer_centroid(patch, rmi, f, 0);
+                // Near an edge the integer disc is cut, and a touching neighbour's rim
+                // draws it inward, by as much as the disc's own light where little of it
+                // is in view: across that edge a feature starts at the peak (a pixel or
+                // two inward of a centre at the edge), which the sweeps move outward as
+                // far as it takes; along it, at the centroid.
+                let near = |v: u32, n: usize| (v as usize) < edge || v as usize + edge >= n;
+                let x = if near(pk.x, f.w) {
+                    f64::from(pk.x)
+                } else {
+                    c.0
+                };
+                let y = if near(pk.y, f.h) {
+                    f64::from(pk.y)
+                } else {
+                    c.1
+                };
+                (x, y, c.2)
             },
         )
         .collect();
@@ -484,7 +510,14 @@ fn refine_all(
     }
     // Stage 3: sweeps of neighbour-corrected centroids, neighbours and the profile from
     // the previous sweep's positions.
+    // Centres may go a little past the frame's edge (a sphere there is still a neighbour
+    // of the spheres inside); those of the spheres whose whole mask lies in the frame
+    // give the profile.
     let bounds = (
+        [-EDGE_OUT, -EDGE_OUT],
+        [f.w as f64 - 1.0 + EDGE_OUT, f.h as f64 - 1.0 + EDGE_OUT],
+    );
+    let interior = (
         [m as f64, m as f64],
         [(f.w as i64 - 1 - m) as f64, (f.h as i64 - 1 - m) as f64],
     );
@@ -493,6 +526,11 @@ fn refine_all(
     let closest = nbrs.closest(&pos);
     times.neighbours = t0.elapsed() + list_time;
     let state: Vec<Slot> = pos.iter().map(|&q| Slot::new(q)).collect();
+    // Within the margin of an edge (the mask cut, or nearly).
+    let near_edge = |q: [f64; 2]| {
+        let e = (r.margin + 1) as f64;
+        q[0] < e || q[1] < e || q[0] > f.w as f64 - 1.0 - e || q[1] > f.h as f64 - 1.0 - e
+    };
     for sweep in 0..p.sweeps {
         let t0 = Instant::now();
         // The profile from the first two sweeps' positions (the first are pixel-locked
@@ -514,6 +552,7 @@ fn refine_all(
                 extent,
                 mask,
                 closest,
+                interior,
                 prior,
             ));
         }
@@ -529,7 +568,14 @@ fn refine_all(
         // neighbours' newest positions, those of this sweep where they have one. No two
         // features of one colour in different cells are neighbours, so the cells of a
         // colour run in parallel and the result does not depend on the threads.
-        for cells in &nbrs.colours {
+        // The first sweep is preceded by one over the features near the frame's edge
+        // alone: their starts are the furthest off, and their neighbours inside would
+        // otherwise be refined against them first.
+        let passes: &[bool] = if sweep == 0 { &[true, false] } else { &[false] };
+        for (&edge_only, cells) in passes
+            .iter()
+            .flat_map(|e| std::iter::repeat(e).zip(&nbrs.colours))
+        {
             cells.par_iter().enumerate().with_min_len(8).for_each_init(
                 || (Patch::new(half), Vec::new()),
                 |(patch, buf), (k, &c)| {
@@ -546,18 +592,36 @@ fn refine_all(
                         let near = nbrs.of(i);
                         // Alone, a feature depends on no one: refined once, to the end.
                         let alone = near.is_empty();
-                        if alone && sweep > 0 {
+                        if alone && (sweep > 0 || edge_only) {
                             continue;
                         }
-                        let start = state[i].pos();
+                        let mut start = state[i].pos();
+                        if edge_only && !near_edge(start) {
+                            continue;
+                        }
                         patch.load(f, start[0].round() as i64, start[1].round() as i64);
-                        let others = near
-                            .iter()
-                            .map(|&j| (state[j as usize].pos(), state[j as usize].scale()));
+                        let others = || {
+                            near.iter()
+                                .map(|&j| (state[j as usize].pos(), state[j as usize].scale()))
+                        };
                         let tol = tolerance(if alone { 1 } else { p.sweeps - sweep });
                         // The last refinement gives the moments too.
-                        let (q, scale, shape) =
-                            kernel.centroid(patch, start, others, buf, tol, last || alone);
+                        let with = last || alone;
+                        let (mut q, mut scale, mut shape) =
+                            kernel.centroid(patch, start, others(), buf, tol, with);
+                        // A window cut by the frame's edge, again about the result while
+                        // that moved by more than half a pixel: the starts there are up to
+                        // 2 px off, and a move inward is held to 1 px by the window.
+                        for _ in 0..RECENTRE {
+                            let moved = (q[0] - start[0]).abs().max((q[1] - start[1]).abs());
+                            if !patch.crosses_edge() || moved <= 0.5 {
+                                break;
+                            }
+                            start = q;
+                            patch.load(f, start[0].round() as i64, start[1].round() as i64);
+                            (q, scale, shape) =
+                                kernel.centroid(patch, start, others(), buf, tol, with);
+                        }
                         state[i].set(q, scale);
                         if let Some(m) = shape {
                             state[i].set_moments(m);
@@ -586,7 +650,8 @@ fn refine_all(
                     patch.load(f, q[0].round() as i64, q[1].round() as i64);
                     moments(patch, q[0], q[1], mask)
                 });
-                let inside = |v: f64, n: usize| v >= m as f64 && v <= (n as i64 - 1 - m) as f64;
+                // The centre in the frame: at least half the disc in view.
+                let inside = |v: f64, n: usize| v >= -0.5 && v <= n as f64 - 0.5;
                 let ok = inside(q[0], f.w)
                     && inside(q[1], f.h)
                     && mass >= p.minmass
@@ -673,6 +738,14 @@ fn tolerance(sweeps_left: usize) -> f32 {
     }
 }
 
+/// Times a refinement whose window crosses the frame's edge is started again about its
+/// result, at most.
+const RECENTRE: usize = 3;
+
+/// How far past the frame's edge (from the centre of its outermost pixels) a centre may
+/// move during the sweeps, px; it is reported only inside the frame.
+const EDGE_OUT: f64 = 2.0;
+
 /// Slack of the neighbour lists over the reach of a neighbour's light, px.
 const LIST_MARGIN: f64 = 2.0;
 
@@ -729,26 +802,45 @@ mod tests {
     }
 
     #[test]
-    fn spheres_cut_by_the_frame_edge_are_refined_inside_the_margin_or_dropped() {
+    fn spheres_cut_by_the_frame_edge_are_refined_and_taken_off_their_neighbours() {
         let r = quiet(64, 64);
         let mut loc = Locator::new(LocateParams::default()).unwrap();
-        let m = loc.margin() as f64;
+        let (mut worst_cut, mut worst_inner) = (0.0f64, 0.0f64);
         for k in 0..40 {
-            // Along the left edge and into the top-left corner, a touching neighbour
-            // inside.
+            // Along the left edge and into the top-left corner, from 2 px outside the
+            // frame in, a touching neighbour inside.
             let x = -2.0 + 0.25 * k as f64;
             let y = if k % 2 == 0 { 30.3 } else { x + 0.4 };
+            // A third sphere, whole, for the profile.
             let f = loc
-                .locate(&r.render(&[x, x + 9.6], &[y, y + 1.0], 0).into())
+                .locate(&r.render(&[x, x + 9.6, 40.2], &[y, y + 1.0, 44.7], 0).into())
                 .unwrap();
             for p in &f {
-                assert!(p.x >= m && p.y >= m && p.x <= 63.0 - m, "{x} {y}: {p:?}");
+                assert!(
+                    p.x >= -0.5 && p.y >= -0.5 && p.x <= 63.5 && p.y <= 63.5,
+                    "{x} {y}: {p:?}"
+                );
             }
-            // Found, though a neighbour past the margin is no feature and its light is not
-            // taken off: up to a third of a pixel.
-            let inner = f.iter().any(|p| (p.x - x - 9.6).hypot(p.y - y - 1.0) < 0.5);
-            assert!(inner || x + 9.6 < m + 1.0 || y < m + 1.0, "{x} {y}: {f:?}");
+            let err = |x0: f64, y0: f64| {
+                f.iter()
+                    .map(|p| (p.x - x0).hypot(p.y - y0))
+                    .fold(f64::MAX, f64::min)
+            };
+            // The neighbour, wherever the cut sphere is: its light is taken off.
+            let inner = err(x + 9.6, y + 1.0);
+            assert!(inner < 0.05, "{x} {y}: neighbour off by {inner}: {f:?}");
+            worst_inner = worst_inner.max(inner);
+            // The cut sphere, where its centre is in the frame (at least half of it in
+            // view; at -0.5 it may be refined to either side); else it is not reported.
+            if x > -0.4 && y > -0.4 {
+                let cut = err(x, y);
+                assert!(cut < 0.1, "{x} {y}: off by {cut}: {f:?}");
+                worst_cut = worst_cut.max(cut);
+            } else if x < -0.6 || y < -0.6 {
+                assert_eq!(f.len(), 2, "{x} {y}: {f:?}");
+            }
         }
+        eprintln!("worst error: cut sphere {worst_cut:.4} px, its neighbour {worst_inner:.4} px");
     }
 
     #[test]

@@ -71,6 +71,9 @@ pub(super) struct Patch<'f> {
     inside: Option<InFrame<'f>>,
     /// Otherwise the copy, rows `stride` apart.
     data: Vec<f32>,
+    /// The window's columns and rows that lie in the frame, `[first, end)` each.
+    cols_in: (usize, usize),
+    rows_in: (usize, usize),
 }
 
 impl<'f> Patch<'f> {
@@ -83,7 +86,14 @@ impl<'f> Patch<'f> {
             oy: 0,
             inside: None,
             data: vec![0.0; stride * (2 * half + 1)],
+            cols_in: (0, stride),
+            rows_in: (0, 2 * half + 1),
         }
+    }
+
+    /// Whether the window crosses the frame's edge (then it is a copy, 0 past the edge).
+    pub fn crosses_edge(&self) -> bool {
+        self.inside.is_none()
     }
 
     fn rows(&self) -> usize {
@@ -112,6 +122,8 @@ impl<'f> Patch<'f> {
                 w: f.w,
                 bg: f.bg,
             });
+            self.cols_in = (0, self.stride);
+            self.rows_in = (0, self.rows());
         } else {
             self.copy(f);
         }
@@ -121,6 +133,12 @@ impl<'f> Patch<'f> {
     fn copy(&mut self, f: &Frame<'f>) {
         self.inside = None;
         let s = self.stride;
+        let within = |o: i64, n: usize, len: usize| {
+            let a = (-o).clamp(0, n as i64) as usize;
+            (a, (len as i64 - o).clamp(a as i64, n as i64) as usize)
+        };
+        self.cols_in = within(self.ox, s, f.w);
+        self.rows_in = within(self.oy, self.rows(), f.h);
         let inside_x = self.ox >= 0 && self.ox as usize + s <= f.w;
         for r in 0..self.rows() {
             let fy = self.oy + r as i64;
@@ -286,7 +304,8 @@ impl Profile {
     /// within `extent` that lie in their own feature's Voronoi cell by a 1 px margin, so
     /// neighbours' light hardly enters, less what enters as a `prior` estimate models it
     /// (with the features' scales); then tabulates the neighbours' light in `mask`, from
-    /// 3 px inside the frame's `closest` pair distance on.
+    /// 3 px inside the frame's `closest` pair distance on. Only features centred within
+    /// `interior` (`[lo, hi]` per axis: their masks in the frame) are averaged.
     #[allow(clippy::too_many_arguments)]
     pub fn estimate<'n>(
         f: &Frame,
@@ -295,12 +314,23 @@ impl Profile {
         extent: f32,
         mask: SoftMask,
         closest: f32,
+        interior: ([f64; 2], [f64; 2]),
         prior: Option<(&Profile, &[f32])>,
     ) -> Profile {
         let nbins = (extent / PROFILE_BIN).ceil() as usize + 2;
         let e = f64::from(extent);
-        let step = pos.len().div_ceil(PROFILE_FEATURES).max(1);
-        let picked: Vec<usize> = (0..pos.len()).step_by(step).collect();
+        // Features whose mask lies in the frame (the others' positions start biased by
+        // the cut), evenly spaced in their order, all of them in a frame with fewer; the
+        // others only where there is none.
+        let (lo, hi) = interior;
+        let mut whole: Vec<usize> = (0..pos.len())
+            .filter(|&i| (0..2).all(|a| pos[i][a] >= lo[a] && pos[i][a] <= hi[a]))
+            .collect();
+        if whole.is_empty() {
+            whole = (0..pos.len()).collect();
+        }
+        let k = whole.len().min(PROFILE_FEATURES);
+        let picked: Vec<usize> = (0..k).map(|j| whole[j * whole.len() / k]).collect();
         // Fixed groups of features, summed in order: the same sums on any number of threads.
         let groups: Vec<(Vec<f64>, Vec<u32>)> = picked
             .par_chunks(16)
@@ -562,6 +592,32 @@ impl Corrected<'_> {
             (lo, h.min(v + 1.0).max(lo))
         };
         let ((lo_x, hi_x), (lo_y, hi_y)) = (span(lx, hx, x0), span(ly, hy, y0));
+        if p.crosses_edge() {
+            // Towards an edge the window crosses, as far as the bounds: the pixels of the
+            // mask in the frame stay in the window, and the start of a disc cut by the edge
+            // (its integer-mask centroid) lies inward by up to 2 px.
+            let ((lo_x, hi_x), (lo_y, hi_y)) = ((lo_x, hi_x), (lo_y, hi_y));
+            let (cols, rows) = (p.cols_in, p.rows_in);
+            let spans = (
+                (
+                    if cols.0 > 0 { lx.min(lo_x) } else { lo_x },
+                    if cols.1 < p.stride {
+                        hx.max(hi_x)
+                    } else {
+                        hi_x
+                    },
+                ),
+                (
+                    if rows.0 > 0 { ly.min(lo_y) } else { lo_y },
+                    if rows.1 < p.rows() {
+                        hy.max(hi_y)
+                    } else {
+                        hi_y
+                    },
+                ),
+            );
+            return self.centroid_cut(p, (x0, y0), spans, near, tolerance, with_moments);
+        }
         let (mut x, mut y) = (x0, y0);
         let mut last = (0.0f32, 0.0f32);
         let mut mass = 0.0f32;
@@ -629,6 +685,145 @@ impl Corrected<'_> {
     }
 }
 
+impl Corrected<'_> {
+    /// [`Self::centroid`] for a window that crosses the frame's edge, where the mask may
+    /// be cut: over the mask's pixels inside the frame only, the neighbours' light summed
+    /// pixel by pixel (the tables hold whole masks), and the centre moved until the
+    /// centroid of the light less the neighbours' equals that of the profile centred there
+    /// over the same pixels. A disc cut by the edge has its centroid inward of its centre;
+    /// so has the model's, by as much. The scale is the light over the model's on those
+    /// pixels, so the neighbours subtract the whole sphere. The moments are those of the
+    /// light in the frame (neighbours' included, as in [`Self::centroid`]) with the part
+    /// of the mask past the edge filled in by the scaled profile: a sphere cut by the edge
+    /// then weighs and measures as a whole one.
+    fn centroid_cut(
+        &self,
+        p: &Patch,
+        (x0, y0): (f32, f32),
+        ((lo_x, hi_x), (lo_y, hi_y)): ((f32, f32), (f32, f32)),
+        near: &[(f32, f32, f32)],
+        tolerance: f32,
+        with_moments: bool,
+    ) -> ([f64; 2], f32, Option<(f64, f64, f64)>) {
+        let prof = self.profile;
+        // Converged in every sweep, not only the last: these are few, and their error,
+        // contracting slowly, would otherwise feed their neighbours.
+        let tolerance = tolerance.min(CUT_TOLERANCE);
+        let s = p.stride;
+        let (c0, c1) = p.cols_in;
+        let (r0, r1) = p.rows_in;
+        // The neighbours' modelled light on each pixel in the frame: fixed while the
+        // centre moves.
+        let mut light = vec![0.0f32; s * p.rows()];
+        if !near.is_empty() {
+            for r in r0..r1 {
+                for c in c0..c1 {
+                    let (px, py) = (c as f32, r as f32);
+                    light[r * s + c] = near
+                        .iter()
+                        .map(|&(qx, qy, sj)| sj * prof.at_r2((px - qx).powi(2) + (py - qy).powi(2)))
+                        .sum();
+                }
+            }
+        }
+        let rows = |y: f32| {
+            let rr = p.rows_of(y, self.mask.outer);
+            rr.start.max(r0)..rr.end.min(r1)
+        };
+        let (mut x, mut y) = (x0, y0);
+        let mut last = (0.0f32, 0.0f32);
+        let mut scale = 1.0f32;
+        for _ in 0..CUT_PASSES {
+            // Light less the neighbours', and the profile centred at (x, y), over the
+            // mask's pixels in the frame.
+            let mut acc = [0.0f64; 6];
+            for r in rows(y) {
+                let dy = r as f32 - y;
+                for c in c0..c1 {
+                    let dx = c as f32 - x;
+                    let r2 = dx * dx + dy * dy;
+                    let w = self.mask.weight(r2);
+                    if w <= 0.0 {
+                        continue;
+                    }
+                    let v = f64::from(w * (p.data[r * s + c] - light[r * s + c]));
+                    let m = f64::from(w * prof.at_r2(r2));
+                    let (dx, dy) = (f64::from(dx), f64::from(dy));
+                    acc[0] += v;
+                    acc[1] += v * dx;
+                    acc[2] += v * dy;
+                    acc[3] += m;
+                    acc[4] += m * dx;
+                    acc[5] += m * dy;
+                }
+            }
+            if acc[0] <= 0.0 || acc[3] <= 0.0 {
+                break;
+            }
+            scale = (acc[0] / acc[3]) as f32;
+            let ox = (acc[1] / acc[0] - acc[4] / acc[3]) as f32;
+            let oy = (acc[2] / acc[0] - acc[5] / acc[3]) as f32;
+            // The error contracts by a steady factor here too (near a half, where the edge
+            // cuts the disc): the same jump to the limit as in the kernel above.
+            let jump = |o: f32, prev: f32| {
+                let (a, b) = (o.abs(), prev.abs());
+                if b > tolerance && o * prev > 0.0 && a > 0.05 * b && a < 0.9 * b {
+                    o * prev / (prev - o)
+                } else {
+                    o
+                }
+            };
+            let (jx, jy) = (jump(ox, last.0), jump(oy, last.1));
+            last = (ox, oy);
+            x = (x + jx).clamp(lo_x, hi_x);
+            y = (y + jy).clamp(lo_y, hi_y);
+            if ox.abs() < tolerance && oy.abs() < tolerance {
+                break;
+            }
+        }
+        let shape_of = || {
+            let mut sums = [0.0f32; 6];
+            let rr = p.rows_of(y, self.mask.outer);
+            for r in rr {
+                let dy = r as f32 - y;
+                let in_r = (r0..r1).contains(&r);
+                for c in 0..s {
+                    let dx = c as f32 - x;
+                    let r2 = dx * dx + dy * dy;
+                    let w = self.mask.weight(r2);
+                    if w <= 0.0 {
+                        continue;
+                    }
+                    let v = if in_r && (c0..c1).contains(&c) {
+                        p.data[r * s + c]
+                    } else {
+                        scale * prof.at_r2(r2)
+                    };
+                    let wv = w * v;
+                    for (t, term) in sums
+                        .iter_mut()
+                        .zip([1.0, dx, dy, dx * dx, dy * dy, dx * dy])
+                    {
+                        *t += wv * term;
+                    }
+                }
+            }
+            shape(sums)
+        };
+        (
+            [p.ox as f64 + f64::from(x), p.oy as f64 + f64::from(y)],
+            scale,
+            with_moments.then(shape_of),
+        )
+    }
+}
+
+/// Passes of the centroid of a mask cut by the frame's edge, at most: its error contracts
+/// by about a half per pass where the edge cuts the disc, against a few tenths inside.
+const CUT_PASSES: usize = 24;
+/// The tolerance of those passes, px, in every sweep; a step below it ends them.
+const CUT_TOLERANCE: f32 = 2e-3;
+
 /// Mass, radius of gyration and eccentricity of `raw - background` in the soft mask of
 /// radius `outer` about `(x, y)`, which lies within 1/2 px of the patch centre.
 pub(super) fn moments(p: &Patch, x: f64, y: f64, mask: SoftMask) -> (f64, f64, f64) {
@@ -678,7 +873,16 @@ mod tests {
         let px: Vec<u16> = (0..w * h).map(|i| 100 + (i % 7) as u16).collect();
         let f = frame_of(&px, w, h, 100.0);
         let mask = SoftMask::new(6.0);
-        let prof = Profile::estimate(&f, &[[20.0, 20.0]], |_| &[], 7.5, mask, 9.0, None);
+        let prof = Profile::estimate(
+            &f,
+            &[[20.0, 20.0]],
+            |_| &[],
+            7.5,
+            mask,
+            9.0,
+            ([0.0; 2], [40.0; 2]),
+            None,
+        );
         let kernel = Corrected {
             profile: &prof,
             mask,
@@ -748,7 +952,16 @@ mod tests {
         let f = frame_of(&img.pixels, 96, 96, 200.0);
         let pos: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
         let mask = SoftMask::new(6.0);
-        let prof = Profile::estimate(&f, &pos, |_| &[], 7.5, mask, 9.0, None);
+        let prof = Profile::estimate(
+            &f,
+            &pos,
+            |_| &[],
+            7.5,
+            mask,
+            9.0,
+            ([0.0; 2], [96.0; 2]),
+            None,
+        );
         let own = prof.own;
         let mut rng = 12345u64;
         let mut uniform = || {

@@ -298,3 +298,110 @@ fn render_locate_link_and_temperature_on_a_tiny_scene() {
 fn image(i: kovacs_sim::render::Image16) -> Image {
     Image::new(i.width, i.height, i.bit_depth, i.pixels).unwrap()
 }
+
+/// Spheres along all four edges of a noisy 160 px frame, their centres from 1.5 px outside
+/// the frame (the centres of its outermost pixels at 0) to 6 px inside, each with a
+/// neighbour close to contact further in: their light is no longer left on the neighbours,
+/// and the spheres whose centre lies in the frame are found where they are.
+#[test]
+fn spheres_across_the_frame_edge_are_found_at_their_positions() {
+    let n = 160usize;
+    let renderer = Renderer::new(RenderConfig {
+        width: n,
+        height: n,
+        ..RenderConfig::default()
+    })
+    .unwrap();
+    let mut loc = Locator::new(LocateParams::default()).unwrap();
+    let last = (n - 1) as f64;
+    // Per bin of the centre's coordinate from the nearest edge (-1.5, -0.5, 0, 1, ..., 6):
+    // truths, found, squared error.
+    let edges = [-1.5, -0.5, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+    let mut bins = [[0.0f64; 3]; 8];
+    let (mut inner, mut inner_se, mut false_pos) = (0usize, 0.0f64, 0usize);
+    let mut k = 0usize;
+    for frame in 0..6u64 {
+        let (mut xs, mut ys, mut depth) = (Vec::new(), Vec::new(), Vec::new());
+        for side in 0..4 {
+            for j in 0..11 {
+                // Spread over [-1.5, 6) px by the golden ratio.
+                let d = -1.5 + 7.5 * (k as f64 * 0.618_034).fract();
+                k += 1;
+                let t = 26.0 + 10.6 * j as f64 + 0.37 * frame as f64;
+                let (u, v) = (t + 1.0, d + 9.6);
+                let (a, b) = match side {
+                    0 => ([t, d], [u, v]),
+                    1 => ([d, t], [v, u]),
+                    2 => ([t, last - d], [u, last - v]),
+                    _ => ([last - d, t], [last - v, u]),
+                };
+                xs.extend([a[0], b[0]]);
+                ys.extend([a[1], b[1]]);
+                depth.extend([Some(d), None]);
+            }
+        }
+        let f = loc
+            .locate(&image(renderer.render(&xs, &ys, 10 + frame)))
+            .unwrap();
+        for p in &f {
+            assert!(
+                p.x >= -0.5 && p.y >= -0.5 && p.x <= last + 0.5 && p.y <= last + 0.5,
+                "reported outside the frame: {p:?}"
+            );
+            let near = xs
+                .iter()
+                .zip(&ys)
+                .any(|(&x, &y)| (p.x - x).hypot(p.y - y) < 1.5);
+            false_pos += usize::from(!near);
+        }
+        for ((&x, &y), d) in xs.iter().zip(&ys).zip(&depth) {
+            let err = f
+                .iter()
+                .map(|p| (p.x - x).hypot(p.y - y))
+                .fold(f64::MAX, f64::min);
+            match d {
+                Some(d) => {
+                    let b = edges.iter().rposition(|&e| *d >= e).unwrap().min(7);
+                    bins[b][0] += 1.0;
+                    if err < 1.5 {
+                        bins[b][1] += 1.0;
+                        bins[b][2] += err * err;
+                    }
+                }
+                None => {
+                    assert!(err < 1.5, "the neighbour at {x:.2} {y:.2} is lost");
+                    inner += 1;
+                    inner_se += err * err;
+                }
+            }
+        }
+    }
+    for (b, s) in bins.iter().enumerate() {
+        eprintln!(
+            "centre {:+.1} to {:+.1} px: {} spheres, recall {:.3}, rms error {:.4} px",
+            edges[b],
+            edges[b + 1],
+            s[0],
+            s[1] / s[0],
+            (s[2] / s[1].max(1.0)).sqrt()
+        );
+    }
+    let inner_rms = (inner_se / inner as f64).sqrt();
+    eprintln!(
+        "their neighbours: {inner}, rms error {inner_rms:.4} px; false positives {false_pos}"
+    );
+    assert_eq!(false_pos, 0);
+    // Measured: recall 1 from 0 to 6 px, 0.94 from -0.5 to 0 (a centre refined past -0.5
+    // is not reported), rms errors 0.010-0.036 px; the neighbours 0.015 px.
+    for (b, s) in bins.iter().enumerate().skip(1) {
+        let (recall, rms) = (s[1] / s[0], (s[2] / s[1]).sqrt());
+        let least = if b == 1 { 0.8 } else { 0.99 };
+        assert!(
+            recall >= least && rms < 0.06,
+            "bin {b}: recall {recall}, rms {rms}"
+        );
+    }
+    // Centres more than half a pixel outside the frame are not reported.
+    assert!(bins[0][1] / bins[0][0] <= 0.1, "{:?}", bins[0]);
+    assert!(inner_rms < 0.03, "neighbours: rms {inner_rms}");
+}
