@@ -9,7 +9,7 @@
 //! daemon's tracked T, and of the clip estimators of `kovacs_tracking::temperature` on the
 //! same located frames; each a mean over independent clips (one per rig) with its standard
 //! error; the rms displacement per frame; the recall and rms position error against the
-//! renderer's truth, inside and near the edges.
+//! renderer's truth, inside and near the edges (within 7 px: recall and rms error).
 //!
 //! ```text
 //! cargo run --release -p kovacs-run --example tracked_bias -- [--n 96] [--clips 8] [--frames 100]
@@ -165,10 +165,10 @@ impl Acc {
 }
 
 /// Truth matched to located features: (matched inside, truth inside, matched near the edge,
-/// truth near the edge, sum of squared errors, matches) with "inside" at least `m` px from
-/// every edge.
-fn recall(truth: &[[f64; 2]], found: &[[f64; 2]], side: f64, m: f64) -> [f64; 6] {
-    let mut r = [0.0; 6];
+/// truth near the edge, sum of squared errors, matches, sum of squared errors near the
+/// edge) with "inside" at least `m` px from every edge.
+fn recall(truth: &[[f64; 2]], found: &[[f64; 2]], side: f64, m: f64) -> [f64; 7] {
+    let mut r = [0.0; 7];
     for t in truth {
         let edge = t[0].min(t[1]).min(side - 1.0 - t[0]).min(side - 1.0 - t[1]);
         let best = found
@@ -182,6 +182,9 @@ fn recall(truth: &[[f64; 2]], found: &[[f64; 2]], side: f64, m: f64) -> [f64; 6]
             r[k] += 1.0;
             r[4] += best;
             r[5] += 1.0;
+            if k == 2 {
+                r[6] += best;
+            }
         }
     }
     r
@@ -351,8 +354,8 @@ fn main() {
         print!(" {name:>13}");
     }
     println!(
-        " {:>8} {:>8} {:>8} {:>7}",
-        "N px2", "recall", "edge", "err px"
+        " {:>8} {:>8} {:>8} {:>7} {:>7}",
+        "N px2", "recall", "edge", "err px", "edge px"
     );
     for (si, &state) in a.states.iter().enumerate() {
         let clips: Vec<Clip> = rt.block_on(async {
@@ -376,7 +379,7 @@ fn main() {
         let mut est: Vec<Acc> = variants.iter().map(|_| Acc::default()).collect();
         let mut noise = Acc::default();
         let mut same: Vec<Acc> = variants.iter().map(|_| Acc::default()).collect();
-        let mut rec = [0.0; 6];
+        let mut rec = [0.0; 7];
         let mut dg = [[0.0f64; 4]; 6];
         for (c, clip) in clips.into_iter().enumerate() {
             let parts: Vec<&Particles> = clip
@@ -506,11 +509,12 @@ fn main() {
             }
         }
         println!(
-            " {:>8.2e} {:>8.4} {:>8.4} {:>7.4}",
+            " {:>8.2e} {:>8.4} {:>8.4} {:>7.4} {:>7.4}",
             noise.mean(),
             rec[0] / rec[1],
             rec[2] / rec[3].max(1.0),
-            (rec[4] / rec[5]).sqrt()
+            (rec[4] / rec[5]).sqrt(),
+            (rec[6] / rec[2].max(1.0)).sqrt()
         );
         print!(
             "{:<18} {:>10} {:>6} {:>13} {:>13}",

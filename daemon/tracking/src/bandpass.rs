@@ -115,13 +115,23 @@ impl Bandpass {
         // Past the edges: the edge's rows and columns repeated, or the constant `edge`.
         // (Taken out of the scratch while the rows are filtered, and put back after.)
         let mut edge_row = std::mem::take(&mut s.edge_row);
-        if let Some(v) = self.edge {
+        let edge = self.edge;
+        if let Some(v) = edge {
             edge_row.clear();
             edge_row.resize(w, v);
         }
-        let row_of = |y: isize| match self.edge {
-            Some(_) if y < 0 || y >= height as isize => &edge_row[..],
-            _ => &src[y.clamp(0, height as isize - 1) as usize * w..][..w],
+        let (above, below): (&[u16], &[u16]) = match edge {
+            Some(_) => (&edge_row[..w], &edge_row[..w]),
+            None => (&src[..w], &src[(height - 1) * w..][..w]),
+        };
+        let row_of = |y: isize| -> &[u16] {
+            if y < 0 {
+                above
+            } else if y >= height as isize {
+                below
+            } else {
+                &src[y as usize * w..][..w]
+            }
         };
         // Output rows y0-1 ..= y1, output row j being image row fa + j (edges extended); it
         // needs the horizontal Gaussians of image rows fa+j-gr ..= fa+j+gr, the ring slot of
@@ -136,7 +146,7 @@ impl Bandpass {
         s.pad.resize(w + 2 * gr, 0.0);
         let hgauss_row = |s: &mut BandScratch, i: usize| {
             let row = row_of(fa - gr as isize + i as isize);
-            let (left, right) = match self.edge {
+            let (left, right) = match edge {
                 Some(v) => (v, v),
                 None => (row[0], row[w - 1]),
             };
@@ -184,7 +194,7 @@ impl Bandpass {
                     cols[x] = cols[x] + u32::from(add[x]) - u32::from(sub[x]);
                 }
             }
-            let (first, last) = match self.edge {
+            let (first, last) = match edge {
                 Some(v) => (
                     u32::from(v) * (2 * br + 1) as u32,
                     u32::from(v) * (2 * br + 1) as u32,

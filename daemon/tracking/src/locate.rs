@@ -1,8 +1,8 @@
 //! Finding spheres in one frame: band-pass, local maxima, centroid refinement, filters.
 //!
-//! 1. Candidates: peaks of the band-passed image ([`super::bandpass`]) at least `margin` px
-//!    inside the frame, a fainter one dropped when a brighter one lies within half the
-//!    separation.
+//! 1. Candidates: peaks of the band-passed image ([`super::bandpass`], the frame extended
+//!    by its background) at least 1 px inside the frame, a fainter one dropped when a
+//!    brighter one lies within half the separation.
 //! 2. Integer-mask centroid, as trackpy's `refine_com`: the centroid of `raw - background`
 //!    over a disc of radius `floor(mask_radius)` around an integer centre, the mask
 //!    moved by whole pixels while the offset exceeds 0.5 px (at most 10 moves, and at most
@@ -15,8 +15,11 @@
 //!    The sweeps are Gauss-Seidel: neighbours sit at their newest positions, of this sweep
 //!    where they have one (cells in four colours keep that parallel and deterministic);
 //!    the last sweep iterates to 3e-3 px. See `docs/TRACKING.md`.
+//!    A window that crosses the frame's edge is refined over the frame's pixels, against
+//!    the profile over the same pixels ([`super::refine`], `centroid_cut`).
 //! 4. Filters on mass (integrated `raw - background` in the mask), size (radius of
-//!    gyration) and eccentricity.
+//!    gyration) and eccentricity; the centre in the frame (at least half the disc in
+//!    view: docs/TRACKING.md, "Edges").
 
 use super::bandpass::{BAND_ROWS, BandScratch, Bandpass, Peak};
 use super::cells::{Neighbours, suppress, suppress_pixels};
@@ -220,8 +223,8 @@ impl Locator {
         &self.params
     }
 
-    /// Features closer than this to an edge (their mask would leave the frame) are not
-    /// reported, px.
+    /// Features closer than this to an edge have masks cut by it (refined over the
+    /// frame's pixels only; reported while their centre lies in the frame), px.
     pub fn margin(&self) -> usize {
         self.resolved.margin
     }
@@ -572,10 +575,26 @@ fn refine_all(
         // alone: their starts are the furthest off, and their neighbours inside would
         // otherwise be refined against them first.
         let passes: &[bool] = if sweep == 0 { &[true, false] } else { &[false] };
-        for (&edge_only, cells) in passes
+        for (&edge_only, all_cells) in passes
             .iter()
             .flat_map(|e| std::iter::repeat(e).zip(&nbrs.colours))
         {
+            // The pass near the edges visits only the cells that hold such features.
+            let edge_cells: Vec<u32>;
+            let cells = if edge_only {
+                edge_cells = all_cells
+                    .iter()
+                    .copied()
+                    .filter(|&c| {
+                        nbrs.members(c as usize)
+                            .iter()
+                            .any(|&i| near_edge(state[i as usize].pos()))
+                    })
+                    .collect();
+                &edge_cells
+            } else {
+                all_cells
+            };
             cells.par_iter().enumerate().with_min_len(8).for_each_init(
                 || (Patch::new(half), Vec::new()),
                 |(patch, buf), (k, &c)| {
