@@ -568,8 +568,8 @@ mod tests {
     use super::*;
     use crate::progress::Progress;
     use crate::testing::{StubPool, context};
-    use std::sync::Arc;
     use kovacs_drivers::RigPool;
+    use std::sync::Arc;
 
     /// On a paced simulated rig the live view gets a clip's frames while it is recorded, and
     /// the clip as measured then takes their place: as many live points as moment frames.
