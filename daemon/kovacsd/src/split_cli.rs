@@ -81,15 +81,21 @@ pub fn merge(phase: &str, parts: &[PathBuf], plan: Option<&Path>, out: &Path) ->
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     match phase {
         Phase::Relaxation => {
+            let mut counter =
+                kovacsd::progress_cli::Counter::new("merge: parts read", parts.len() as u64);
             let parts = parts
                 .iter()
-                .map(|p| {
-                    scaleout::read_file::<RelaxationPart>(
+                .enumerate()
+                .map(|(i, p)| {
+                    let part = scaleout::read_file::<RelaxationPart>(
                         &part_path(p, Phase::Relaxation),
                         RELAXATION_FORMAT,
-                    )
+                    );
+                    counter.set(i as u64 + 1);
+                    part
                 })
                 .collect::<Result<Vec<_>, _>>()?;
+            drop(counter);
             let plan = scaleout::merge_relaxation(parts)?;
             let path = out.join("plan.json");
             write_atomically(&path, &serde_json::to_vec(&plan)?)?;
@@ -106,14 +112,18 @@ pub fn merge(phase: &str, parts: &[PathBuf], plan: Option<&Path>, out: &Path) ->
         Phase::Kovacs => {
             let mut plan_file = plan.map(Path::to_path_buf);
             let mut kovacs = Vec::new();
-            for p in parts {
+            let mut counter =
+                kovacsd::progress_cli::Counter::new("merge: parts read", parts.len() as u64);
+            for (i, p) in parts.iter().enumerate() {
                 let path = part_path(p, Phase::Kovacs);
                 match format_of(&path)?.as_str() {
                     PLAN_FORMAT if plan_file.is_none() => plan_file = Some(path),
                     PLAN_FORMAT => bail!("{}: a second plan", path.display()),
                     _ => kovacs.push(scaleout::read_file::<KovacsPart>(&path, KOVACS_FORMAT)?),
                 }
+                counter.set(i as u64 + 1);
             }
+            drop(counter);
             let plan_file =
                 plan_file.context("no plan: give --plan or the plan.json among the parts")?;
             let plan: Plan = scaleout::read_file(&plan_file, PLAN_FORMAT)?;

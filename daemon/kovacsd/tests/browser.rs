@@ -325,6 +325,16 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
     assert_eq!(state, json!("running"), "the run should still be going");
     let plotted = number(&c, "document.getElementById('plot').dataset.points").await;
     assert!(plotted > 10.0);
+    // The humps fill in while step 5 goes on: H(t) averaged over the realizations done so
+    // far, drawn before the step (and the run) ends.
+    until(
+        &c,
+        "a hump drawn during step 5",
+        "Number(document.getElementById('humps').dataset.points) > 10 && \
+         document.getElementById('state').textContent === 'running'",
+        Duration::from_secs(60),
+    )
+    .await;
     // The axes read as a plotting library labels them: round numbers of one step, no
     // floating-point residue (the time axis, which spans the switch, reads 0 there).
     for axis in ["xticks", "yticks"] {

@@ -505,6 +505,15 @@ impl Progress {
         });
     }
 
+    /// H(t) of Gamma_w number `index` averaged over its realizations so far: the hump as it
+    /// fills in during step 5, before its row is known.
+    pub(crate) fn kovacs_curve(&self, index: usize, gamma_w: f64, h: &AveragedCurve) {
+        self.data().kovacs.insert(index, (gamma_w, h.clone()));
+        self.event(ProgressEvent::Curve {
+            name: format!("kovacs/{gamma_w}/H"),
+        });
+    }
+
     /// Waits here while a pause is asked for; the run's cancellation ends the wait.
     pub(crate) async fn gate(
         &self,

@@ -66,6 +66,14 @@ impl Measured {
         }
     }
 
+    /// The series a recording job gave, by reference.
+    pub fn series_ref(&self) -> Option<&Series> {
+        match self {
+            Measured::Series(s) => Some(s),
+            Measured::Steady(_) => None,
+        }
+    }
+
     pub fn series(self) -> Result<Series, RunError> {
         match self {
             Measured::Series(s) => Ok(s),
@@ -139,6 +147,23 @@ where
     P: RigPool<K> + 'static,
     W: Work<K>,
 {
+    run_jobs_observed(pool, ctx, jobs, |_, _| {}).await
+}
+
+/// [`run_jobs`], calling `done(i, output)` as each job `i` (its place in `jobs`) succeeds, in
+/// the order they finish: what a live view of the step builds its running averages from.
+/// The outputs returned are the same, in job order.
+pub async fn run_jobs_observed<K, P, W>(
+    pool: &Arc<P>,
+    ctx: &Ctx,
+    jobs: Vec<Job<W>>,
+    mut done_with: impl FnMut(usize, &W::Output),
+) -> Result<Vec<W::Output>, RunError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+    W: Work<K>,
+{
     let permits = Arc::new(Semaphore::new(pool.capacity().max(1)));
     let cancel = ctx.cancel.child_token();
     let total = jobs.len();
@@ -165,6 +190,7 @@ where
     while let Some(joined) = set.join_next().await {
         match joined {
             Ok((i, step, Ok(out))) => {
+                done_with(i, &out);
                 outputs[i] = Some(out);
                 done += 1;
                 if total >= 10 && done.is_multiple_of(total / 10) {

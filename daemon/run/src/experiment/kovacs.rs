@@ -27,7 +27,7 @@ use crate::results::{
     CurveBand, Curves, KovacsBootstrap, KovacsCurves, KovacsEntry, Results, SteadyEntry,
     WaitingTime,
 };
-use crate::scheduler::{Job, Realization, run_jobs, seed_of};
+use crate::scheduler::{Job, Realization, run_jobs, run_jobs_observed, seed_of};
 use crate::series::{Series, SteadyValue};
 use kovacs_drivers::{Gamma, RigKind, RigPool, RigTime};
 use std::collections::BTreeMap;
@@ -259,11 +259,30 @@ where
             });
         }
     }
-    let mut series = run_jobs::<K, P, _>(pool, ctx, jobs)
-        .await?
-        .into_iter()
-        .map(|o| o.series());
     let per_group = range.len();
+    // Where someone watches, each Gamma_w's H(t) is averaged again as its realizations end,
+    // so the humps fill in during the step (the analysis after the step is the record).
+    let mut so_far: Vec<Vec<Series>> = vec![Vec::new(); waiting.len()];
+    let outputs = run_jobs_observed::<K, P, _>(pool, ctx, jobs, |i, out| {
+        let Some(progress) = &ctx.progress else {
+            return;
+        };
+        let g = i / per_group.max(1);
+        let (Some(w), Some(group)) = (waiting.get(g), so_far.get_mut(g)) else {
+            return;
+        };
+        let Some(series) = out.series_ref() else {
+            return;
+        };
+        group.push(series.clone());
+        let span = (-p.relaxation.pre.min(w.t_w), p.kovacs.record);
+        let curves = average(group, p.camera_fps.value(), span.0, span.1);
+        if let Some(t) = curves.get("T") {
+            progress.kovacs_curve(g, w.gamma_w, &h_of(t, w.t_s_star));
+        }
+    })
+    .await?;
+    let mut series = outputs.into_iter().map(|o| o.series());
     waiting
         .iter()
         .map(|_| series.by_ref().take(per_group).collect())
