@@ -112,3 +112,33 @@ pub fn small_run() -> &'static SmallRun {
         }
     })
 }
+
+/// Runs `script` (in scripts/) with the project's Python on `file` and `args`, failing on its
+/// failure. `scripts/test` installs the Python tools and sets KOVACS_PYTHON; under CI its
+/// absence is a failure, elsewhere the check is skipped.
+pub fn python_check(script: &str, file: &std::path::Path, args: &[&str]) {
+    let python = match std::env::var("KOVACS_PYTHON") {
+        Ok(p) => p,
+        Err(_) if std::env::var_os("CI").is_some() => {
+            panic!("KOVACS_PYTHON is not set: run the tests through scripts/test")
+        }
+        Err(_) => {
+            eprintln!("skipped {script}: KOVACS_PYTHON not set (scripts/test sets it)");
+            return;
+        }
+    };
+    let path = format!("{}/../scripts/{script}", env!("CARGO_MANIFEST_DIR"));
+    let out = std::process::Command::new(python)
+        .arg(path)
+        .arg(file)
+        .args(args)
+        .output()
+        .expect("the Python interpreter runs");
+    assert!(
+        out.status.success(),
+        "{script} failed on {}:\n{}\n{}",
+        file.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

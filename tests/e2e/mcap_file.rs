@@ -74,33 +74,9 @@ fn every_shaker_ends_stopped() {
 }
 
 /// Runs `script` (in scripts/) with the project's Python on the small run's recording and
-/// `args`, failing on its failure. `scripts/test` installs the Python tools and sets
-/// KOVACS_PYTHON; under CI its absence is a failure, elsewhere the check is skipped.
+/// `args`, failing on its failure (see [`crate::common::python_check`]).
 fn check_with_python(script: &str, args: &[&str]) {
-    let python = match std::env::var("KOVACS_PYTHON") {
-        Ok(p) => p,
-        Err(_) if std::env::var_os("CI").is_some() => {
-            panic!("KOVACS_PYTHON is not set: run the tests through scripts/test")
-        }
-        Err(_) => {
-            eprintln!("skipped: KOVACS_PYTHON not set (scripts/test sets it)");
-            return;
-        }
-    };
-    let run = small_run();
-    let path = format!("{}/../scripts/{script}", env!("CARGO_MANIFEST_DIR"));
-    let out = std::process::Command::new(python)
-        .arg(path)
-        .arg(&run.mcap)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{script} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::python_check(script, &small_run().mcap, args);
 }
 
 /// The Python `mcap` package, an implementation independent of the Rust crate, reads the file

@@ -122,40 +122,9 @@ async fn the_protocol_runs_on_cine_clips_found_read_and_tracked() {
     assert!(positions > 100 * referenced, "{positions} position frames");
     // Standard readers take the new topics too: the positions decode with their ros2msg
     // schema, the clip references validate against their JSON Schema.
-    independent_layout_check(
-        &path,
-        &["/camera/positions", "/camera/clips", "/camera/frames"],
-    );
-}
-
-/// `scripts/check_recording_layout.py` (Python's `mcap`, `jsonschema`, `mcap-ros2-support`) on
-/// `file`, when `KOVACS_PYTHON` is set (`scripts/test` sets it; CI must not skip it).
-fn independent_layout_check(file: &std::path::Path, topics: &[&str]) {
-    let python = match std::env::var("KOVACS_PYTHON") {
-        Ok(p) => p,
-        Err(_) if std::env::var_os("CI").is_some() => {
-            panic!("KOVACS_PYTHON is not set: run the tests through scripts/test")
-        }
-        Err(_) => {
-            eprintln!("skipped the layout check: KOVACS_PYTHON not set (scripts/test sets it)");
-            return;
-        }
-    };
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scripts/check_recording_layout.py"
-    );
-    let mut cmd = std::process::Command::new(python);
-    cmd.arg(script).arg(file).arg("--decode-ros2");
-    for t in topics {
-        cmd.args(["--require-topic", t]);
+    let mut args = vec!["--decode-ros2"];
+    for topic in ["/camera/positions", "/camera/clips", "/camera/frames"] {
+        args.extend(["--require-topic", topic]);
     }
-    let out = cmd.output().expect("the Python interpreter runs");
-    assert!(
-        out.status.success(),
-        "check_recording_layout.py failed on {}:\n{}\n{}",
-        file.display(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::python_check("check_recording_layout.py", &path, &args);
 }

@@ -35,6 +35,28 @@ fn tool(env: &str, default: &str) -> Option<PathBuf> {
     path.exists().then_some(path)
 }
 
+/// Chromium and chromedriver, or `None` (said on stderr) where they are missing and the test
+/// may skip: `KOVACS_REQUIRE_BROWSER=1` (set by `scripts/test`) makes a missing one a failure.
+fn browser_tools() -> Option<(PathBuf, PathBuf)> {
+    let required = std::env::var("KOVACS_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
+    match (
+        tool("KOVACS_CHROMIUM", "/usr/bin/chromium"),
+        tool("KOVACS_CHROMEDRIVER", "/usr/bin/chromedriver"),
+    ) {
+        (Some(chromium), Some(driver)) => Some((chromium, driver)),
+        _ => {
+            assert!(
+                !required,
+                "KOVACS_REQUIRE_BROWSER=1 but chromium or chromedriver is missing"
+            );
+            eprintln!(
+                "skipped: no chromium/chromedriver (apt-get install chromium chromium-driver)"
+            );
+            None
+        }
+    }
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -172,16 +194,7 @@ async fn number(c: &Client, script: &str) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
-    let required = std::env::var("KOVACS_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
-    let (Some(chromium), Some(driver)) = (
-        tool("KOVACS_CHROMIUM", "/usr/bin/chromium"),
-        tool("KOVACS_CHROMEDRIVER", "/usr/bin/chromedriver"),
-    ) else {
-        assert!(
-            !required,
-            "KOVACS_REQUIRE_BROWSER=1 but chromium or chromedriver is missing"
-        );
-        eprintln!("skipped: no chromium/chromedriver (apt-get install chromium chromium-driver)");
+    let Some((chromium, driver)) = browser_tools() else {
         return;
     };
     let dir = scratch("browser");
@@ -454,16 +467,7 @@ async fn the_panel_starts_shows_and_aborts_a_run_in_chromium() {
 /// of its true size in the periodic box, and redrawn as the run goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_layer_view_draws_every_sphere_at_its_size() {
-    let required = std::env::var("KOVACS_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
-    let (Some(chromium), Some(driver)) = (
-        tool("KOVACS_CHROMIUM", "/usr/bin/chromium"),
-        tool("KOVACS_CHROMEDRIVER", "/usr/bin/chromedriver"),
-    ) else {
-        assert!(
-            !required,
-            "KOVACS_REQUIRE_BROWSER=1 but chromium or chromedriver is missing"
-        );
-        eprintln!("skipped: no chromium/chromedriver (apt-get install chromium chromium-driver)");
+    let Some((chromium, driver)) = browser_tools() else {
         return;
     };
     let scene =
