@@ -20,7 +20,6 @@ use kovacs_drivers::{
     Particles, Shaker,
 };
 use kovacs_run::measure::frames::{displacement_moments, measured, temperature_bias};
-use kovacs_sim::render::Renderer;
 use kovacs_sim::scene::CameraOutput;
 use kovacs_sim::{Scene, build_rig};
 use kovacs_tracking::{
@@ -122,18 +121,6 @@ async fn record(scene: Arc<Scene>, seed: u64, state: State, frames: usize) -> Cl
         .await
         .unwrap();
     rig.camera.stop().await.unwrap()
-}
-
-/// The scene's camera renderer (as `kovacs_sim::world` builds it) and the box side, m.
-fn renderer(scene: &Scene) -> (Renderer, f64) {
-    let mut c = scene.camera.render.clone();
-    let box_m = scene.md.box_size();
-    let side = scene.image_side();
-    c.width = side;
-    c.height = side;
-    c.pixel_size_m = box_m / side as f64;
-    c.wrap = true;
-    (Renderer::new(c).unwrap(), box_m)
 }
 
 #[derive(Default)]
@@ -288,7 +275,7 @@ fn main() {
     // Positions from the rig; the frames are rendered here so the truth stays beside them.
     scene.camera.output = CameraOutput::Positions;
     let scene = Arc::new(scene);
-    let (render, box_m) = renderer(&scene);
+    let (render, box_m) = kovacs_sim::world::md_renderer(&scene).unwrap();
     let side = render.config().width;
     let pixel = render.config().pixel_size_m;
     let rt = tokio::runtime::Builder::new_multi_thread()

@@ -80,6 +80,18 @@ impl Default for LocateParams {
     }
 }
 
+impl LocateParams {
+    /// The defaults for spheres that look `diameter_px` wide: the odd feature size a little
+    /// above it that trackpy's method wants (11 for the lab's 9.5 px).
+    pub fn for_sphere(diameter_px: f64) -> Self {
+        let d = diameter_px.ceil().max(1.0) as usize + 1;
+        LocateParams {
+            diameter: d | 1,
+            ..LocateParams::default()
+        }
+    }
+}
+
 /// Why parameters or a frame are refused, naming the parameter.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LocateError {

@@ -652,19 +652,11 @@ impl Corrected<'_> {
             mass = s;
             let inv = 1.0 / s;
             let (ox, oy) = (sx * inv, sy * inv);
-            // The iteration contracts the error by a steady factor q = o / prev per axis
-            // (the share of the sphere's light the mask edge leaves out): from two steps,
-            // jump to the limit o / (1 - q) = o prev / (prev - o). Tested without dividing:
-            // the divisions were the pass's longest chain.
-            let jump = |o: f32, prev: f32| {
-                let (a, b) = (o.abs(), prev.abs());
-                if b > tolerance && o * prev > 0.0 && a > 0.05 * b && a < 0.9 * b {
-                    o * prev / (prev - o)
-                } else {
-                    o
-                }
-            };
-            let (jx, jy) = (jump(ox, last.0), jump(oy, last.1));
+            // The iteration contracts the error by a steady factor (see `aitken_jump`).
+            let (jx, jy) = (
+                aitken_jump(ox, last.0, tolerance),
+                aitken_jump(oy, last.1, tolerance),
+            );
             last = (ox, oy);
             x = (x + jx).clamp(lo_x, hi_x);
             y = (y + jy).clamp(lo_y, hi_y);
@@ -764,16 +756,11 @@ impl Corrected<'_> {
             let ox = (acc[1] / acc[0] - acc[4] / acc[3]) as f32;
             let oy = (acc[2] / acc[0] - acc[5] / acc[3]) as f32;
             // The error contracts by a steady factor here too (near a half, where the edge
-            // cuts the disc): the same jump to the limit as in the kernel above.
-            let jump = |o: f32, prev: f32| {
-                let (a, b) = (o.abs(), prev.abs());
-                if b > tolerance && o * prev > 0.0 && a > 0.05 * b && a < 0.9 * b {
-                    o * prev / (prev - o)
-                } else {
-                    o
-                }
-            };
-            let (jx, jy) = (jump(ox, last.0), jump(oy, last.1));
+            // cuts the disc): the same jump to the limit.
+            let (jx, jy) = (
+                aitken_jump(ox, last.0, tolerance),
+                aitken_jump(oy, last.1, tolerance),
+            );
             last = (ox, oy);
             x = (x + jx).clamp(lo_x, hi_x);
             y = (y + jy).clamp(lo_y, hi_y);
@@ -840,6 +827,21 @@ fn shape(sums: [f32; 6]) -> (f64, f64, f64) {
         return (s, 0.0, 0.0);
     }
     (s, (r2s / s).max(0.0).sqrt(), ec.hypot(es) / r2s)
+}
+
+/// One axis's step of a centroid iteration whose error contracts by a steady factor
+/// q = o / prev (the share of the sphere's light the mask edge leaves out): from two steps,
+/// the jump to the limit o / (1 - q) = o prev / (prev - o), where the two steps say that q is
+/// steady and well inside (0, 1); else the plain step `o`. Tested without dividing: the
+/// divisions were the pass's longest chain.
+#[inline]
+fn aitken_jump(o: f32, prev: f32, tolerance: f32) -> f32 {
+    let (a, b) = (o.abs(), prev.abs());
+    if b > tolerance && o * prev > 0.0 && a > 0.05 * b && a < 0.9 * b {
+        o * prev / (prev - o)
+    } else {
+        o
+    }
 }
 
 #[cfg(test)]

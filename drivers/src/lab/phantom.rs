@@ -153,15 +153,12 @@ impl PhantomFolderConfig {
     }
 
     fn locate_params(&self) -> LocateParams {
-        // An odd feature size a little above the apparent diameter.
-        let d = self.sphere_diameter.ceil() as usize + 1;
         LocateParams {
-            diameter: d | 1,
             separation: self.separation,
             minmass: self.minmass,
             max_ecc: Some(self.max_ecc),
             threads: self.threads,
-            ..LocateParams::default()
+            ..LocateParams::for_sphere(self.sphere_diameter)
         }
     }
 

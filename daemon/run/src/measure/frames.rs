@@ -90,14 +90,11 @@ fn locate(
         message,
     };
     if locator.is_none() {
-        // An odd feature size a little above the apparent diameter, as for the lab's frames.
-        let d = img.sphere_diameter_px.ceil() as usize + 1;
         let params = LocateParams {
-            diameter: d | 1,
             // Spheres at different heights overlap in a top view: the merged, elongated blob
             // is no sphere's position, and its jumps would pass for speed.
             max_ecc: Some(0.15),
-            ..LocateParams::default()
+            ..LocateParams::for_sphere(img.sphere_diameter_px)
         };
         *locator = Some(Locator::new(params).map_err(|e| fail(e.to_string()))?);
     }
