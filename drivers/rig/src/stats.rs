@@ -7,7 +7,9 @@
 //! - [`block_stderr`]: Flyvbjerg-Petersen blocking, the largest estimate over the levels with
 //!   at least 16 blocks.
 //! - [`integrated_autocorrelation`]: tau_int by Sokal's self-consistent window.
-//! - [`estimate`]: the mean with the larger of the two errors, tau and the span in tau.
+//! - [`batch_means_stderr`]: the scatter of a few long batches, which sees wandering slower
+//!   than both of the above reach.
+//! - [`estimate`]: the mean with the largest of the three errors, tau and the span in tau.
 
 use serde::Serialize;
 
@@ -65,11 +67,20 @@ pub fn mser(s: &[f64]) -> usize {
     best.1
 }
 
-/// The mean of a correlated series with its standard error: the larger of the blocking
-/// estimate and sqrt(2 tau var / n) from the integrated autocorrelation time. Both estimate
-/// the same variance and both fall short on a series only a few tens of correlation times
-/// long (blocking when no level with 16 blocks reaches the plateau, Sokal's sum when the
-/// window cuts the tail), in different ways; the larger is the honest one to sign.
+/// Batches whose scatter floors the error in [`estimate`]. Blocking stops at blocks of n/16
+/// and Sokal's window at a few tau, so a mode slower than n/16 (the vibrated layer at
+/// Gamma = 5 has one, docs/MD.md) shows in neither; four batches of n/4 see it, at the price
+/// of an error known to three degrees of freedom, which is why it is a floor and not the
+/// estimate.
+pub const FLOOR_BATCHES: usize = 4;
+
+/// The mean of a correlated series with its standard error: the largest of the blocking
+/// estimate, sqrt(2 tau var / n) from the integrated autocorrelation time, and the scatter of
+/// [`FLOOR_BATCHES`] batch means. All three estimate the same variance and each falls short
+/// in its own way on a series only a few tens of correlation times long (blocking when no
+/// level with 16 blocks reaches the plateau, Sokal's sum when the window cuts a slow tail,
+/// the batches by chance, having few degrees of freedom); the largest is the honest one to
+/// sign.
 pub fn estimate(s: &[f64]) -> Estimate {
     let n = s.len() as f64;
     let tau = integrated_autocorrelation(s);
@@ -77,10 +88,25 @@ pub fn estimate(s: &[f64]) -> Estimate {
     let sokal = (2.0 * tau * var / n).sqrt();
     Estimate {
         value: mean(s),
-        stderr: block_stderr(s).max(sokal),
+        stderr: block_stderr(s)
+            .max(sokal)
+            .max(batch_means_stderr(s, FLOOR_BATCHES)),
         tau,
         span_tau: n / tau,
     }
+}
+
+/// Standard error of the mean from `batches` contiguous batches of equal length (the
+/// remainder, fewer than `batches` samples, is left out of the batches): the standard deviation
+/// of the batch means over sqrt(batches). 0 for fewer than two batches or a series shorter
+/// than them.
+pub fn batch_means_stderr(s: &[f64], batches: usize) -> f64 {
+    if batches < 2 || s.len() < batches {
+        return 0.0;
+    }
+    let len = s.len() / batches;
+    let means: Vec<f64> = s.chunks_exact(len).take(batches).map(mean).collect();
+    (variance(&means) / batches as f64).sqrt()
 }
 
 /// The sample variance (divisor n - 1; 0 for fewer than two values).
@@ -252,6 +278,46 @@ mod tests {
         let (chi2, naive) = (chi2 / series as f64, naive / series as f64);
         assert!((0.5..1.6).contains(&chi2), "chi^2/dof = {chi2}");
         assert!(naive > 10.0, "the naive chi^2/dof = {naive}");
+    }
+
+    /// A fast mode with a weak mode ten times slower than blocking's largest blocks (the
+    /// layer at Gamma = 5): blocking and Sokal's window alone state errors that the means'
+    /// scatter exceeds; with the batch-means floor the stated errors hold.
+    #[test]
+    fn the_batch_floor_holds_a_mode_slower_than_the_blocks() {
+        let (n, series) = (1 << 14, 64);
+        let (mut with_floor, mut without) = (0.0, 0.0);
+        for seed in 0..series {
+            let fast = ar1(n, 0.9, 5000 + seed);
+            let slow = ar1(n, 1.0 - 1.0 / 1500.0, 9000 + seed);
+            let s: Vec<f64> = fast.iter().zip(&slow).map(|(f, w)| f + 0.015 * w).collect();
+            let e = estimate(&s);
+            let tau = integrated_autocorrelation(&s);
+            let bare = block_stderr(&s).max((2.0 * tau * variance(&s) / n as f64).sqrt());
+            with_floor += (e.value / e.stderr).powi(2);
+            without += (e.value / bare).powi(2);
+        }
+        let (with_floor, without) = (with_floor / series as f64, without / series as f64);
+        eprintln!("chi^2 with floor {with_floor}, without {without}");
+        assert!(
+            (0.5..1.8).contains(&with_floor),
+            "with the floor: {with_floor}"
+        );
+        assert!(
+            without > 1.2 * with_floor,
+            "without: {without}, with: {with_floor}"
+        );
+    }
+
+    #[test]
+    fn batch_means_of_a_step_are_its_halves() {
+        // Four batches of 0, 0, 1, 1 (the remainder 9 left out): means' sd 1/sqrt(3), / 2.
+        let s = [0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 9.0];
+        let want = (1.0f64 / 3.0).sqrt() / 2.0;
+        assert!((batch_means_stderr(&s[..8], 4) - want).abs() < 1e-12);
+        assert!((batch_means_stderr(&s, 4) - want).abs() < 1e-12);
+        assert_eq!(batch_means_stderr(&s, 1), 0.0);
+        assert_eq!(batch_means_stderr(&s[..3], 4), 0.0);
     }
 
     /// Members that scatter beyond their errors get the scatter's error and a large chi^2;

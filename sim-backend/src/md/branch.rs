@@ -9,7 +9,7 @@
 //! decay, is below the statistical error of any ensemble of fewer than a few thousand
 //! realizations.
 
-use super::steady::{mean, mser, sample_cycles};
+use super::steady::{integrated_autocorrelation, mser, sample_cycles};
 use super::{MdError, MdParams, MdSystem};
 use rayon::prelude::*;
 
@@ -33,33 +33,6 @@ pub struct Branches {
     pub discarded_cycles: usize,
 }
 
-/// Integrated autocorrelation time (in samples) with Sokal's window, c = 6.
-pub fn integrated_autocorrelation_time(s: &[f64]) -> f64 {
-    let n = s.len();
-    if n < 8 {
-        return 0.5;
-    }
-    let m = mean(s);
-    let c0 = s.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64;
-    if c0 <= 0.0 {
-        return 0.5;
-    }
-    let mut tau = 0.5;
-    for t in 1..n / 2 {
-        let ct = s[..n - t]
-            .iter()
-            .zip(&s[t..])
-            .map(|(a, b)| (a - m) * (b - m))
-            .sum::<f64>()
-            / n as f64;
-        tau += ct / c0;
-        if t as f64 >= 6.0 * tau {
-            break;
-        }
-    }
-    tau.max(0.5)
-}
-
 /// Drives `sys`, finds its steady state and decorrelation time, and returns `count` copies
 /// taken from the trajectory at decorrelated times.
 pub fn branch_states(mut sys: MdSystem, cfg: &BranchConfig) -> Result<Branches, MdError> {
@@ -74,7 +47,7 @@ pub fn branch_states(mut sys: MdSystem, cfg: &BranchConfig) -> Result<Branches, 
     }
     let [t, _, _] = sample_cycles(&mut sys, cfg.gamma, cfg.frequency, cfg.pilot_cycles)?;
     let d = mser(&t);
-    let tau = integrated_autocorrelation_time(&t[d..]);
+    let tau = integrated_autocorrelation(&t[d..]);
     let spacing = (cfg.spacing_factor * tau).ceil().max(1.0) as usize;
     let per_cycle = 1.0 / (cfg.frequency * sys.dt());
     let mut states = Vec::with_capacity(cfg.count);
@@ -124,7 +97,7 @@ mod tests {
                 x
             })
             .collect();
-        let tau = integrated_autocorrelation_time(&s);
+        let tau = integrated_autocorrelation(&s);
         assert!((tau / want - 1.0).abs() < 0.1, "tau {tau} want {want}");
     }
 }
