@@ -309,11 +309,8 @@ fn main() {
                 v(NoiseCorrection::Ballistic { lags: 2 }, None, None),
             ),
             (
-                "bal2 (dflt)",
-                TemperatureParams {
-                    link: link.clone(),
-                    ..TemperatureParams::default()
-                },
+                "bal2",
+                v(NoiseCorrection::Ballistic { lags: 2 }, None, Some(5.0)),
             ),
             (
                 "bal4",
@@ -323,6 +320,7 @@ fn main() {
                 "cub3",
                 v(NoiseCorrection::Cubic { lags: 3 }, None, Some(5.0)),
             ),
+            ("adaptive", v(NoiseCorrection::Adaptive, None, Some(5.0))),
             (
                 "bal2 x0.9D",
                 v(
@@ -341,8 +339,8 @@ fn main() {
         print!(" {name:>13}");
     }
     println!(
-        " {:>8} {:>8} {:>8} {:>7} {:>7}",
-        "N px2", "recall", "edge", "err px", "edge px"
+        " {:>8} {:>6} {:>8} {:>8} {:>7} {:>7}",
+        "N px2", "a/N", "recall", "edge", "err px", "edge px"
     );
     for (si, &state) in a.states.iter().enumerate() {
         let clips: Vec<Clip> = rt.block_on(async {
@@ -365,6 +363,7 @@ fn main() {
         );
         let mut est: Vec<Acc> = variants.iter().map(|_| Acc::default()).collect();
         let mut noise = Acc::default();
+        let mut snr = Acc::default();
         let mut same: Vec<Acc> = variants.iter().map(|_| Acc::default()).collect();
         let mut rec = [0.0; 7];
         let mut dg = [[0.0f64; 4]; 6];
@@ -470,6 +469,7 @@ fn main() {
                 same[k].push(s / matched_t.iter().take(ct.frames.len()).sum::<f64>() - 1.0);
                 if k == 2 {
                     noise.push(ct.noise.map_or(f64::NAN, |n| n.n_px2));
+                    snr.push(ct.noise.map_or(f64::NAN, |n| n.a_px2 / n.n_px2));
                 }
             }
         }
@@ -496,8 +496,9 @@ fn main() {
             }
         }
         println!(
-            " {:>8.2e} {:>8.4} {:>8.4} {:>7.4} {:>7.4}",
+            " {:>8.2e} {:>6.1} {:>8.4} {:>8.4} {:>7.4} {:>7.4}",
             noise.mean(),
+            snr.mean(),
             rec[0] / rec[1],
             rec[2] / rec[3].max(1.0),
             (rec[4] / rec[5]).sqrt(),

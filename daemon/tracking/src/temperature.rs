@@ -9,7 +9,7 @@
 //! correlation time in frames. So the floor is taken from trajectories linked over several
 //! frames of the clip itself:
 //!
-//! * [`NoiseCorrection::Ballistic`] with 2 lags (the default): MSD(k) = N + a k², so
+//! * [`NoiseCorrection::Ballistic`] with 2 lags: MSD(k) = N + a k², so
 //!   N = (4 M₁ − M₂)/3. Collisions within two frames make M₂ short of 4a, and N comes out
 //!   too high by 1/3 of that shortfall.
 //! * [`NoiseCorrection::Cubic`]: MSD(k) = N + a k² + b k³ (the cubic term is the
@@ -17,6 +17,14 @@
 //!   noisier N. On the MD twin's frames it read 2–4 % higher than the two-lag fit, and more
 //!   lags did worse either way (docs/TRACKING.md): the noise there is not independent
 //!   between frames.
+//! * [`NoiseCorrection::Adaptive`] (the default): the two-lag fit's a / N decides. Where the
+//!   motion over a frame is at least [`ADAPTIVE_SNR`] times the floor (the fast states, where
+//!   collisions within two frames bias the two-lag floor high and T low, by 3 % at
+//!   Gamma = 12.5, and the cubic term is well determined), the cubic fit over 3 lags; below
+//!   (the slow states, where the floor is a large part of MSD(1) and the cubic term fits its
+//!   noise), the two-lag fit. The threshold sits between the protocol's slowest state
+//!   (Gamma = 5, a / N ≈ 7 on the MD twin's frames) and the slower ones outside it
+//!   (Gamma = 3, ≈ 2.4), so one estimator serves a whole relaxation curve Gamma_0 → Gamma_s.
 //!
 //! Each frame's moments then come from its own displacements with N taken off: for d = Δ + η,
 //! η isotropic Gaussian with <|η|²> = N, <|d|²> = <|Δ|²> + N and
@@ -35,7 +43,7 @@ use kovacs_rig::Moments;
 
 /// How the noise floor is estimated: a least-squares fit of the mean squared displacement
 /// at lags 1..=`lags` frames over the trajectories that last them all.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NoiseCorrection {
     /// Raw frame differences: T is high by the noise floor.
@@ -44,13 +52,17 @@ pub enum NoiseCorrection {
     Ballistic { lags: usize },
     /// MSD(k) = N + a k² + b k³ (at least 3 lags).
     Cubic { lags: usize },
+    /// `Cubic { lags: 3 }` where the two-lag fit's a / N is at least [`ADAPTIVE_SNR`], else
+    /// `Ballistic { lags: 2 }`.
+    #[default]
+    Adaptive,
 }
 
-impl Default for NoiseCorrection {
-    fn default() -> Self {
-        NoiseCorrection::Ballistic { lags: 2 }
-    }
-}
+/// The motion-to-noise ratio a / N of the two-lag fit from which
+/// [`NoiseCorrection::Adaptive`] takes the cubic fit. Measured on the MD twin's frames
+/// (docs/TRACKING.md): a / N ≈ 17 at Gamma = 12.5, 7.3 at 5, 2.4 at 3 and 1.4 at 2; the cubic
+/// fit is within 1 % of the exact T down to Gamma = 5 and the two-lag fit the better below.
+pub const ADAPTIVE_SNR: f64 = 4.0;
 
 impl NoiseCorrection {
     /// Lags the fit uses (0: none), at least as many as the model has terms.
@@ -59,6 +71,7 @@ impl NoiseCorrection {
             NoiseCorrection::None => 0,
             NoiseCorrection::Ballistic { lags } => lags.max(2),
             NoiseCorrection::Cubic { lags } => lags.max(3),
+            NoiseCorrection::Adaptive => 3,
         }
     }
 }
@@ -102,6 +115,8 @@ pub struct NoiseFloor {
     pub a_px2: f64,
     /// b: the cubic (collision) term, px²; 0 for the two-lag model.
     pub b_px2: f64,
+    /// The model the floor came from: for `Adaptive`, the one it chose.
+    pub model: NoiseCorrection,
     /// Mean squared displacement at lag 1 over the trajectories used, px².
     pub lag1_px2: f64,
     /// Trajectories (starting points) the MSDs average over.
@@ -182,12 +197,28 @@ pub fn isolated(points: &[[f64; 2]], r: f64) -> Vec<bool> {
     keep
 }
 
+/// The model [`NoiseCorrection::Adaptive`] stands for, from the two-lag fit of `msd`
+/// (lags 1, 2, …); any other model is itself. `None` when the two-lag fit fails.
+fn choose(noise: NoiseCorrection, msd: &[f64]) -> Option<NoiseCorrection> {
+    if noise != NoiseCorrection::Adaptive {
+        return Some(noise);
+    }
+    let (n, a, _) = fit(NoiseCorrection::Ballistic { lags: 2 }, msd.get(..2)?)?;
+    Some(if a >= ADAPTIVE_SNR * n {
+        NoiseCorrection::Cubic { lags: 3 }
+    } else {
+        NoiseCorrection::Ballistic { lags: 2 }
+    })
+}
+
 /// The model's least-squares fit to the MSDs at lags 1, 2, … (`msd[k - 1]`): (N, a, b).
 fn fit(noise: NoiseCorrection, msd: &[f64]) -> Option<(f64, f64, f64)> {
     let terms = match noise {
         NoiseCorrection::None => return None,
         NoiseCorrection::Ballistic { .. } => 2,
         NoiseCorrection::Cubic { .. } => 3,
+        // Resolved to one of the others by `choose` first.
+        NoiseCorrection::Adaptive => return None,
     };
     if msd.len() < terms {
         return None;
@@ -372,13 +403,15 @@ pub fn clip_temperature(
         }
         if samples > 0 {
             let msd: Vec<f64> = sum.iter().map(|s| s / samples as f64).collect();
-            if let Some((n, a, b)) = fit(p.noise, &msd)
+            if let Some(model) = choose(p.noise, &msd)
+                && let Some((n, a, b)) = fit(model, &msd[..model.lags().min(msd.len())])
                 && n.is_finite()
             {
                 noise = Some(NoiseFloor {
                     n_px2: n,
                     a_px2: a,
                     b_px2: b,
+                    model,
                     lag1_px2: msd[0],
                     samples,
                 });
@@ -559,6 +592,28 @@ mod tests {
             "three-lag {}",
             three / truth
         );
+    }
+
+    #[test]
+    fn adaptive_takes_the_cubic_fit_only_where_the_motion_stands_well_above_the_floor() {
+        // Fast, colliding motion (a / N ≈ 28): the cubic fit, unbiased by the collisions
+        // where the two-lag one reads T low (the test above).
+        let (frames, d2, _) = clip(900, 80, 0.02, 0.05, 2, gaussian(0.15));
+        let c = clip_temperature(&frames, &unit(), &params(NoiseCorrection::Adaptive));
+        let f = c.noise.unwrap();
+        assert_eq!(f.model, NoiseCorrection::Cubic { lags: 3 }, "{f:?}");
+        assert!(f.a_px2 > ADAPTIVE_SNR * f.n_px2, "{f:?}");
+        let t = mean_t(&c) / (0.5 * d2);
+        assert!((t - 1.0).abs() < 0.015, "fast: {t}");
+        // Slow motion seen through as much noise (a / N ≈ 1.1): the two-lag fit, as stable
+        // as the floor allows.
+        let (frames, d2, _) = clip(900, 80, 0.02, 0.0, 3, gaussian(0.03));
+        let c = clip_temperature(&frames, &unit(), &params(NoiseCorrection::Adaptive));
+        let f = c.noise.unwrap();
+        assert_eq!(f.model, NoiseCorrection::Ballistic { lags: 2 }, "{f:?}");
+        assert!(f.a_px2 < ADAPTIVE_SNR * f.n_px2, "{f:?}");
+        let t = mean_t(&c) / (0.5 * d2);
+        assert!((t - 1.0).abs() < 0.03, "slow: {t}");
     }
 
     #[test]
