@@ -19,6 +19,9 @@
 //! `KOVACS_TRACKING_FRAMES_DIR` the frames are also written there as 16-bit PNGs
 //! (`frame_000.png`, ...) with the truth (`truth.csv`: frame,x,y,particle), for
 //! `scripts/bench_tracking_vs_trackpy.sh`.
+//!
+//! Then the border scene: the plate filling the view, spheres cut by all four edges
+//! (`border_scene`), for the recall of every sphere whose centre is in the frame.
 
 use kovacs_tracking::{
     Feature, LinkParams, Linker, LocateParams, Locator, StageTimes, write_image,
@@ -26,7 +29,7 @@ use kovacs_tracking::{
 mod common;
 
 use common::D;
-use kovacs_sim::render::jitter_discs;
+use kovacs_sim::render::{Region, RenderConfig, Renderer, jitter_discs, random_discs};
 use std::io::Write;
 use std::time::Instant;
 
@@ -173,6 +176,95 @@ fn main() {
             median_locate * 1e3
         );
     }
+    border_scene(sweeps);
+}
+
+/// Frames of the border scene, and the band along the edges its edge figures cover, px.
+const BORDER_FRAMES: usize = 5;
+const EDGE_BAND: f64 = 7.0;
+
+/// The plate filling the view: random sequential addition at the lab's area fraction (0.41)
+/// over a square 8 px wider than the frame on every side, so that every edge cuts spheres
+/// at every depth and some lie wholly outside. Recall over every sphere whose centre is in
+/// the frame (the locator reports a sphere when its centre is: docs/TRACKING.md, "Edges")
+/// and over those within `EDGE_BAND` of an edge; features matching no sphere; rms error over
+/// all and over the band. One thread; the same locator as above.
+fn border_scene(sweeps: usize) {
+    let renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let (w, h) = (
+        renderer.config().width as f64,
+        renderer.config().height as f64,
+    );
+    let pad = 8.0;
+    let region = Region::Rectangle {
+        width: w + 2.0 * pad,
+        height: h + 2.0 * pad,
+        margin: 0.0,
+    };
+    let count =
+        (0.41 * (w + 2.0 * pad) * (h + 2.0 * pad) / (std::f64::consts::PI * D * D / 4.0)) as usize;
+    let (x0, y0) = random_discs(region, count, D, 21);
+    let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = (
+        x0.iter().map(|v| v - pad).collect(),
+        y0.iter().map(|v| v - pad).collect(),
+    );
+    let mut loc = Locator::new(LocateParams {
+        threads: 1,
+        sweeps,
+        ..LocateParams::default()
+    })
+    .unwrap();
+    let in_frame = |v: f64, side: f64| (-0.5..=side - 0.5).contains(&v);
+    let (mut n, mut hit, mut n_edge, mut hit_edge, mut fp) = (0usize, 0usize, 0usize, 0usize, 0);
+    let (mut se, mut nm, mut se_edge, mut nm_edge) = (0.0, 0usize, 0.0, 0usize);
+    for t in 0..BORDER_FRAMES {
+        if t > 0 {
+            (xs, ys) = jitter_discs(&xs, &ys, 0.6, D, 200 + t as u64);
+        }
+        let found = loc
+            .locate(&common::image(renderer.render(&xs, &ys, 50 + t as u64)))
+            .unwrap();
+        let m = matches(&xs, &ys, &found);
+        let mut used = vec![false; found.len()];
+        for (i, k) in m.iter().enumerate() {
+            let (x, y) = (xs[i], ys[i]);
+            let edge_distance = (x + 0.5).min(y + 0.5).min(w - 0.5 - x).min(h - 0.5 - y);
+            let inside = in_frame(x, w) && in_frame(y, h);
+            let edge = inside && edge_distance < EDGE_BAND;
+            if inside {
+                n += 1;
+                hit += usize::from(k.is_some());
+            }
+            if edge {
+                n_edge += 1;
+                hit_edge += usize::from(k.is_some());
+            }
+            if let Some(k) = *k {
+                used[k] = true;
+                let e = (found[k].x - x).powi(2) + (found[k].y - y).powi(2);
+                se += e;
+                nm += 1;
+                if edge {
+                    se_edge += e;
+                    nm_edge += 1;
+                }
+            }
+        }
+        fp += used.iter().filter(|u| !**u).count();
+    }
+    let recall = hit as f64 / n as f64;
+    let recall_edge = hit_edge as f64 / n_edge as f64;
+    let (rms, rms_edge) = ((se / nm as f64).sqrt(), (se_edge / nm_edge as f64).sqrt());
+    println!(
+        "border scene ({BORDER_FRAMES} frames, {count} spheres over the frame and 8 px beyond): \
+         recall {recall:.5} ({hit}/{n} with the centre in the frame), within {EDGE_BAND} px of \
+         an edge {recall_edge:.5} ({hit_edge}/{n_edge}); false positives {fp}; rms {rms:.4} px, \
+         {rms_edge:.4} px within {EDGE_BAND} px of an edge"
+    );
+    println!(
+        "RESULT border recall={recall:.5} recall_edge={recall_edge:.5} fp={fp} rms={rms:.4} rms_edge={rms_edge:.4} missed={}",
+        n - hit
+    );
 }
 
 /// Stage times summed over the frames of a round.

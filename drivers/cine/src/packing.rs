@@ -19,7 +19,41 @@ fn gcd(a: u32, b: u32) -> u32 {
 }
 
 /// The first `n` samples of the stream in `raw`, which holds at least [`packed_len`] bytes.
+/// Whole groups of 10 and 12 bits are unpacked a group at a time (a lab frame is a million
+/// samples, read at the camera's rate); the rest, and other depths, bit by bit.
 pub(crate) fn unpack(raw: &[u8], bits: u8, n: usize) -> Vec<u16> {
+    let mut out = Vec::with_capacity(n);
+    let done = match bits {
+        12 => {
+            let groups = n / 2;
+            for c in raw[..3 * groups].chunks_exact(3) {
+                let (b0, b1, b2) = (u16::from(c[0]), u16::from(c[1]), u16::from(c[2]));
+                out.push((b0 << 4) | (b1 >> 4));
+                out.push(((b1 & 0x0f) << 8) | b2);
+            }
+            3 * groups
+        }
+        10 => {
+            let groups = n / 4;
+            for c in raw[..5 * groups].chunks_exact(5) {
+                let [b0, b1, b2, b3, b4] = [c[0], c[1], c[2], c[3], c[4]].map(u16::from);
+                out.push((b0 << 2) | (b1 >> 6));
+                out.push(((b1 & 0x3f) << 4) | (b2 >> 4));
+                out.push(((b2 & 0x0f) << 6) | (b3 >> 2));
+                out.push(((b3 & 0x03) << 8) | b4);
+            }
+            5 * groups
+        }
+        _ => 0,
+    };
+    // Whole groups end on a byte, so the rest of the stream starts at `done`.
+    let rest = n - out.len();
+    out.extend(unpack_bits(&raw[done..], bits, rest));
+    out
+}
+
+/// The first `n` samples of the stream in `raw`, bit by bit.
+fn unpack_bits(raw: &[u8], bits: u8, n: usize) -> Vec<u16> {
     let bits = u32::from(bits);
     let mask = (1u32 << bits) - 1;
     let mut out = Vec::with_capacity(n);
@@ -89,6 +123,29 @@ mod tests {
         b.clear();
         pack(P12_VALUES, 12, &mut b);
         assert_eq!(b, P12_BYTES);
+    }
+
+    #[test]
+    fn whole_groups_unpack_as_the_bit_stream_does() {
+        // Every sample count up to three groups past a multiple, so that the tail after the
+        // whole groups takes every length.
+        let mut x = 0x9e37_79b9_u32;
+        for bits in [10u8, 12] {
+            for n in 0..40usize {
+                let samples: Vec<u16> = (0..n)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 17;
+                        x ^= x << 5;
+                        (x >> 7) as u16 & ((1 << bits) - 1)
+                    })
+                    .collect();
+                let mut b = Vec::new();
+                pack(samples.iter().copied(), bits, &mut b);
+                assert_eq!(unpack(&b, bits, n), samples, "{bits} bits, {n} samples");
+                assert_eq!(unpack_bits(&b, bits, n), samples, "{bits} bits, {n} samples");
+            }
+        }
     }
 
     #[test]

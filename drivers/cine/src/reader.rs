@@ -272,7 +272,9 @@ impl<R: Read + Seek> CineFile<R> {
     /// stored.
     pub fn read_frame_by_levels(&mut self, i: usize) -> Result<Image, CineError> {
         let levels = self.levels()?;
-        Ok(levels.apply(&self.read_frame(i)?))
+        let mut image = self.read_frame(i)?;
+        levels.apply_in_place(&mut image);
+        Ok(image)
     }
 
     /// The underlying reader back.
@@ -356,12 +358,22 @@ impl Levels {
 
     /// `image` with every sample mapped, at the full scale's depth.
     pub fn apply(&self, image: &Image) -> Image {
-        Image {
-            width: image.width,
-            height: image.height,
-            bits: self.bits,
-            pixels: image.pixels.iter().map(|&p| self.map(p)).collect(),
+        let mut out = image.clone();
+        self.apply_in_place(&mut out);
+        out
+    }
+
+    /// Every sample of `image` mapped where it lies, through a table of every stored value
+    /// (at most 2^16 entries, 4096 for 12 bits): [`Levels::map`] per sample is a division and
+    /// two conversions, a table look-up is one load.
+    pub fn apply_in_place(&self, image: &mut Image) {
+        let stored = 1usize << image.bits.min(16);
+        let table: Vec<u16> = (0..stored).map(|v| self.map(v as u16)).collect();
+        let top = stored - 1;
+        for p in &mut image.pixels {
+            *p = table[usize::from(*p).min(top)];
         }
+        image.bits = self.bits;
     }
 }
 

@@ -352,6 +352,29 @@ fn levels_map_black_to_zero_and_white_to_the_full_scale_of_real_bpp() {
 }
 
 #[test]
+fn the_levels_table_maps_every_stored_value_as_map_does() {
+    let levels = Levels {
+        black: 64,
+        white: 4064,
+        bits: 12,
+    };
+    for bits in [8u8, 12, 16] {
+        let n = 1u32 << bits;
+        let img = Image {
+            width: 256,
+            height: n / 256,
+            bits,
+            pixels: (0..n).map(|v| v as u16).collect(),
+        };
+        let mapped = levels.apply(&img);
+        assert_eq!(mapped.bits, 12);
+        for (v, m) in img.pixels.iter().zip(&mapped.pixels) {
+            assert_eq!(*m, levels.map(*v), "{bits}-bit sample {v}");
+        }
+    }
+}
+
+#[test]
 fn levels_that_do_not_span_a_range_are_refused() {
     let s = CineSpec {
         black_level: 100,

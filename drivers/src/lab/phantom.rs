@@ -387,7 +387,13 @@ impl PhantomFolderCamera {
 }
 
 /// Reads `needed` frames from the trigger on, locating each; the clip's reference beside.
-fn read_clip(
+/// What [`Camera::stop`] does with the clip it found; public so that the time a lab clip
+/// costs can be measured on its own (`cargo bench -p kovacs-run --bench clip`).
+///
+/// Three things overlap, as the protocol waits for the clip's temperatures: a thread reads
+/// and unpacks the images (a few frames ahead of the tracker, so that memory stays a few
+/// frames'), another hashes the file, and this one locates.
+pub fn read_clip(
     config: &PhantomFolderConfig,
     path: &Path,
     needed: u64,
@@ -406,74 +412,93 @@ fn read_clip(
         .setup
         .real_bpp
         .map_or(file.header().bit_count as u8, |b| b.clamp(1, 16) as u8);
+    // Refused here, before any thread starts, rather than at the first frame.
+    file.levels().map_err(bad)?;
     let mut locator = Locator::new(config.locate_params())
         .map_err(|e| err(ErrorKind::OutOfRange, format!("tracker: {e}")))?;
     let search = config.search_range.unwrap_or(0.5 * config.sphere_diameter);
-    let mut frames = Vec::with_capacity(needed as usize);
-    for i in 0..file.frame_count() {
-        let number = file.image_number(i);
-        if number < 0 {
-            continue;
-        }
-        if number as u64 >= needed {
-            break;
-        }
-        let img = file.read_frame_by_levels(i).map_err(bad)?;
-        let (w, h) = (img.width as usize, img.height as usize);
-        let image = Image::new(w, h, bits, img.pixels).map_err(|e| {
-            err(
-                ErrorKind::Protocol,
-                format!("the clip {} image {number}: {e}", path.display()),
-            )
-        })?;
-        let features = locator.locate(&image).map_err(|e| {
-            err(
-                ErrorKind::Protocol,
-                format!("the clip {} image {number}: {e}", path.display()),
-            )
-        })?;
-        frames.push(Frame {
-            index: number as u64,
-            t: number as f64 / fps,
-            data: FrameData::Located(Located {
-                x_px: features.iter().map(|f| f.x as f32).collect(),
-                y_px: features.iter().map(|f| f.y as f32).collect(),
-                width: w,
-                height: h,
-                pixel_size_m: config.pixel_size,
-                sphere_diameter_px: config.sphere_diameter,
-                search_range_px: search,
-                mass: config.sphere_mass,
-                exact: None,
-            }),
-        });
-    }
     let frames_in_file = file.frame_count() as u64;
-    drop(file);
-    let (size, sha256) = digest(path)?;
-    Ok(Clip {
-        fps,
-        frames,
-        source: Some(ClipSource {
-            path: path.display().to_string(),
-            size,
-            sha256,
-            frames_in_file,
-            trigger_unix_s,
-        }),
+    std::thread::scope(|s| {
+        let hashed = s.spawn(|| digest(path));
+        let (tx, rx) = std::sync::mpsc::sync_channel(READ_AHEAD);
+        s.spawn(move || {
+            for i in 0..file.frame_count() {
+                let number = file.image_number(i);
+                if number < 0 {
+                    continue;
+                }
+                if number as u64 >= needed {
+                    break;
+                }
+                let image = file.read_frame_by_levels(i).map(|img| (number, img));
+                let failed = image.is_err();
+                // The receiver gone (a frame failed to locate) or this frame failed: stop.
+                if tx.send(image).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        let mut frames = Vec::with_capacity(needed.min(frames_in_file) as usize);
+        for image in rx {
+            let (number, img) = image.map_err(bad)?;
+            let (w, h) = (img.width as usize, img.height as usize);
+            let at = |e: &dyn std::fmt::Display| {
+                err(
+                    ErrorKind::Protocol,
+                    format!("the clip {} image {number}: {e}", path.display()),
+                )
+            };
+            let image = Image::new(w, h, bits, img.pixels).map_err(|e| at(&e))?;
+            let features = locator.locate(&image).map_err(|e| at(&e))?;
+            frames.push(Frame {
+                index: number as u64,
+                t: number as f64 / fps,
+                data: FrameData::Located(Located {
+                    x_px: features.iter().map(|f| f.x as f32).collect(),
+                    y_px: features.iter().map(|f| f.y as f32).collect(),
+                    width: w,
+                    height: h,
+                    pixel_size_m: config.pixel_size,
+                    sphere_diameter_px: config.sphere_diameter,
+                    search_range_px: search,
+                    mass: config.sphere_mass,
+                    exact: None,
+                }),
+            });
+        }
+        let (size, sha256) = hashed
+            .join()
+            .map_err(|_| err(ErrorKind::Protocol, "the clip's hashing thread panicked"))??;
+        Ok(Clip {
+            fps,
+            frames,
+            source: Some(ClipSource {
+                path: path.display().to_string(),
+                size,
+                sha256,
+                frames_in_file,
+                trigger_unix_s,
+            }),
+        })
     })
 }
+
+/// Images read ahead of the tracker: enough that it never waits on a read, few enough that
+/// a clip's memory stays a few frames' (1024 x 1024 x 2 bytes each).
+const READ_AHEAD: usize = 4;
 
 /// Size and SHA-256 of the file, read once more in full: the reference must name the bytes
 /// kept, not the frames read.
 fn digest(path: &Path) -> Result<(u64, String)> {
-    let mut f = std::fs::File::open(path).map_err(|e| {
+    let f = std::fs::File::open(path).map_err(|e| {
         err(
             ErrorKind::Disconnected,
             format!("cannot reopen {}: {e}", path.display()),
         )
     })?;
     let mut hasher = Sha256::new();
+    // Large reads: the default 8 KiB copy costs a system call per 8 KiB of a 2 GB clip.
+    let mut f = std::io::BufReader::with_capacity(1 << 20, f);
     let size = std::io::copy(&mut f, &mut hasher).map_err(|e| {
         err(
             ErrorKind::Disconnected,
