@@ -256,6 +256,7 @@ fn every_number_of_the_config_is_checked_naming_its_field() {
         ("separation", Box::new(|c| c.separation = Some(-1.0))),
         ("max_ecc", Box::new(|c| c.max_ecc = 1.5)),
         ("threads", Box::new(|c| c.threads = 0)),
+        ("redetect_every", Box::new(|c| c.redetect_every = 1001)),
         ("save_timeout", Box::new(|c| c.save_timeout = 1e9)),
         ("clock_tolerance", Box::new(|c| c.clock_tolerance = -1.0)),
         ("poll_interval", Box::new(|c| c.poll_interval = 0.0)),

@@ -10,7 +10,10 @@
 //! ```text
 //! cargo bench -p kovacs-run --bench clip                       # 200 frames
 //! KOVACS_CLIP_FRAMES=1500 cargo bench -p kovacs-run --bench clip
+//! KOVACS_CLIP_REDETECT=1 cargo bench -p kovacs-run --bench clip   # every frame in full
 //! ```
+//!
+//! `KOVACS_CLIP_REDETECT` sets the camera's `redetect_every` (default: the config's, 10).
 //!
 //! The file lives in the system's temporary folder while the bench runs (1.5 MB a frame) and
 //! is read from the page cache, as a clip just saved to a local disk would be; from a network
@@ -35,6 +38,10 @@ fn main() {
     let dir = std::env::temp_dir().join(format!("kovacs-clip-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("clip.cine");
+    let redetect: Option<usize> = std::env::var("KOVACS_CLIP_REDETECT").ok().map(|v| {
+        v.parse()
+            .expect("KOVACS_CLIP_REDETECT: frames between full locates")
+    });
     let t0 = Instant::now();
     write_clip(&path, frames);
     let size = std::fs::metadata(&path).unwrap().len();
@@ -57,7 +64,12 @@ fn main() {
     println!("read, unpack and levels alone: {:.2} ms/frame", read * 1e3);
 
     for threads in [1, 2] {
-        let config = lab_camera(&dir, threads);
+        let mut config = lab_camera(&dir, threads);
+        if let Some(r) = redetect {
+            config.redetect_every = r;
+            config.validate().unwrap();
+        }
+        println!("redetect_every {}", config.redetect_every);
         let t = Instant::now();
         let clip = read_clip(&config, &path, frames as u64, 0.0).unwrap();
         let camera = t.elapsed().as_secs_f64() / frames as f64;

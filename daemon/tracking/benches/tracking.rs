@@ -24,7 +24,7 @@
 //! (`border_scene`), for the recall of every sphere whose centre is in the frame.
 
 use kovacs_tracking::{
-    Feature, LinkParams, Linker, LocateParams, Locator, StageTimes, write_image,
+    ClipLocator, Feature, LinkParams, Linker, LocateParams, Locator, StageTimes, write_image,
 };
 mod common;
 
@@ -176,7 +176,83 @@ fn main() {
             median_locate * 1e3
         );
     }
+    warm_starts(
+        &frames,
+        &truth,
+        sweeps,
+        reference.as_deref().expect("located above"),
+    );
     border_scene(sweeps);
+}
+
+/// The same frames through [`ClipLocator`]: the first located in full, the other nine from
+/// the previous frame's features (the spheres move 0.6 px rms per axis per frame here, more
+/// than in the lab's slowest and fastest states alike). Least time over the rounds per
+/// frame, the accuracy against the truth, and the largest distance from the full locate's
+/// positions.
+fn warm_starts(
+    frames: &[kovacs_tracking::Image],
+    truth: &[(Vec<f64>, Vec<f64>)],
+    sweeps: usize,
+    full: &[Vec<Feature>],
+) {
+    for threads in [1, 2] {
+        let params = LocateParams {
+            threads,
+            sweeps,
+            ..LocateParams::default()
+        };
+        let mut best = f64::MAX;
+        let mut found = Vec::new();
+        for _ in 0..ROUNDS {
+            let mut clip = ClipLocator::new(params.clone(), FRAMES).unwrap();
+            found.clear();
+            let t0 = Instant::now();
+            for f in frames {
+                found.push(clip.next(f).unwrap());
+            }
+            best = best.min(t0.elapsed().as_secs_f64() / FRAMES as f64);
+        }
+        // The warm frames alone, from the full locate's features of the frame before.
+        let mut loc = Locator::new(params.clone()).unwrap();
+        loc.locate_from(&frames[1], &full[0]).unwrap();
+        let mut warm = f64::MAX;
+        for _ in 0..ROUNDS {
+            let mut prev = full[0].clone();
+            let t0 = Instant::now();
+            for f in &frames[1..] {
+                prev = loc.locate_from(f, &prev).unwrap();
+            }
+            warm = warm.min(t0.elapsed().as_secs_f64() / (FRAMES - 1) as f64);
+        }
+        let (recall, fp, rms) =
+            accuracy(truth, &found, Locator::new(params).unwrap().margin() as f64);
+        // Each full locate's feature against the warm feature nearest it.
+        let (mut worst, mut unmatched): (f64, usize) = (0.0, 0);
+        for (warm, full) in found.iter().zip(full) {
+            let (x, y): (Vec<f64>, Vec<f64>) = full.iter().map(|f| (f.x, f.y)).unzip();
+            for (i, m) in matches(&x, &y, warm).iter().enumerate() {
+                match m {
+                    Some(k) => worst = worst.max((warm[*k].x - x[i]).hypot(warm[*k].y - y[i])),
+                    None => unmatched += 1,
+                }
+            }
+        }
+        let same = unmatched == 0 && found.iter().zip(full).all(|(a, b)| a.len() == b.len());
+        println!(
+            "warm starts, threads {threads}: {:.2} ms/frame over the clip (one full locate in \
+             {FRAMES}), {:.2} ms per warm frame; recall {recall:.5}, false \
+             positives {fp}, rms {rms:.4} px; as many features as the full locates: {same}, \
+             largest distance from them {worst:.4} px",
+            best * 1e3,
+            warm * 1e3,
+        );
+        println!(
+            "RESULT warm threads={threads} clip_ms={:.3} warm_ms={:.3} recall={recall:.5} fp={fp} rms={rms:.4} worst_px={worst:.4}",
+            best * 1e3,
+            warm * 1e3
+        );
+    }
 }
 
 /// Frames of the border scene, and the band along the edges its edge figures cover, px.

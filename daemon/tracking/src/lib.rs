@@ -21,7 +21,9 @@ pub use bandpass::Peak;
 pub use frames::{FrameError, FrameSource, read_image, write_image};
 pub use image::{Image, ImageError};
 pub use link::{LinkError, LinkParams, LinkStats, Linker, Links, Step, link_frames};
-pub use locate::{Feature, LocateError, LocateParams, Locator, StageTimes};
+pub use locate::{
+    ClipLocator, Feature, LocateError, LocateParams, Locator, MAX_REDETECT, StageTimes,
+};
 pub use temperature::{
     ClipTemperature, FrameTemperature, NoiseCorrection, NoiseFloor, TemperatureParams,
     clip_temperature,

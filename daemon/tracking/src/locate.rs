@@ -292,6 +292,82 @@ impl Locator {
         ))
     }
 
+    /// The features of a frame that follows closely on one already located: `starts`
+    /// (that frame's features) are refined in this one, with no band-pass, peaks or
+    /// integer-mask stage. At 1000 fps a sphere moves well under a pixel between frames, and
+    /// the sweeps converge from 2 px off, so the starts are as good as this frame's own
+    /// integer centroids; what the starts cannot give is a sphere that was not in them (one
+    /// arriving from outside the frame, or one missed), so a sequence needs a full
+    /// [`Locator::locate`] now and then: [`ClipLocator`] does that. Features closer than the
+    /// separation are thinned as in a full locate (the lighter dropped), before the sweeps;
+    /// `signal` is carried over from the starts.
+    pub fn locate_from(
+        &mut self,
+        img: &Image,
+        starts: &[Feature],
+    ) -> Result<Vec<Feature>, LocateError> {
+        self.in_pool(|loc| loc.locate_from_here(img, starts))
+    }
+
+    fn locate_from_here(
+        &mut self,
+        img: &Image,
+        starts: &[Feature],
+    ) -> Result<Vec<Feature>, LocateError> {
+        let (w, h) = (img.width(), img.height());
+        let need = 2 * self.resolved.margin + 3;
+        if w < need || h < need {
+            return Err(LocateError::TooSmall {
+                width: w,
+                height: h,
+                need,
+            });
+        }
+        let t0 = Instant::now();
+        let bg = match self.params.background {
+            Some(b) => b as f32,
+            None => self.background(img),
+        };
+        self.timings = StageTimes {
+            peaks: t0.elapsed(),
+            ..StageTimes::default()
+        };
+        let frame = Frame {
+            px: img.pixels(),
+            w,
+            h,
+            bg,
+        };
+        let t1 = Instant::now();
+        let all: Vec<[f64; 2]> = starts.iter().map(|f| [f.x, f.y]).collect();
+        let r = &self.resolved;
+        let reach = list_reach(r);
+        let mut nbrs = Neighbours::new(&all, reach);
+        let keep = if r.separation < reach {
+            nbrs.suppress(&all, |i| starts[i].mass, r.separation)
+        } else {
+            suppress(&all, |i| starts[i].mass, r.separation)
+        };
+        let (pos, signal): (Vec<[f64; 2]>, Vec<f64>) = if keep.len() < all.len() {
+            nbrs.retain(&keep);
+            keep.iter().map(|&i| (all[i], starts[i].signal)).unzip()
+        } else {
+            (all, starts.iter().map(|f| f.signal).collect())
+        };
+        let list_time = t1.elapsed();
+        Ok(sweep_and_filter(
+            &frame,
+            pos,
+            &signal,
+            &nbrs,
+            list_time,
+            true,
+            &self.resolved,
+            &self.params,
+            &mut self.timings,
+        ))
+    }
+
     /// Where the last [`Locator::locate`] spent its time (wall clock).
     pub fn timings(&self) -> &StageTimes {
         &self.timings
@@ -459,8 +535,6 @@ fn refine_all(
     // The patch holds every pixel the soft mask can reach from a centre within 1 px (per
     // axis) of a start within 1/2 px of the patch centre, and the integer mask's 2 px moves.
     let half = ((r.mask_radius + 2.0).ceil() as usize - 1).max(rmi + 2);
-    let m = r.margin as i64;
-    let mask = SoftMask::new((r.mask_radius + 0.5) as f32);
     // Stage 2, in parallel on the locator's pool.
     let edge = r.margin;
     let coarse: Vec<(f64, f64, f64)> = peaks
@@ -502,8 +576,7 @@ fn refine_all(
     // a centre moves by little more than its integer-mask error, a fraction of a pixel;
     // the kernel skips those out of reach). The separation test reads them too, when they
     // reach that far, and the features it drops are then taken out of them.
-    let extent = (r.mask_radius + 2.0) as f32;
-    let list_reach = r.mask_radius + 1.5 + f64::from(extent) + LIST_MARGIN;
+    let list_reach = list_reach(r);
     let mut nbrs = Neighbours::new(&all, list_reach);
     let mut list_time = t1.elapsed();
     let keep = if r.separation < list_reach {
@@ -520,9 +593,41 @@ fn refine_all(
         list_time += t2.elapsed();
     }
     times.coarse = t0.elapsed() - list_time;
+    sweep_and_filter(f, pos, &signal, &nbrs, list_time, false, r, p, times)
+}
+
+/// How far the neighbour lists reach: the features whose light can fall in a mask, with room
+/// for the moves of every sweep.
+fn list_reach(r: &Resolved) -> f64 {
+    let extent = r.mask_radius + 2.0;
+    r.mask_radius + 1.5 + extent + LIST_MARGIN
+}
+
+/// Stages 3 and 4 of the module docs, from starting positions, their band-passed peaks and
+/// their neighbour lists (built in `list_time`). With `far_starts` every refinement that
+/// moved its centre by more than half a pixel is started again about its result (as those
+/// cut by the frame's edge always are): a refinement's window lets the centre move 1 px,
+/// enough from an integer-mask start, not from a start a sphere has moved 2 px from.
+#[allow(clippy::too_many_arguments)]
+fn sweep_and_filter(
+    f: &Frame,
+    mut pos: Vec<[f64; 2]>,
+    signal: &[f64],
+    nbrs: &Neighbours,
+    list_time: Duration,
+    far_starts: bool,
+    r: &Resolved,
+    p: &LocateParams,
+    times: &mut StageTimes,
+) -> Vec<Feature> {
     if pos.is_empty() {
         return Vec::new();
     }
+    let rmi = (r.mask_radius.floor() as usize).max(1);
+    let half = ((r.mask_radius + 2.0).ceil() as usize - 1).max(rmi + 2);
+    let m = r.margin as i64;
+    let mask = SoftMask::new((r.mask_radius + 0.5) as f32);
+    let extent = (r.mask_radius + 2.0) as f32;
     // Stage 3: sweeps of neighbour-corrected centroids, neighbours and the profile from
     // the previous sweep's positions.
     // Centres may go a little past the frame's edge (a sphere there is still a neighbour
@@ -645,7 +750,7 @@ fn refine_all(
                         // 2 px off, and a move inward is held to 1 px by the window.
                         for _ in 0..RECENTRE {
                             let moved = (q[0] - start[0]).abs().max((q[1] - start[1]).abs());
-                            if !patch.crosses_edge() || moved <= 0.5 {
+                            if !(far_starts || patch.crosses_edge()) || moved <= 0.5 {
                                 break;
                             }
                             start = q;
@@ -705,6 +810,65 @@ fn refine_all(
     times.moments = t0.elapsed();
     features
 }
+
+/// Locates the frames of a clip in order: a full [`Locator::locate`] every `redetect`
+/// frames (and the first), and in between [`Locator::locate_from`] the previous frame's
+/// features. At the lab's 1000 fps the spheres move a small fraction of a pixel per frame,
+/// so the starts are good, and the band-pass, peaks and integer centroids (about 45 % of a
+/// lab frame's time) are skipped; a sphere that arrives or was missed is found at the next
+/// full locate. `redetect = 1` locates every frame in full.
+#[derive(Debug)]
+pub struct ClipLocator {
+    locator: Locator,
+    redetect: usize,
+    previous: Vec<Feature>,
+    since_full: usize,
+}
+
+impl ClipLocator {
+    /// `redetect`: 1 to [`MAX_REDETECT`] frames from one full locate to the next.
+    pub fn new(params: LocateParams, redetect: usize) -> Result<Self, LocateError> {
+        if !(1..=MAX_REDETECT).contains(&redetect) {
+            return Err(LocateError::Param {
+                param: "redetect",
+                message: format!("{redetect}: must be 1 to {MAX_REDETECT} frames"),
+            });
+        }
+        Ok(ClipLocator {
+            locator: Locator::new(params)?,
+            redetect,
+            previous: Vec::new(),
+            since_full: 0,
+        })
+    }
+
+    /// The features of the clip's next frame.
+    pub fn next(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
+        let full = self.since_full == 0 || self.previous.is_empty();
+        let found = if full {
+            self.locator.locate(img)?
+        } else {
+            self.locator.locate_from(img, &self.previous)?
+        };
+        let done = if full { 1 } else { self.since_full + 1 };
+        self.since_full = done % self.redetect;
+        self.previous.clone_from(&found);
+        Ok(found)
+    }
+
+    /// The next frame is located in full (a new clip, or a gap in this one).
+    pub fn restart(&mut self) {
+        self.since_full = 0;
+        self.previous.clear();
+    }
+
+    pub fn locator(&self) -> &Locator {
+        &self.locator
+    }
+}
+
+/// The most frames [`ClipLocator`] goes between full locates: a second at the lab's rate.
+pub const MAX_REDETECT: usize = 1000;
 
 /// A feature during the sweeps, read by its neighbours' threads while its own cell's
 /// thread writes it (never at once: see the colours of [`Neighbours`]). Atomics with

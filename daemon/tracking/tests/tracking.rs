@@ -4,8 +4,8 @@
 
 use kovacs_sim::render::{Region, RenderConfig, Renderer, jitter_discs, random_discs};
 use kovacs_tracking::{
-    Calibration, Feature, Image, LinkParams, Linker, LocateParams, Locator, displacements,
-    frame_moments,
+    Calibration, ClipLocator, Feature, Image, LinkParams, Linker, LocateParams, Locator,
+    displacements, frame_moments,
 };
 
 const D: f64 = 9.5;
@@ -404,4 +404,75 @@ fn spheres_across_the_frame_edge_are_found_at_their_positions() {
     // Centres more than half a pixel outside the frame are not reported.
     assert!(bins[0][1] / bins[0][0] <= 0.1, "{:?}", bins[0]);
     assert!(inner_rms < 0.03, "neighbours: rms {inner_rms}");
+}
+
+/// A clip through [`ClipLocator`]: frames between full locates are refined from the previous
+/// frame's spheres, as well as a full locate does; a sphere that appears between full
+/// locates is missing until the next one, and found there.
+#[test]
+fn a_clip_is_located_from_its_previous_frames_and_redetected_in_full() {
+    let n = 200usize;
+    let renderer = Renderer::new(RenderConfig {
+        width: n,
+        height: n,
+        ..RenderConfig::default()
+    })
+    .unwrap();
+    let region = Region::Rectangle {
+        width: n as f64,
+        height: n as f64,
+        margin: 12.0,
+    };
+    let (mut xs, mut ys) = random_discs(region, 190, D, 3);
+    // The last sphere shows from frame 3 on (a sphere that was hidden, or arrives).
+    let late = xs.len() - 1;
+    let mut loc = ClipLocator::new(LocateParams::default(), 5).unwrap();
+    let mut full = Locator::new(LocateParams::default()).unwrap();
+    for frame in 0..7u64 {
+        if frame > 0 {
+            (xs, ys) = jitter_discs(&xs, &ys, 0.2, D, 40 + frame);
+        }
+        let shown = if frame < 3 { late } else { late + 1 };
+        let img = image(renderer.render(&xs[..shown], &ys[..shown], frame));
+        let found = loc.next(&img).unwrap();
+        let s = score(&xs[..shown], &ys[..shown], &found, 6.0, n as f64);
+        let reference = full.locate(&img).unwrap();
+        let r = score(&xs[..shown], &ys[..shown], &reference, 6.0, n as f64);
+        assert_eq!(s.false_positives, 0, "frame {frame}");
+        // Full locates at frames 0 and 5, from the previous frame's spheres in between.
+        let late_found = frame >= 3 && match_truth(&xs[late..], &ys[late..], &found)[0].is_some();
+        if (3..5).contains(&frame) {
+            assert!(
+                !late_found,
+                "frame {frame}: the new sphere before a full locate"
+            );
+        } else {
+            assert!(
+                frame < 3 || late_found,
+                "frame {frame}: the new sphere after one"
+            );
+        }
+        let missing = usize::from((3..5).contains(&frame));
+        assert!(
+            s.recall >= r.recall - missing as f64 / shown as f64 - 1e-9,
+            "frame {frame}: recall {} against the full locate's {}",
+            s.recall,
+            r.recall
+        );
+        // The unseen sphere's light stays on its neighbours until it is found: their error
+        // grows, within the lab's bound of 0.05 px over the frame.
+        let bound = if missing == 1 {
+            0.05
+        } else {
+            1.2 * r.rms + 0.002
+        };
+        assert!(
+            s.rms < bound,
+            "frame {frame}: rms {} px against the full locate's {}",
+            s.rms,
+            r.rms
+        );
+    }
+    let e = ClipLocator::new(LocateParams::default(), 0).unwrap_err();
+    assert!(e.to_string().contains("redetect"), "{e}");
 }

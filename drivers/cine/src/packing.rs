@@ -143,7 +143,11 @@ mod tests {
                 let mut b = Vec::new();
                 pack(samples.iter().copied(), bits, &mut b);
                 assert_eq!(unpack(&b, bits, n), samples, "{bits} bits, {n} samples");
-                assert_eq!(unpack_bits(&b, bits, n), samples, "{bits} bits, {n} samples");
+                assert_eq!(
+                    unpack_bits(&b, bits, n),
+                    samples,
+                    "{bits} bits, {n} samples"
+                );
             }
         }
     }

@@ -30,7 +30,7 @@ use crate::camera::{Camera, Clip, ClipSource, Frame, FrameData, Located};
 use crate::error::{DriverError, ErrorKind, Instrument, Result};
 use crate::units::Hertz;
 use kovacs_cine::{CineFile, PhantomConfig};
-use kovacs_tracking::{Image, LocateParams, Locator};
+use kovacs_tracking::{ClipLocator, Image, LocateParams, MAX_REDETECT};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
@@ -69,6 +69,12 @@ pub struct PhantomFolderConfig {
     /// Threads that locate one frame: 1 to 64 (results do not depend on it).
     #[serde(default = "one")]
     pub threads: usize,
+    /// Frames from one full locate to the next, 1 to 1000: in between, each frame's spheres
+    /// are refined from the previous frame's (`kovacs_tracking::ClipLocator`), which skips
+    /// the band-pass and the integer centroids; a sphere that enters the view or was missed
+    /// is found at the next full locate. 1 locates every frame in full. Default 10.
+    #[serde(default = "default_redetect")]
+    pub redetect_every: usize,
     /// Seconds after the stop the camera's software may take to save the clip: 0.1 to 3600.
     #[serde(default = "default_save_timeout")]
     pub save_timeout: f64,
@@ -88,6 +94,9 @@ fn default_max_ecc() -> f64 {
 }
 fn one() -> usize {
     1
+}
+fn default_redetect() -> usize {
+    10
 }
 fn default_save_timeout() -> f64 {
     120.0
@@ -140,6 +149,13 @@ impl PhantomFolderConfig {
         range("minmass", self.minmass, 0.0, 1e9, false)?;
         range("max_ecc", self.max_ecc, 0.0, 1.0, false)?;
         range("threads", self.threads as f64, 1.0, 64.0, false)?;
+        range(
+            "redetect_every",
+            self.redetect_every as f64,
+            1.0,
+            MAX_REDETECT as f64,
+            false,
+        )?;
         range("save_timeout", self.save_timeout, 0.1, 3600.0, false)?;
         range("clock_tolerance", self.clock_tolerance, 0.0, 600.0, false)?;
         range("poll_interval", self.poll_interval, 0.01, 10.0, false)?;
@@ -392,7 +408,8 @@ impl PhantomFolderCamera {
 ///
 /// Three things overlap, as the protocol waits for the clip's temperatures: a thread reads
 /// and unpacks the images (a few frames ahead of the tracker, so that memory stays a few
-/// frames'), another hashes the file, and this one locates.
+/// frames'), another hashes the file, and this one locates, in full every `redetect_every`
+/// frames and from the previous frame's spheres in between.
 pub fn read_clip(
     config: &PhantomFolderConfig,
     path: &Path,
@@ -414,7 +431,7 @@ pub fn read_clip(
         .map_or(file.header().bit_count as u8, |b| b.clamp(1, 16) as u8);
     // Refused here, before any thread starts, rather than at the first frame.
     file.levels().map_err(bad)?;
-    let mut locator = Locator::new(config.locate_params())
+    let mut locator = ClipLocator::new(config.locate_params(), config.redetect_every)
         .map_err(|e| err(ErrorKind::OutOfRange, format!("tracker: {e}")))?;
     let search = config.search_range.unwrap_or(0.5 * config.sphere_diameter);
     let frames_in_file = file.frame_count() as u64;
@@ -449,7 +466,7 @@ pub fn read_clip(
                 )
             };
             let image = Image::new(w, h, bits, img.pixels).map_err(|e| at(&e))?;
-            let features = locator.locate(&image).map_err(|e| at(&e))?;
+            let features = locator.next(&image).map_err(|e| at(&e))?;
             frames.push(Frame {
                 index: number as u64,
                 t: number as f64 / fps,
