@@ -476,3 +476,62 @@ fn a_clip_is_located_from_its_previous_frames_and_redetected_in_full() {
     let e = ClipLocator::new(LocateParams::default(), 0).unwrap_err();
     assert!(e.to_string().contains("redetect"), "{e}");
 }
+
+/// The lab's plate fills the view, so the frame's edges cut spheres at every depth: every
+/// sphere whose centre is in the frame (the rule for reporting one) is found, with no false
+/// positive and within the lab's 0.05 px rms (the bench's border scene does the same on
+/// lab-sized frames: BENCHMARKS.md, "Spheres touching the border").
+#[test]
+fn spheres_touching_the_border_of_a_filled_view_are_all_found() {
+    let n = 320usize;
+    let pad = 8.0;
+    let renderer = Renderer::new(RenderConfig {
+        width: n,
+        height: n,
+        ..RenderConfig::default()
+    })
+    .unwrap();
+    let side = n as f64 + 2.0 * pad;
+    let count = (0.41 * side * side / (std::f64::consts::PI * D * D / 4.0)) as usize;
+    let region = Region::Rectangle {
+        width: side,
+        height: side,
+        margin: 0.0,
+    };
+    let (x0, y0) = random_discs(region, count, D, 17);
+    let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = (
+        x0.iter().map(|v| v - pad).collect(),
+        y0.iter().map(|v| v - pad).collect(),
+    );
+    let mut loc = Locator::new(LocateParams::default()).unwrap();
+    let (mut truths, mut found, mut cut, mut se, mut matched) = (0usize, 0usize, 0usize, 0.0, 0);
+    for frame in 0..4u64 {
+        if frame > 0 {
+            (xs, ys) = jitter_discs(&xs, &ys, 0.2, D, 60 + frame);
+        }
+        let f = loc
+            .locate(&image(renderer.render(&xs, &ys, frame)))
+            .unwrap();
+        // Centres in the frame: -0.5 to n - 0.5 (margin -1.5 in `score`'s terms).
+        let s = score(&xs, &ys, &f, -1.5, n as f64 + 0.0);
+        assert_eq!(s.false_positives, 0, "frame {frame}");
+        let inside = |v: f64| (-0.5..=n as f64 - 0.5).contains(&v);
+        for (i, m) in s.matched.iter().enumerate() {
+            if inside(xs[i]) && inside(ys[i]) {
+                truths += 1;
+                found += usize::from(m.is_some());
+                let e = (xs[i] + 0.5).min(ys[i] + 0.5).min(n as f64 - 0.5 - xs[i]);
+                cut += usize::from(e.min(n as f64 - 0.5 - ys[i]) < D / 2.0);
+            }
+            if let Some(k) = m {
+                se += (f[*k].x - xs[i]).powi(2) + (f[*k].y - ys[i]).powi(2);
+                matched += 1;
+            }
+        }
+    }
+    let recall = found as f64 / truths as f64;
+    let rms = (se / matched as f64).sqrt();
+    assert!(cut > 100, "only {cut} spheres cut by the border");
+    assert!(recall >= 0.9995, "recall {recall}: {found} of {truths}");
+    assert!(rms < 0.05, "rms {rms} px");
+}
