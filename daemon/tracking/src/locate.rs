@@ -254,7 +254,8 @@ impl Locator {
         pool.install(|| job(self))
     }
 
-    fn locate_here(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
+    /// The frame's size, refused when a feature cannot fit, and its background level.
+    fn sized_background(&mut self, img: &Image) -> Result<(usize, usize, f32), LocateError> {
         let (w, h) = (img.width(), img.height());
         let need = 2 * self.resolved.margin + 3;
         if w < need || h < need {
@@ -264,11 +265,16 @@ impl Locator {
                 need,
             });
         }
-        let t0 = Instant::now();
         let bg = match self.params.background {
             Some(b) => b as f32,
             None => self.background(img),
         };
+        Ok((w, h, bg))
+    }
+
+    fn locate_here(&mut self, img: &Image) -> Result<Vec<Feature>, LocateError> {
+        let t0 = Instant::now();
+        let (w, h, bg) = self.sized_background(img)?;
         let noise = self.noise(img);
         // The frame extended by its background: a sphere cut by the edge peaks inside.
         self.bandpass.edge = Some(bg.round().clamp(0.0, f32::from(u16::MAX)) as u16);
@@ -314,20 +320,8 @@ impl Locator {
         img: &Image,
         starts: &[Feature],
     ) -> Result<Vec<Feature>, LocateError> {
-        let (w, h) = (img.width(), img.height());
-        let need = 2 * self.resolved.margin + 3;
-        if w < need || h < need {
-            return Err(LocateError::TooSmall {
-                width: w,
-                height: h,
-                need,
-            });
-        }
         let t0 = Instant::now();
-        let bg = match self.params.background {
-            Some(b) => b as f32,
-            None => self.background(img),
-        };
+        let (w, h, bg) = self.sized_background(img)?;
         self.timings = StageTimes {
             peaks: t0.elapsed(),
             ..StageTimes::default()
