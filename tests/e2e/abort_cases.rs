@@ -43,13 +43,15 @@ pub fn cases() -> Vec<Case> {
     };
     let mut cases = vec![
         kovacs("1-steady", "step 1/5", "average = 0.2", "average = 60.0"),
-        // Step 2's steady state is averaged as long as step 1's: long enough that a wait
-        // for the clip would exceed 2 s, short enough that step 1 passes quickly.
+        // Step 2's steady state is averaged as long as step 1's: long enough that the step
+        // outlasts the tests' second of waiting into it with seconds to spare (40 s of rig
+        // time: about 3 s of compute on 2 cores, where 12 s left 0.1 s and lost the race
+        // under load), short enough that step 1 passes in a few seconds.
         kovacs(
             "2-steady-gamma_w",
             "step 2/5",
             "average = 0.2",
-            "average = 12.0",
+            "average = 40.0",
         ),
         kovacs("3-relaxation", "step 3/5", "record = 1.0", "record = 60.0"),
         kovacs("5-kovacs", "step 5/5", "record = 0.3", "record = 60.0"),
