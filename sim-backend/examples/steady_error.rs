@@ -16,7 +16,9 @@
 
 use kovacs_sim::Scene;
 use kovacs_sim::md::MdSystem;
-use kovacs_sim::md::steady::{Estimate, chi2_per_dof, estimate, mean, mser, sample_cycles};
+use kovacs_sim::md::steady::{
+    Estimate, chi2_per_dof, estimate, mean, mser, sample_cycles, variance,
+};
 use std::time::Instant;
 
 struct Args {
@@ -114,7 +116,7 @@ fn main() {
             }
             let values: Vec<f64> = members.iter().map(|m| m.value).collect();
             let centre = mean(&values);
-            let scatter = kovacs_sim::md::steady::variance(&values).sqrt() / centre;
+            let scatter = variance(&values).sqrt() / centre;
             let stated = members.iter().map(|m| m.stderr).sum::<f64>() / members.len() as f64;
             let chi2 = chi2_per_dof(&members).unwrap_or(f64::NAN);
             let span = members.iter().map(|m| m.span_tau).sum::<f64>() / members.len() as f64;

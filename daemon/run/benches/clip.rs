@@ -118,7 +118,7 @@ fn main() {
 fn lab_camera(folder: &Path, threads: usize) -> PhantomFolderConfig {
     let text = format!(
         "folder = {folder:?}\npixel_size = 2.50792e-4\nsphere_diameter = {D}\n\
-         sphere_mass = 4.1e-6\nthreads = {threads}\n"
+         sphere_mass = 5.55e-5\nthreads = {threads}\n"
     );
     let config: PhantomFolderConfig = toml::from_str(&text).unwrap();
     config.validate().unwrap();

@@ -20,8 +20,10 @@
 //! (`frame_000.png`, ...) with the truth (`truth.csv`: frame,x,y,particle), for
 //! `scripts/bench_tracking_vs_trackpy.sh`.
 //!
-//! Then the border scene: the plate filling the view, spheres cut by all four edges
-//! (`border_scene`), for the recall of every sphere whose centre is in the frame.
+//! Then the same frames as one clip through `ClipLocator` (`warm_starts`: each frame after
+//! the first from the previous one's features), and the border scene: the plate filling the
+//! view, spheres cut by all four edges (`border_scene`), for the recall of every sphere whose
+//! centre is in the frame.
 
 use kovacs_tracking::{
     ClipLocator, Feature, LinkParams, Linker, LocateParams, Locator, StageTimes, write_image,

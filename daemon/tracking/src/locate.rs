@@ -335,13 +335,8 @@ impl Locator {
         let t1 = Instant::now();
         let all: Vec<[f64; 2]> = starts.iter().map(|f| [f.x, f.y]).collect();
         let r = &self.resolved;
-        let reach = list_reach(r);
-        let mut nbrs = Neighbours::new(&all, reach);
-        let keep = if r.separation < reach {
-            nbrs.suppress(&all, |i| starts[i].mass, r.separation)
-        } else {
-            suppress(&all, |i| starts[i].mass, r.separation)
-        };
+        let mut nbrs = Neighbours::new(&all, list_reach(r));
+        let keep = separated(&nbrs, &all, |i| starts[i].mass, r);
         let (pos, signal): (Vec<[f64; 2]>, Vec<f64>) = if keep.len() < all.len() {
             nbrs.retain(&keep);
             keep.iter().map(|&i| (all[i], starts[i].signal)).unzip()
@@ -570,14 +565,9 @@ fn refine_all(
     // a centre moves by little more than its integer-mask error, a fraction of a pixel;
     // the kernel skips those out of reach). The separation test reads them too, when they
     // reach that far, and the features it drops are then taken out of them.
-    let list_reach = list_reach(r);
-    let mut nbrs = Neighbours::new(&all, list_reach);
+    let mut nbrs = Neighbours::new(&all, list_reach(r));
     let mut list_time = t1.elapsed();
-    let keep = if r.separation < list_reach {
-        nbrs.suppress(&all, |i| coarse[i].2, r.separation)
-    } else {
-        suppress(&all, |i| coarse[i].2, r.separation)
-    };
+    let keep = separated(&nbrs, &all, |i| coarse[i].2, r);
     let signal: Vec<f64> = keep.iter().map(|&i| f64::from(peaks[i].value)).collect();
     let mut pos = all;
     if keep.len() < pos.len() {
@@ -588,6 +578,21 @@ fn refine_all(
     }
     times.coarse = t0.elapsed() - list_time;
     sweep_and_filter(f, pos, &signal, &nbrs, list_time, false, r, p, times)
+}
+
+/// The indices of `pos` kept by the separation test (the lighter of two closer than the
+/// separation dropped), through the neighbour lists where they reach that far.
+fn separated(
+    nbrs: &Neighbours,
+    pos: &[[f64; 2]],
+    weight: impl Fn(usize) -> f64,
+    r: &Resolved,
+) -> Vec<usize> {
+    if r.separation < list_reach(r) {
+        nbrs.suppress(pos, weight, r.separation)
+    } else {
+        suppress(pos, weight, r.separation)
+    }
 }
 
 /// How far the neighbour lists reach: the features whose light can fall in a mask, with room
@@ -848,16 +853,6 @@ impl ClipLocator {
         self.since_full = done % self.redetect;
         self.previous.clone_from(&found);
         Ok(found)
-    }
-
-    /// The next frame is located in full (a new clip, or a gap in this one).
-    pub fn restart(&mut self) {
-        self.since_full = 0;
-        self.previous.clear();
-    }
-
-    pub fn locator(&self) -> &Locator {
-        &self.locator
     }
 }
 

@@ -16,7 +16,7 @@
 
 use super::{GRAVITY, MdError, MdParams, MdSystem};
 pub use kovacs_rig::stats::{
-    Estimate, MIN_SPAN_TAU, batch_means_stderr, block_stderr, chi2_per_dof, combine, estimate,
+    Estimate, MIN_SPAN_TAU, block_stderr, chi2_per_dof, combine, estimate,
     integrated_autocorrelation, mean, mser, variance,
 };
 use serde::Serialize;
