@@ -753,15 +753,28 @@ async fn the_daq_refuses_too_few_samples_and_times_out_on_silence() {
             .unwrap();
         let cal = |ch| AxisCalibration::mv_per_g(ch, 10.0);
         let mut config = LabJackConfig::new(cal(0), cal(1), cal(2));
+        // 20 cycles at 180 Hz are 111 ms: three samples 40 ms apart.
         config.sample_interval = Duration::from_millis(40);
         config.backoff = Backoff::NONE;
-        let mut accel = LabJackAccelerometer::connect_tcp(daq.address(), config)
+        config.max_windows = 1;
+        let mut accel = LabJackAccelerometer::connect_tcp(daq.address(), config.clone())
             .await
             .unwrap();
         let nu = Hertz::new(180.0).unwrap();
         let e = accel.read(nu, 20).await.unwrap_err();
         assert_eq!(e.kind, ErrorKind::Protocol);
         assert!(e.message.contains("samples"), "{e}");
+        // Eight windows hold the 16 samples a fit needs: the read goes on until it has them.
+        config.max_windows = 8;
+        let mut patient = LabJackAccelerometer::connect_tcp(daq.address(), config)
+            .await
+            .unwrap();
+        let before = daq.wire().requests_received();
+        let r = patient.read_fitted(nu, 20).await.unwrap();
+        assert!(r.samples >= 16, "{r:?}");
+        assert!((r.reading.gamma.value() / 5.0 - 1.0).abs() < 0.01, "{r:?}");
+        let taken = daq.wire().requests_received() - before;
+        assert!(taken <= 8 * 111 / 40 + 2, "{taken} samples for 16 usable");
         assert_eq!(
             accel.read(nu, 0).await.unwrap_err().kind,
             ErrorKind::OutOfRange

@@ -22,6 +22,7 @@
 //! sample_interval = 0.0       # s between samples; 0 = back to back
 //! max_phase_jitter = 0.2      # rad
 //! min_samples = 16
+//! max_windows = 8             # a window short of usable samples is extended up to 8x
 //! max_condition = 100.0
 //! [accelerometer.z]           # from the calibration chart
 //! channel = 0
@@ -139,6 +140,13 @@ pub struct LabJackConfig {
     /// TOML `min_samples` (default 16): fewer usable samples in a window are refused.
     #[serde(default = "default_min_samples")]
     pub min_samples: usize,
+    /// TOML `max_windows` (default 8, 1 to 64): when fewer than `min_samples` samples of the
+    /// asked window are usable, sampling goes on, for up to this many windows in all. A host
+    /// under load or a busy link stretches the round trips and widens their scatter, so a
+    /// window of a few hundred cycles can come back short; sampling longer costs a fraction of
+    /// a second, refusing costs the run. 1 refuses at once.
+    #[serde(default = "default_max_windows")]
+    pub max_windows: u32,
     /// TOML `max_condition` (default 100; 2 for ideally spread phases): a worse conditioned
     /// fit is refused.
     #[serde(default = "default_condition")]
@@ -163,6 +171,9 @@ fn default_jitter() -> f64 {
 fn default_min_samples() -> usize {
     16
 }
+fn default_max_windows() -> u32 {
+    8
+}
 fn default_condition() -> f64 {
     100.0
 }
@@ -181,6 +192,7 @@ impl LabJackConfig {
             sample_interval: Duration::ZERO,
             max_phase_jitter: default_jitter(),
             min_samples: default_min_samples(),
+            max_windows: default_max_windows(),
             max_condition: default_condition(),
             backoff: Backoff::default(),
         }
@@ -216,6 +228,24 @@ impl LabJackConfig {
                     .into(),
             ));
         }
+        if !(3..=MAX_MIN_SAMPLES).contains(&self.min_samples) {
+            return Err(accel_err(
+                ErrorKind::OutOfRange,
+                format!(
+                    "min_samples {} is outside 3 to {MAX_MIN_SAMPLES}",
+                    self.min_samples
+                ),
+            ));
+        }
+        if !(1..=MAX_WINDOWS).contains(&self.max_windows) {
+            return Err(accel_err(
+                ErrorKind::OutOfRange,
+                format!(
+                    "max_windows {} is outside 1 to {MAX_WINDOWS}",
+                    self.max_windows
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -227,6 +257,12 @@ impl LabJackConfig {
         )
     }
 }
+
+/// The most samples a fit may ask for: a sine has three parameters, and more than this many
+/// back-to-back samples is minutes of sampling.
+const MAX_MIN_SAMPLES: usize = 100_000;
+/// The most windows one read may stretch to (see [`LabJackConfig::max_windows`]).
+const MAX_WINDOWS: u32 = 64;
 
 fn accel_err(kind: ErrorKind, message: String) -> DriverError {
     DriverError::new(Instrument::Accelerometer, kind, message)
@@ -365,16 +401,32 @@ impl LabJackAccelerometer {
             .await
     }
 
-    /// Samples for `window` from now.
-    async fn acquire(&self, window: Duration) -> Result<(Vec<Sample>, Instant)> {
+    /// Samples for `window` from now, and on, up to `max_windows` windows, until `need`
+    /// samples are usable at angular frequency `omega`.
+    async fn acquire(
+        &self,
+        window: Duration,
+        need: usize,
+        omega: f64,
+    ) -> Result<(Vec<Sample>, Instant)> {
         let request = self.request();
         let mut link = self.link.lock().await;
         let start = Instant::now();
         let end = start + window;
+        let last = start + window * self.config.max_windows;
         let mut samples = Vec::new();
         loop {
             let now = Instant::now();
-            if now >= end {
+            if now >= last || (now >= end && self.usable_count(&samples, omega) >= need) {
+                let span = now.saturating_duration_since(start);
+                if span > window * 2 {
+                    tracing::info!(
+                        window_s = window.as_secs_f64(),
+                        sampled_s = span.as_secs_f64(),
+                        samples = samples.len(),
+                        "accelerometer window extended for usable samples"
+                    );
+                }
                 return Ok((samples, now));
             }
             let (g, sent, got) = self.read_axes(&mut link, &request).await?;
@@ -391,15 +443,22 @@ impl LabJackAccelerometer {
         }
     }
 
-    /// Keeps the samples whose timing is good enough for the fit.
-    fn usable(&self, mut samples: Vec<Sample>, omega: f64) -> Vec<Sample> {
-        if samples.is_empty() {
-            return samples;
-        }
+    /// The longest round trip whose timing is good enough for the fit: the median's plus
+    /// `max_phase_jitter` of phase.
+    fn round_trip_limit(&self, samples: &[Sample], omega: f64) -> f64 {
         let mut rtts: Vec<f64> = samples.iter().map(|s| s.round_trip).collect();
         rtts.sort_by(f64::total_cmp);
-        let median = rtts[rtts.len() / 2];
-        let limit = median + self.config.max_phase_jitter / omega;
+        rtts.get(rtts.len() / 2).copied().unwrap_or(0.0) + self.config.max_phase_jitter / omega
+    }
+
+    fn usable_count(&self, samples: &[Sample], omega: f64) -> usize {
+        let limit = self.round_trip_limit(samples, omega);
+        samples.iter().filter(|s| s.round_trip <= limit).count()
+    }
+
+    /// Keeps the samples whose timing is good enough for the fit.
+    fn usable(&self, mut samples: Vec<Sample>, omega: f64) -> Vec<Sample> {
+        let limit = self.round_trip_limit(&samples, omega);
         samples.retain(|s| s.round_trip <= limit);
         samples
     }
@@ -432,7 +491,10 @@ impl LabJackAccelerometer {
         let backoff = self.config.backoff;
         let this = &*self;
         let (samples, end) = backoff
-            .run(|| this.acquire(window), |_| async { Ok(()) })
+            .run(
+                || this.acquire(window, this.config.min_samples, omega),
+                |_| async { Ok(()) },
+            )
             .await?;
         let taken = samples.len();
         let samples = self.usable(samples, omega);
@@ -474,9 +536,10 @@ impl LabJackAccelerometer {
 }
 
 impl Accelerometer for LabJackAccelerometer {
-    /// Samples the three axes back to back for `cycles / frequency` seconds and fits the
-    /// amplitude at `frequency` on each. Refuses with `Protocol` when too few samples were
-    /// usable or their phases do not determine a sine.
+    /// Samples the three axes back to back for `cycles / frequency` seconds (longer, up to
+    /// `max_windows` windows, while too few samples are usable) and fits the amplitude at
+    /// `frequency` on each. Refuses with `Protocol` when too few samples were usable or their
+    /// phases do not determine a sine.
     async fn read(&mut self, frequency: Hertz, cycles: u32) -> Result<AccelReading> {
         Ok(self.read_fitted(frequency, cycles).await?.reading)
     }
@@ -535,5 +598,21 @@ mod tests {
         c.y.sensitivity = 10.0;
         c.x.channel = 100;
         assert!(c.validate().unwrap_err().message.contains("too far apart"));
+        c.x.channel = 1;
+        c.validate().unwrap();
+        for (min_samples, max_windows, field) in [
+            (2, 8, "min_samples"),
+            (16, 0, "max_windows"),
+            (16, 65, "max_windows"),
+        ] {
+            let bad = LabJackConfig {
+                min_samples,
+                max_windows,
+                ..c.clone()
+            };
+            let e = bad.validate().unwrap_err();
+            assert_eq!(e.kind, ErrorKind::OutOfRange);
+            assert!(e.message.contains(field), "{e}");
+        }
     }
 }
