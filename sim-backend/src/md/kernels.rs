@@ -75,6 +75,7 @@ pub(super) fn pair_accel(
 }
 
 /// What the per-sphere pass of a step needs besides the arrays.
+#[derive(Debug, Clone, Copy)]
 pub(super) struct DriftConst {
     pub(super) law: Law,
     pub(super) walls: bool,

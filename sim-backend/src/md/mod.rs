@@ -8,6 +8,7 @@
 //! - [`branch`]: fresh steady states branched from one trajectory, and replicas in parallel;
 //! - [`collide`]: the binary collision measured against the analytic e_n and t_c.
 
+mod barrier;
 pub mod branch;
 pub mod collide;
 mod error;

@@ -9,23 +9,49 @@
 //! rebuild. The list stays valid until some sphere has moved skin/2 (then no unlisted pair can
 //! have come within sigma).
 
+/// Listed pairs, in list order, with their periodic shifts.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Pairs {
+    pub(crate) i: Vec<u32>,
+    pub(crate) j: Vec<u32>,
+    /// Added to x_i - x_j (resp. y) to get the separation of the nearest images.
+    pub(crate) sx: Vec<f64>,
+    pub(crate) sy: Vec<f64>,
+}
+
+impl Pairs {
+    pub(crate) fn clear(&mut self) {
+        self.i.clear();
+        self.j.clear();
+        self.sx.clear();
+        self.sy.clear();
+    }
+
+    pub(crate) fn extend(&mut self, other: &Pairs) {
+        self.i.extend_from_slice(&other.i);
+        self.j.extend_from_slice(&other.j);
+        self.sx.extend_from_slice(&other.sx);
+        self.sy.extend_from_slice(&other.sy);
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.i.len()
+    }
+}
+
 /// Pairs of spheres within the list radius, with their periodic shifts.
+///
+/// A build is three parts, so that threads can share the middle one: [`NeighbourList::bin`]
+/// (spheres into cells), [`NeighbourList::search`] over any run of cell rows (the pairs of
+/// rows in order, so runs searched apart and concatenated in row order are the list searched
+/// whole), and [`NeighbourList::finish`].
 #[derive(Debug, Clone, Default)]
 pub(crate) struct NeighbourList {
-    pub(crate) pair_i: Vec<u32>,
-    pub(crate) pair_j: Vec<u32>,
-    /// Added to x_i - x_j (resp. y) to get the separation of the nearest images.
-    pub(crate) shift_x: Vec<f64>,
-    pub(crate) shift_y: Vec<f64>,
+    pub(crate) pairs: Pairs,
     /// Positions at the last rebuild.
     pub(crate) x0: Vec<f64>,
     pub(crate) y0: Vec<f64>,
     pub(crate) z0: Vec<f64>,
-    /// For each sphere, the pairs it belongs to in increasing pair order (CSR), with +1 where it
-    /// is `i` and -1 where it is `j`: lets threads gather pair forces in exactly the order the
-    /// serial loop scatters them. Built only when a pool is in use.
-    pub(crate) incident_start: Vec<u32>,
-    pub(crate) incident: Vec<(u32, f64)>,
     cells: usize,
     cell_start: Vec<u32>,
     cell_of: Vec<u32>,
@@ -43,15 +69,28 @@ impl NeighbourList {
     }
 
     /// Rebuilds from positions already wrapped into [0, l).
-    pub(crate) fn build(
-        &mut self,
-        x: &[f64],
-        y: &[f64],
-        z: &[f64],
-        l: f64,
-        cutoff: f64,
-        incidence: bool,
-    ) {
+    pub(crate) fn build(&mut self, x: &[f64], y: &[f64], z: &[f64], l: f64, cutoff: f64) {
+        self.bin(x, y, l, cutoff);
+        let mut pairs = std::mem::take(&mut self.pairs);
+        pairs.clear();
+        self.search(0..self.cells, x, y, z, l, cutoff, &mut pairs);
+        self.pairs = pairs;
+        self.x0.clear();
+        self.x0.extend_from_slice(x);
+        self.y0.clear();
+        self.y0.extend_from_slice(y);
+        self.z0.clear();
+        self.z0.extend_from_slice(z);
+        self.finish();
+    }
+
+    /// Cell rows of the grid, the unit [`NeighbourList::search`] splits on.
+    pub(crate) fn rows(&self) -> usize {
+        self.cells
+    }
+
+    /// Sorts the spheres into cells (stable in sphere index), from positions in [0, l).
+    pub(crate) fn bin(&mut self, x: &[f64], y: &[f64], l: f64, cutoff: f64) {
         let n = x.len();
         let cells = Self::cells_for(l, cutoff).expect("box checked at construction");
         self.cells = cells;
@@ -71,7 +110,6 @@ impl NeighbourList {
         }
         self.sorted.clear();
         self.sorted.resize(n, 0);
-        // Counting sort, stable in particle index.
         self.fill.clear();
         self.fill
             .extend_from_slice(&self.cell_start[..cells * cells]);
@@ -80,21 +118,32 @@ impl NeighbourList {
             self.sorted[self.fill[c] as usize] = i as u32;
             self.fill[c] += 1;
         }
-        self.pair_i.clear();
-        self.pair_j.clear();
-        self.shift_x.clear();
-        self.shift_y.clear();
+    }
+
+    /// Appends to `out` the pairs whose first sphere lies in cell rows `rows`, in list order.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn search(
+        &self,
+        rows: std::ops::Range<usize>,
+        x: &[f64],
+        y: &[f64],
+        z: &[f64],
+        l: f64,
+        cutoff: f64,
+        out: &mut Pairs,
+    ) {
+        let cells = self.cells;
         let cut2 = cutoff * cutoff;
         let half = 0.5 * l;
         let stencil: [(isize, isize); 4] = [(1, 0), (-1, 1), (0, 1), (1, 1)];
-        for cy in 0..cells {
+        for cy in rows {
             for cx in 0..cells {
                 let c = cy * cells + cx;
                 let (a0, a1) = (self.cell_start[c] as usize, self.cell_start[c + 1] as usize);
                 for a in a0..a1 {
                     let i = self.sorted[a] as usize;
                     for b in a + 1..a1 {
-                        self.consider(i, self.sorted[b] as usize, x, y, z, l, half, cut2);
+                        consider(out, i, self.sorted[b] as usize, x, y, z, l, half, cut2);
                     }
                     for (dx, dy) in stencil {
                         let nx = (cx as isize + dx).rem_euclid(cells as isize) as usize;
@@ -103,90 +152,61 @@ impl NeighbourList {
                         let (b0, b1) =
                             (self.cell_start[d] as usize, self.cell_start[d + 1] as usize);
                         for b in b0..b1 {
-                            self.consider(i, self.sorted[b] as usize, x, y, z, l, half, cut2);
+                            consider(out, i, self.sorted[b] as usize, x, y, z, l, half, cut2);
                         }
                     }
                 }
             }
         }
-        self.x0.clear();
-        self.x0.extend_from_slice(x);
-        self.y0.clear();
-        self.y0.extend_from_slice(y);
-        self.z0.clear();
-        self.z0.extend_from_slice(z);
-        if incidence {
-            self.build_incidence(n);
-        }
+    }
+
+    /// Counts the build; `pairs` and the origin `x0`, `y0`, `z0` are in place.
+    pub(crate) fn finish(&mut self) {
         self.builds += 1;
     }
 
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    fn consider(
-        &mut self,
-        i: usize,
-        j: usize,
-        x: &[f64],
-        y: &[f64],
-        z: &[f64],
-        l: f64,
-        half: f64,
-        cut2: f64,
-    ) {
-        let mut dx = x[i] - x[j];
-        let mut dy = y[i] - y[j];
-        let sx = if dx > half {
-            -l
-        } else if dx < -half {
-            l
-        } else {
-            0.0
-        };
-        let sy = if dy > half {
-            -l
-        } else if dy < -half {
-            l
-        } else {
-            0.0
-        };
-        dx += sx;
-        dy += sy;
-        let dz = z[i] - z[j];
-        if dx * dx + dy * dy + dz * dz < cut2 {
-            self.pair_i.push(i as u32);
-            self.pair_j.push(j as u32);
-            self.shift_x.push(sx);
-            self.shift_y.push(sy);
-        }
-    }
-
-    pub(crate) fn build_incidence(&mut self, n: usize) {
-        self.incident_start.clear();
-        self.incident_start.resize(n + 1, 0);
-        for (&i, &j) in self.pair_i.iter().zip(&self.pair_j) {
-            self.incident_start[i as usize + 1] += 1;
-            self.incident_start[j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            self.incident_start[k + 1] += self.incident_start[k];
-        }
-        self.incident.clear();
-        self.incident
-            .resize(self.incident_start[n] as usize, (0, 0.0));
-        self.fill.clear();
-        self.fill.extend_from_slice(&self.incident_start[..n]);
-        for (p, (&i, &j)) in self.pair_i.iter().zip(&self.pair_j).enumerate() {
-            let (i, j) = (i as usize, j as usize);
-            self.incident[self.fill[i] as usize] = (p as u32, 1.0);
-            self.fill[i] += 1;
-            self.incident[self.fill[j] as usize] = (p as u32, -1.0);
-            self.fill[j] += 1;
-        }
-    }
-
     pub(crate) fn len(&self) -> usize {
-        self.pair_i.len()
+        self.pairs.len()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn consider(
+    out: &mut Pairs,
+    i: usize,
+    j: usize,
+    x: &[f64],
+    y: &[f64],
+    z: &[f64],
+    l: f64,
+    half: f64,
+    cut2: f64,
+) {
+    let mut dx = x[i] - x[j];
+    let mut dy = y[i] - y[j];
+    let sx = if dx > half {
+        -l
+    } else if dx < -half {
+        l
+    } else {
+        0.0
+    };
+    let sy = if dy > half {
+        -l
+    } else if dy < -half {
+        l
+    } else {
+        0.0
+    };
+    dx += sx;
+    dy += sy;
+    let dz = z[i] - z[j];
+    if dx * dx + dy * dy + dz * dz < cut2 {
+        out.i.push(i as u32);
+        out.j.push(j as u32);
+        out.sx.push(sx);
+        out.sy.push(sy);
     }
 }
 
@@ -204,11 +224,12 @@ mod tests {
         let y: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * l).collect();
         let z: Vec<f64> = (0..n).map(|_| 0.5 + rng.random::<f64>()).collect();
         let mut nl = NeighbourList::default();
-        nl.build(&x, &y, &z, l, cut, true);
+        nl.build(&x, &y, &z, l, cut);
         let mut listed: Vec<(usize, usize)> = nl
-            .pair_i
+            .pairs
+            .i
             .iter()
-            .zip(&nl.pair_j)
+            .zip(&nl.pairs.j)
             .map(|(&i, &j)| ((i as usize).min(j as usize), (i as usize).max(j as usize)))
             .collect();
         listed.sort();
@@ -226,6 +247,16 @@ mod tests {
             }
         }
         assert_eq!(listed, brute);
-        assert_eq!(nl.incident.len(), 2 * nl.len());
+        // Rows searched apart and concatenated in order are the list searched whole.
+        let mut parts = Pairs::default();
+        for rows in [0..1, 1..3, 3..nl.rows()] {
+            let mut part = Pairs::default();
+            nl.search(rows, &x, &y, &z, l, cut, &mut part);
+            parts.extend(&part);
+        }
+        assert_eq!(
+            (&parts.i, &parts.j, &parts.sx, &parts.sy),
+            (&nl.pairs.i, &nl.pairs.j, &nl.pairs.sx, &nl.pairs.sy)
+        );
     }
 }

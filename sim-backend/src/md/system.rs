@@ -21,12 +21,10 @@
 //!
 //! # Threads
 //!
-//! With one thread, pair forces are scattered straight onto both spheres in pair order. With a
-//! pool, each pair's force is computed into a per-pair buffer in parallel, and every sphere
-//! gathers the forces of its pairs in the same increasing pair order at the start of the next
-//! per-sphere pass (so a step costs two fork-joins): the sums, and so the whole trajectory, are
-//! bit-identical for any thread count. Chunks are fixed (256 spheres or pairs), never sized by
-//! the thread count.
+//! With one thread, pair forces are scattered straight onto both spheres in pair order. With
+//! more, a team of threads shares each step ([`threaded`]): pair forces go to a per-pair
+//! buffer, and every sphere gathers the forces of its pairs in the same increasing pair order,
+//! so the sums, and the whole trajectory, are bit-identical for any thread count.
 
 use super::MdError;
 use super::kernels::{DriftConst, Kin, Law, drift_chunk, new_accel, pair_accel};
@@ -35,12 +33,16 @@ use super::params::{GRAVITY, MdParams};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
-use rayon::prelude::*;
 use serde::Serialize;
-use std::sync::Arc;
 
-/// Work items per parallel task: fixed, so the partition never depends on the thread count.
-const CHUNK: usize = 256;
+mod threaded;
+
+/// The most threads one layer may use.
+pub const MAX_THREADS: usize = 64;
+
+/// Spheres per thread below which a team costs more than it saves: a run of steps on fewer
+/// stays on the calling thread (the trajectory is the same either way).
+const MIN_SPHERES_PER_THREAD: usize = 512;
 
 /// Sampled moments of the layer, SI.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -120,51 +122,9 @@ pub struct MdSystem {
     qwy: Vec<f64>,
     qwz: Vec<f64>,
     nl: NeighbourList,
-    pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
-    pair_f: Vec<[f64; 6]>,
-    pair_on: Vec<bool>,
-    /// Threaded steps only: the pair buffer holds forces not yet gathered into the
-    /// accelerations (the gather rides on the next per-sphere pass).
-    pending_gather: bool,
-}
-
-/// Adds to spheres `base..` the buffered forces of their pairs, in increasing pair order: the
-/// order in which the serial loop scatters them, so the sums come out bit-identical.
-fn gather_chunk(
-    base: usize,
-    [ax, ay, az]: [&mut [f64]; 3],
-    [bx, by, bz]: [&mut [f64]; 3],
-    nl: &NeighbourList,
-    pair_f: &[[f64; 6]],
-    pair_on: &[bool],
-) {
-    for k in 0..ax.len() {
-        let s = base + k;
-        let (b, e) = (
-            nl.incident_start[s] as usize,
-            nl.incident_start[s + 1] as usize,
-        );
-        for &(p, sign) in &nl.incident[b..e] {
-            let p = p as usize;
-            if !pair_on[p] {
-                continue;
-            }
-            let f = &pair_f[p];
-            if sign > 0.0 {
-                ax[k] += f[0];
-                ay[k] += f[1];
-                az[k] += f[2];
-            } else {
-                ax[k] -= f[0];
-                ay[k] -= f[1];
-                az[k] -= f[2];
-            }
-            bx[k] += f[3];
-            by[k] += f[4];
-            bz[k] += f[5];
-        }
-    }
+    /// Spheres per thread from which a run of steps uses the team.
+    team_from: usize,
 }
 
 /// FNV-1a over the bits of a few arrays.
@@ -308,11 +268,8 @@ impl MdSystem {
             qwy: zeros.clone(),
             qwz: zeros,
             nl: NeighbourList::default(),
-            pool: None,
             threads: 1,
-            pair_f: Vec::new(),
-            pair_on: Vec::new(),
-            pending_gather: false,
+            team_from: MIN_SPHERES_PER_THREAD,
         };
         s.refresh()?;
         Ok(s)
@@ -348,32 +305,28 @@ impl MdSystem {
             [&mut self.bx, &mut self.by, &mut self.bz],
         );
         self.rebuild()?;
-        self.pair_forces(true);
+        self.pair_forces();
         Ok(())
     }
 
-    /// Uses `threads` worker threads for each step (1: the calling thread only). The
-    /// trajectory does not depend on it.
+    /// Uses `threads` threads for each run of steps (1: the calling thread only; at most
+    /// [`MAX_THREADS`]). The trajectory does not depend on it.
     pub fn set_threads(&mut self, threads: usize) -> Result<(), MdError> {
-        let threads = threads.max(1);
-        self.flush_gather();
-        self.threads = threads;
-        if threads == 1 {
-            self.pool = None;
-        } else {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .map_err(|e| MdError::Threads {
-                    threads,
-                    message: e.to_string(),
-                })?;
-            self.pool = Some(Arc::new(pool));
-            // The list itself stays: rebuilding it now would reorder the pairs and change the
-            // trajectory's rounding.
-            self.nl.build_incidence(self.x.len());
+        if !(1..=MAX_THREADS).contains(&threads) {
+            return Err(MdError::Threads {
+                threads,
+                message: format!("a layer runs on 1 to {MAX_THREADS} threads"),
+            });
         }
+        self.threads = threads;
         Ok(())
+    }
+
+    /// Runs every multi-threaded run of steps on the team, however few the spheres, so that
+    /// small test layers exercise it.
+    #[cfg(test)]
+    pub(crate) fn always_team(&mut self) {
+        self.team_from = 0;
     }
 
     pub fn threads(&self) -> usize {
@@ -415,14 +368,12 @@ impl MdSystem {
     }
 
     fn phase(&self, step: u64) -> f64 {
-        self.drive.phase0 + self.drive.omega * ((step - self.drive.step0) as f64 * self.dt)
+        phase_at(&self.drive, self.dt, step)
     }
 
     /// Bottom plate height, top plate height and plate velocity at a step.
     fn plates(&self, step: u64) -> (f64, f64, f64) {
-        let (s, c) = self.phase(step).sin_cos();
-        let zb = self.drive.amplitude * s;
-        (zb, zb + self.h, self.drive.amplitude * self.drive.omega * c)
+        plates_at(&self.drive, self.h, self.dt, step)
     }
 
     /// Bottom plate height and velocity now.
@@ -438,6 +389,9 @@ impl MdSystem {
     /// Advances `n` steps. Stops with the step and sphere at the first non-finite state, a
     /// sphere through a plate, or one moving more than sigma/10 per step.
     pub fn run_steps(&mut self, n: u64) -> Result<(), MdError> {
+        if self.threads > 1 && self.n() >= self.team_from * self.threads {
+            return self.run_steps_threaded(n);
+        }
         for s in 0..n {
             self.step_once(s > 0)?;
         }
@@ -464,86 +418,27 @@ impl MdSystem {
             zt,
             w,
         };
-        let maxd2 = match &self.pool {
-            None => drift_chunk(
-                &c,
-                [&mut self.x, &mut self.y, &mut self.z],
-                [&mut self.vx, &mut self.vy, &mut self.vz],
-                [&mut self.wx, &mut self.wy, &mut self.wz],
-                [&mut self.ax, &mut self.ay, &mut self.az],
-                [&mut self.bx, &mut self.by, &mut self.bz],
-                [&mut self.pvx, &mut self.pvy, &mut self.pvz],
-                [&mut self.qwx, &mut self.qwy, &mut self.qwz],
-                [&self.nl.x0, &self.nl.y0, &self.nl.z0],
-            ),
-            Some(pool) => {
-                macro_rules! ch {
-                    ($a:expr, $b:expr, $c:expr) => {
-                        (
-                            $a.par_chunks_mut(CHUNK),
-                            $b.par_chunks_mut(CHUNK),
-                            $c.par_chunks_mut(CHUNK),
-                        )
-                    };
-                }
-                let iter = (
-                    ch!(self.x, self.y, self.z),
-                    ch!(self.vx, self.vy, self.vz),
-                    ch!(self.wx, self.wy, self.wz),
-                    ch!(self.ax, self.ay, self.az),
-                    ch!(self.bx, self.by, self.bz),
-                    ch!(self.pvx, self.pvy, self.pvz),
-                    ch!(self.qwx, self.qwy, self.qwz),
-                    (
-                        self.nl.x0.par_chunks(CHUNK),
-                        self.nl.y0.par_chunks(CHUNK),
-                        self.nl.z0.par_chunks(CHUNK),
-                    ),
-                );
-                let gather = self.pending_gather;
-                let (nl, pair_f, pair_on) = (&self.nl, &self.pair_f, &self.pair_on);
-                pool.install(|| {
-                    iter.into_par_iter()
-                        .enumerate()
-                        .map(|(ci, (p, v, w, a, b, pv, qw, r0))| {
-                            if gather {
-                                gather_chunk(
-                                    ci * CHUNK,
-                                    [&mut *a.0, &mut *a.1, &mut *a.2],
-                                    [&mut *b.0, &mut *b.1, &mut *b.2],
-                                    nl,
-                                    pair_f,
-                                    pair_on,
-                                );
-                            }
-                            drift_chunk(
-                                &c,
-                                [p.0, p.1, p.2],
-                                [v.0, v.1, v.2],
-                                [w.0, w.1, w.2],
-                                [a.0, a.1, a.2],
-                                [b.0, b.1, b.2],
-                                [pv.0, pv.1, pv.2],
-                                [qw.0, qw.1, qw.2],
-                                [r0.0, r0.1, r0.2],
-                            )
-                        })
-                        .reduce(|| 0.0, f64::max)
-                })
-            }
-        };
-        self.pending_gather = false;
+        let maxd2 = drift_chunk(
+            &c,
+            [&mut self.x, &mut self.y, &mut self.z],
+            [&mut self.vx, &mut self.vy, &mut self.vz],
+            [&mut self.wx, &mut self.wy, &mut self.wz],
+            [&mut self.ax, &mut self.ay, &mut self.az],
+            [&mut self.bx, &mut self.by, &mut self.bz],
+            [&mut self.pvx, &mut self.pvy, &mut self.pvz],
+            [&mut self.qwx, &mut self.qwy, &mut self.qwz],
+            [&self.nl.x0, &self.nl.y0, &self.nl.z0],
+        );
         self.step = next;
         let half_skin = 0.5 * (self.cutoff - self.law.sigma);
         if maxd2 > half_skin * half_skin {
             self.rebuild()?;
         }
-        self.pair_forces(false);
+        self.pair_forces();
         Ok(())
     }
 
     fn final_kick(&mut self) {
-        self.flush_gather();
         let hdt = 0.5 * self.dt;
         let pairs = [
             (&mut self.vx, &self.ax),
@@ -553,88 +448,40 @@ impl MdSystem {
             (&mut self.wy, &self.by),
             (&mut self.wz, &self.bz),
         ];
-        match &self.pool {
-            None => {
-                for (v, a) in pairs {
-                    for (v, a) in v.iter_mut().zip(a.iter()) {
-                        *v += hdt * a;
-                    }
-                }
+        for (v, a) in pairs {
+            for (v, a) in v.iter_mut().zip(a.iter()) {
+                *v += hdt * a;
             }
-            Some(pool) => pool.install(|| {
-                pairs.into_par_iter().for_each(|(v, a)| {
-                    v.par_chunks_mut(CHUNK)
-                        .zip(a.par_chunks(CHUNK))
-                        .for_each(|(v, a)| {
-                            for (v, a) in v.iter_mut().zip(a.iter()) {
-                                *v += hdt * a;
-                            }
-                        })
-                })
-            }),
         }
     }
 
     /// Checks the state, wraps positions into the box and rebuilds the neighbour list.
     fn rebuild(&mut self) -> Result<(), MdError> {
-        let n = self.n();
-        let vmax = 0.1 * self.law.sigma / self.dt;
         let (zb, zt, _) = self.plates(self.step);
-        for i in 0..n {
-            let finite = [
-                self.x[i], self.y[i], self.z[i], self.vx[i], self.vy[i], self.vz[i], self.wx[i],
-                self.wy[i], self.wz[i],
-            ]
-            .iter()
-            .all(|v| v.is_finite());
-            if !finite {
-                return Err(MdError::NonFinite {
-                    step: self.step,
-                    particle: i,
-                });
-            }
-            if self.walls && !(self.z[i] > zb && self.z[i] < zt) {
-                return Err(MdError::BlowUp {
-                    step: self.step,
-                    particle: i,
-                    reason: "its centre crossed a plate",
-                });
-            }
-            let v2 = self.vx[i].powi(2) + self.vy[i].powi(2) + self.vz[i].powi(2);
-            if v2 > vmax * vmax {
-                return Err(MdError::BlowUp {
-                    step: self.step,
-                    particle: i,
-                    reason: "it moves more than sigma/10 per step",
-                });
-            }
-            let l = self.l;
-            for c in [&mut self.x[i], &mut self.y[i]] {
-                if *c < 0.0 {
-                    *c += l;
-                } else if *c >= l {
-                    *c -= l;
-                }
-                if !(0.0..l).contains(c) {
-                    *c = c.rem_euclid(l);
-                }
-            }
+        let check = StateCheck {
+            step: self.step,
+            walls: self.walls,
+            zb,
+            zt,
+            vmax2: (0.1 * self.law.sigma / self.dt).powi(2),
+        };
+        if let Some(e) = check.first_refused(
+            0,
+            [&self.x, &self.y, &self.z],
+            [&self.vx, &self.vy, &self.vz],
+            [&self.wx, &self.wy, &self.wz],
+        ) {
+            return Err(e);
         }
-        self.nl.build(
-            &self.x,
-            &self.y,
-            &self.z,
-            self.l,
-            self.cutoff,
-            self.pool.is_some(),
-        );
+        wrap(&mut self.x, &mut self.y, self.l);
+        self.nl
+            .build(&self.x, &self.y, &self.z, self.l, self.cutoff);
         Ok(())
     }
 
-    /// Adds the pair forces to the accelerations already holding gravity and the plates. With a
-    /// pool the forces go to the per-pair buffer, and are gathered now if `gather_now`, else by
-    /// the next per-sphere pass (or [`MdSystem::flush_gather`]).
-    fn pair_forces(&mut self, gather_now: bool) {
+    /// Adds the pair forces to the accelerations already holding gravity and the plates, in
+    /// pair order.
+    fn pair_forces(&mut self) {
         let law = self.law;
         let kin = Kin {
             x: &self.x,
@@ -648,82 +495,25 @@ impl MdSystem {
             qwz: &self.qwz,
         };
         let nl = &self.nl;
-        let Some(pool) = &self.pool else {
-            let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
-            let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
-            for p in 0..nl.len() {
-                let (i, j) = (nl.pair_i[p] as usize, nl.pair_j[p] as usize);
-                if let Some(f) = pair_accel(&law, &kin, i, j, nl.shift_x[p], nl.shift_y[p]) {
-                    ax[i] += f[0];
-                    ay[i] += f[1];
-                    az[i] += f[2];
-                    bx[i] += f[3];
-                    by[i] += f[4];
-                    bz[i] += f[5];
-                    ax[j] -= f[0];
-                    ay[j] -= f[1];
-                    az[j] -= f[2];
-                    bx[j] += f[3];
-                    by[j] += f[4];
-                    bz[j] += f[5];
-                }
-            }
-            return;
-        };
-        let np = nl.len();
-        self.pair_f.resize(np, [0.0; 6]);
-        self.pair_on.resize(np, false);
-        let (pair_f, pair_on) = (&mut self.pair_f, &mut self.pair_on);
-        pool.install(|| {
-            pair_f
-                .par_chunks_mut(CHUNK)
-                .zip(pair_on.par_chunks_mut(CHUNK))
-                .enumerate()
-                .for_each(|(c, (fs, ons))| {
-                    for (k, (f, on)) in fs.iter_mut().zip(ons.iter_mut()).enumerate() {
-                        let p = c * CHUNK + k;
-                        let (i, j) = (nl.pair_i[p] as usize, nl.pair_j[p] as usize);
-                        match pair_accel(&law, &kin, i, j, nl.shift_x[p], nl.shift_y[p]) {
-                            Some(v) => {
-                                *f = v;
-                                *on = true;
-                            }
-                            None => *on = false,
-                        }
-                    }
-                });
-        });
-        self.pending_gather = true;
-        if gather_now {
-            self.flush_gather();
-        }
-    }
-
-    /// Gathers buffered pair forces into the accelerations, if any are pending.
-    fn flush_gather(&mut self) {
-        let Some(pool) = &self.pool else { return };
-        if !self.pending_gather {
-            return;
-        }
-        let (nl, pair_f, pair_on) = (&self.nl, &self.pair_f, &self.pair_on);
         let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
         let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
-        pool.install(|| {
-            (
-                ax.par_chunks_mut(CHUNK),
-                ay.par_chunks_mut(CHUNK),
-                az.par_chunks_mut(CHUNK),
-                bx.par_chunks_mut(CHUNK),
-                by.par_chunks_mut(CHUNK),
-                bz.par_chunks_mut(CHUNK),
-            )
-                .into_par_iter()
-                .enumerate()
-                .for_each(|(c, (ax, ay, az, bx, by, bz))| {
-                    gather_chunk(c * CHUNK, [ax, ay, az], [bx, by, bz], nl, pair_f, pair_on)
-                });
-        });
-        self.pending_gather = false;
+        for p in 0..nl.len() {
+            let (i, j) = (nl.pairs.i[p] as usize, nl.pairs.j[p] as usize);
+            if let Some(f) = pair_accel(&law, &kin, i, j, nl.pairs.sx[p], nl.pairs.sy[p]) {
+                ax[i] += f[0];
+                ay[i] += f[1];
+                az[i] += f[2];
+                bx[i] += f[3];
+                by[i] += f[4];
+                bz[i] += f[5];
+                ax[j] -= f[0];
+                ay[j] -= f[1];
+                az[j] -= f[2];
+                bx[j] += f[3];
+                by[j] += f[4];
+                bz[j] += f[5];
+            }
+        }
     }
 
     /// Simulated time, s: the step count times dt.
@@ -783,9 +573,9 @@ impl MdSystem {
         }
         let y = self.law.y * m;
         for p in 0..self.nl.len() {
-            let (i, j) = (self.nl.pair_i[p] as usize, self.nl.pair_j[p] as usize);
-            let dx = self.x[i] - self.x[j] + self.nl.shift_x[p];
-            let dy = self.y[i] - self.y[j] + self.nl.shift_y[p];
+            let (i, j) = (self.nl.pairs.i[p] as usize, self.nl.pairs.j[p] as usize);
+            let dx = self.x[i] - self.x[j] + self.nl.pairs.sx[p];
+            let dy = self.y[i] - self.y[j] + self.nl.pairs.sy[p];
             let dz = self.z[i] - self.z[j];
             let r = (dx * dx + dy * dy + dz * dz).sqrt();
             if r < self.law.sigma {
@@ -842,9 +632,9 @@ impl MdSystem {
     pub fn contacts(&self) -> usize {
         (0..self.nl.len())
             .filter(|&p| {
-                let (i, j) = (self.nl.pair_i[p] as usize, self.nl.pair_j[p] as usize);
-                let dx = self.x[i] - self.x[j] + self.nl.shift_x[p];
-                let dy = self.y[i] - self.y[j] + self.nl.shift_y[p];
+                let (i, j) = (self.nl.pairs.i[p] as usize, self.nl.pairs.j[p] as usize);
+                let dx = self.x[i] - self.x[j] + self.nl.pairs.sx[p];
+                let dy = self.y[i] - self.y[j] + self.nl.pairs.sy[p];
                 let dz = self.z[i] - self.z[j];
                 dx * dx + dy * dy + dz * dz < self.law.sigma2
             })
@@ -855,6 +645,83 @@ impl MdSystem {
     pub fn neighbour_stats(&self) -> (usize, u64) {
         (self.nl.len(), self.nl.builds)
     }
+}
+
+/// What a rebuild refuses: a non-finite state, a centre through a plate, a sphere moving more
+/// than sigma/10 per step.
+#[derive(Debug, Clone, Copy)]
+struct StateCheck {
+    step: u64,
+    walls: bool,
+    zb: f64,
+    zt: f64,
+    vmax2: f64,
+}
+
+impl StateCheck {
+    /// The refusal of the first refused sphere among these, numbered from `first`.
+    fn first_refused(
+        &self,
+        first: usize,
+        [x, y, z]: [&[f64]; 3],
+        [vx, vy, vz]: [&[f64]; 3],
+        [wx, wy, wz]: [&[f64]; 3],
+    ) -> Option<MdError> {
+        for i in 0..x.len() {
+            let particle = first + i;
+            let finite = [x[i], y[i], z[i], vx[i], vy[i], vz[i], wx[i], wy[i], wz[i]]
+                .iter()
+                .all(|v| v.is_finite());
+            if !finite {
+                return Some(MdError::NonFinite {
+                    step: self.step,
+                    particle,
+                });
+            }
+            if self.walls && !(z[i] > self.zb && z[i] < self.zt) {
+                return Some(MdError::BlowUp {
+                    step: self.step,
+                    particle,
+                    reason: "its centre crossed a plate",
+                });
+            }
+            if vx[i].powi(2) + vy[i].powi(2) + vz[i].powi(2) > self.vmax2 {
+                return Some(MdError::BlowUp {
+                    step: self.step,
+                    particle,
+                    reason: "it moves more than sigma/10 per step",
+                });
+            }
+        }
+        None
+    }
+}
+
+/// Wraps horizontal coordinates (finite, checked) into [0, l).
+fn wrap(x: &mut [f64], y: &mut [f64], l: f64) {
+    for c in x.iter_mut().chain(y.iter_mut()) {
+        if *c < 0.0 {
+            *c += l;
+        } else if *c >= l {
+            *c -= l;
+        }
+        if !(0.0..l).contains(c) {
+            *c = c.rem_euclid(l);
+        }
+    }
+}
+
+/// The drive's phase at a step.
+fn phase_at(drive: &Drive, dt: f64, step: u64) -> f64 {
+    drive.phase0 + drive.omega * ((step - drive.step0) as f64 * dt)
+}
+
+/// Bottom plate height, top plate height (the bottom's plus the gap `h`) and plate velocity at
+/// a step.
+fn plates_at(drive: &Drive, h: f64, dt: f64, step: u64) -> (f64, f64, f64) {
+    let (s, c) = phase_at(drive, dt, step).sin_cos();
+    let zb = drive.amplitude * s;
+    (zb, zb + h, drive.amplitude * drive.omega * c)
 }
 
 /// Rows (even), columns and nearest-site distance of the most open centred-rectangular lattice

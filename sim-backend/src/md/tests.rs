@@ -228,6 +228,7 @@ fn same_seed_same_digest_and_thread_count_does_not_matter() {
     let run = |seed: u64, threads: usize| {
         let mut s = MdSystem::new(&p, seed).unwrap();
         s.set_threads(threads).unwrap();
+        s.always_team();
         s.set_drive(GAMMA, p.frequency).unwrap();
         s.run_steps(600).unwrap();
         s.digest()
@@ -237,15 +238,42 @@ fn same_seed_same_digest_and_thread_count_does_not_matter() {
     assert_ne!(a, run(12, 1));
     assert_eq!(a, run(11, 2));
     assert_eq!(a, run(11, 3));
-    // Switching the thread count mid-run changes nothing either.
+    // Switching the thread count mid-run, and runs of a single step, change nothing either.
     let mut s = MdSystem::new(&p, 11).unwrap();
+    s.always_team();
     s.set_drive(GAMMA, p.frequency).unwrap();
     s.run_steps(250).unwrap();
     s.set_threads(2).unwrap();
-    s.run_steps(250).unwrap();
+    s.run_steps(240).unwrap();
+    for _ in 0..10 {
+        s.run_steps(1).unwrap();
+    }
     s.set_threads(1).unwrap();
     s.run_steps(100).unwrap();
     assert_eq!(a, s.digest());
+    assert!(s.set_threads(0).is_err() && s.set_threads(65).is_err());
+}
+
+/// A sphere thrown too fast is refused at the same step, naming the same sphere, on any
+/// thread count, and the team's threads all stop.
+#[test]
+fn a_blow_up_is_the_same_error_on_every_thread_count() {
+    let p = small(700);
+    let run = |threads: usize| {
+        let mut s = MdSystem::new(&p, 5).unwrap();
+        s.set_threads(threads).unwrap();
+        s.always_team();
+        s.set_drive(GAMMA, p.frequency).unwrap();
+        s.run_steps(100).unwrap();
+        s.vx[613] = 0.2 * p.sigma / s.dt();
+        let e = s.run_steps(100).unwrap_err();
+        (e.to_string(), s.step_count())
+    };
+    let (serial, step) = run(1);
+    assert!(serial.contains("613"), "{serial}");
+    assert!(step < 200, "stopped at step {step}");
+    assert_eq!(run(2), (serial.clone(), step));
+    assert_eq!(run(3), (serial, step));
 }
 
 #[test]
