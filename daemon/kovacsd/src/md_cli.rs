@@ -8,6 +8,7 @@ use clap::{Args, Subcommand};
 use kovacs_sim::Scene;
 use kovacs_sim::md::collide::{CollisionKind, binary_collision};
 use kovacs_sim::md::steady::{Estimate, MIN_SPAN_TAU, measure_ensemble, measure_steady_observed};
+use kovacs_sim::md::system::MAX_THREADS;
 use kovacs_sim::md::{MdParams, MdSystem};
 use kovacs_sim::scene::ModelKind;
 use serde::Serialize;
@@ -54,8 +55,8 @@ pub struct SteadyArgs {
     /// ensemble value carries the scatter between preparations, which one run cannot show.
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
-    /// Worker threads: of the step for one seed, seeds at a time for several (the result
-    /// does not depend on it).
+    /// Worker threads (1 to 64): of the step for one seed, seeds at a time for several (the
+    /// result does not depend on it).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     #[arg(long)]
@@ -72,6 +73,7 @@ pub struct BenchArgs {
     /// Timed steps.
     #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
+    /// Threads of the layer's step (1 to 64; the trajectory does not depend on it).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// Untimed drive cycles before the timed steps.
@@ -120,10 +122,19 @@ fn md_params(scene: Option<&PathBuf>) -> Result<MdParams> {
     Ok(scene.md)
 }
 
+/// Refuses a thread count outside 1 to [`MAX_THREADS`] before anything runs.
+fn check_threads(threads: usize) -> Result<()> {
+    if !(1..=MAX_THREADS).contains(&threads) {
+        bail!("--threads must be in [1, {MAX_THREADS}], got {threads}");
+    }
+    Ok(())
+}
+
 fn steady(a: SteadyArgs) -> Result<ExitCode> {
     if !(1..=1000).contains(&a.seeds) {
         bail!("--seeds must be in [1, 1000], got {}", a.seeds);
     }
+    check_threads(a.threads)?;
     if a.seeds > 1 {
         return steady_ensemble(a);
     }
@@ -273,6 +284,7 @@ struct BenchReport {
 }
 
 fn bench(a: BenchArgs) -> Result<ExitCode> {
+    check_threads(a.threads)?;
     let p = MdParams {
         n: a.n,
         ..MdParams::default()
