@@ -74,6 +74,30 @@ pub(super) fn pair_accel(
     ])
 }
 
+/// Adds a pair's force `f` (from [`pair_accel`]) to sphere `k`: the linear part with its sign
+/// for the pair's `first` sphere, its negative for the second; the angular part to both.
+#[inline(always)]
+pub(super) fn add_pair(
+    [ax, ay, az]: &mut [&mut [f64]; 3],
+    [bx, by, bz]: &mut [&mut [f64]; 3],
+    k: usize,
+    f: &[f64; 6],
+    first: bool,
+) {
+    if first {
+        ax[k] += f[0];
+        ay[k] += f[1];
+        az[k] += f[2];
+    } else {
+        ax[k] -= f[0];
+        ay[k] -= f[1];
+        az[k] -= f[2];
+    }
+    bx[k] += f[3];
+    by[k] += f[4];
+    bz[k] += f[5];
+}
+
 /// What the per-sphere pass of a step needs besides the arrays.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct DriftConst {

@@ -27,7 +27,7 @@
 //! so the sums, and the whole trajectory, are bit-identical for any thread count.
 
 use super::MdError;
-use super::kernels::{DriftConst, Kin, Law, drift_chunk, new_accel, pair_accel};
+use super::kernels::{DriftConst, Kin, Law, add_pair, drift_chunk, new_accel, pair_accel};
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
 use rand::seq::SliceRandom;
@@ -495,23 +495,13 @@ impl MdSystem {
             qwz: &self.qwz,
         };
         let nl = &self.nl;
-        let (ax, ay, az) = (&mut self.ax, &mut self.ay, &mut self.az);
-        let (bx, by, bz) = (&mut self.bx, &mut self.by, &mut self.bz);
+        let mut acc = [&mut self.ax[..], &mut self.ay[..], &mut self.az[..]];
+        let mut ang = [&mut self.bx[..], &mut self.by[..], &mut self.bz[..]];
         for p in 0..nl.len() {
             let (i, j) = (nl.pairs.i[p] as usize, nl.pairs.j[p] as usize);
             if let Some(f) = pair_accel(&law, &kin, i, j, nl.pairs.sx[p], nl.pairs.sy[p]) {
-                ax[i] += f[0];
-                ay[i] += f[1];
-                az[i] += f[2];
-                bx[i] += f[3];
-                by[i] += f[4];
-                bz[i] += f[5];
-                ax[j] -= f[0];
-                ay[j] -= f[1];
-                az[j] -= f[2];
-                bx[j] += f[3];
-                by[j] += f[4];
-                bz[j] += f[5];
+                add_pair(&mut acc, &mut ang, i, &f, true);
+                add_pair(&mut acc, &mut ang, j, &f, false);
             }
         }
     }

@@ -29,7 +29,7 @@
 
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
-use crate::md::kernels::{DriftConst, Kin, Law, drift_chunk, pair_accel};
+use crate::md::kernels::{DriftConst, Kin, Law, add_pair, drift_chunk, pair_accel};
 use crate::md::neighbour::Pairs;
 use std::cell::UnsafeCell;
 use std::ops::Range;
@@ -453,30 +453,18 @@ unsafe fn own_pairs(v: &View, r: &Range<usize>, touching: &[u32], law: &Law) {
             std::slice::from_raw_parts(v.shift_y, v.pairs),
         )
     };
-    let [ax, ay, az] = unsafe { v.own3(AX, r) };
-    let [bx, by, bz] = unsafe { v.own3(BX, r) };
-    let (lo, hi) = (r.start, r.end);
+    let mut acc = unsafe { v.own3(AX, r) };
+    let mut ang = unsafe { v.own3(BX, r) };
+    let own = |s: usize| r.contains(&s).then(|| s - r.start);
     for &p in touching {
         let p = p as usize;
         let (i, j) = (pi[p] as usize, pj[p] as usize);
         if let Some(f) = pair_accel(law, &kin, i, j, sx[p], sy[p]) {
-            if (lo..hi).contains(&i) {
-                let i = i - lo;
-                ax[i] += f[0];
-                ay[i] += f[1];
-                az[i] += f[2];
-                bx[i] += f[3];
-                by[i] += f[4];
-                bz[i] += f[5];
+            if let Some(i) = own(i) {
+                add_pair(&mut acc, &mut ang, i, &f, true);
             }
-            if (lo..hi).contains(&j) {
-                let j = j - lo;
-                ax[j] -= f[0];
-                ay[j] -= f[1];
-                az[j] -= f[2];
-                bx[j] += f[3];
-                by[j] += f[4];
-                bz[j] += f[5];
+            if let Some(j) = own(j) {
+                add_pair(&mut acc, &mut ang, j, &f, false);
             }
         }
     }
