@@ -56,6 +56,10 @@ pub(crate) struct NeighbourList {
     cell_start: Vec<u32>,
     cell_of: Vec<u32>,
     sorted: Vec<u32>,
+    /// Coordinates in `sorted` order, so that the search reads a cell's spheres contiguously.
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    zs: Vec<f64>,
     fill: Vec<u32>,
     pub(crate) builds: u64,
 }
@@ -70,10 +74,10 @@ impl NeighbourList {
 
     /// Rebuilds from positions already wrapped into [0, l).
     pub(crate) fn build(&mut self, x: &[f64], y: &[f64], z: &[f64], l: f64, cutoff: f64) {
-        self.bin(x, y, l, cutoff);
+        self.bin(x, y, z, l, cutoff);
         let mut pairs = std::mem::take(&mut self.pairs);
         pairs.clear();
-        self.search(0..self.cells, x, y, z, l, cutoff, &mut pairs);
+        self.search(0..self.cells, l, cutoff, &mut pairs);
         self.pairs = pairs;
         self.x0.clear();
         self.x0.extend_from_slice(x);
@@ -90,7 +94,7 @@ impl NeighbourList {
     }
 
     /// Sorts the spheres into cells (stable in sphere index), from positions in [0, l).
-    pub(crate) fn bin(&mut self, x: &[f64], y: &[f64], l: f64, cutoff: f64) {
+    pub(crate) fn bin(&mut self, x: &[f64], y: &[f64], z: &[f64], l: f64, cutoff: f64) {
         let n = x.len();
         let cells = Self::cells_for(l, cutoff).expect("box checked at construction");
         self.cells = cells;
@@ -118,16 +122,18 @@ impl NeighbourList {
             self.sorted[self.fill[c] as usize] = i as u32;
             self.fill[c] += 1;
         }
+        for (out, from) in [(&mut self.xs, x), (&mut self.ys, y), (&mut self.zs, z)] {
+            out.clear();
+            out.extend(self.sorted.iter().map(|&i| from[i as usize]));
+        }
     }
 
-    /// Appends to `out` the pairs whose first sphere lies in cell rows `rows`, in list order.
-    #[allow(clippy::too_many_arguments)]
+    /// Appends to `out` the pairs whose first sphere lies in cell rows `rows`, in list order:
+    /// cell by cell in row-major order, and in each cell sphere by sphere, the later spheres
+    /// of its own cell, then those of the four forward cells (right, up-left, up, up-right).
     pub(crate) fn search(
         &self,
         rows: std::ops::Range<usize>,
-        x: &[f64],
-        y: &[f64],
-        z: &[f64],
         l: f64,
         cutoff: f64,
         out: &mut Pairs,
@@ -135,24 +141,55 @@ impl NeighbourList {
         let cells = self.cells;
         let cut2 = cutoff * cutoff;
         let half = 0.5 * l;
-        let stencil: [(isize, isize); 4] = [(1, 0), (-1, 1), (0, 1), (1, 1)];
+        let (xs, ys, zs) = (&self.xs, &self.ys, &self.zs);
+        let span = |c: usize| self.cell_start[c] as usize..self.cell_start[c + 1] as usize;
         for cy in rows {
+            let up = if cy + 1 == cells { 0 } else { cy + 1 };
             for cx in 0..cells {
-                let c = cy * cells + cx;
-                let (a0, a1) = (self.cell_start[c] as usize, self.cell_start[c + 1] as usize);
-                for a in a0..a1 {
-                    let i = self.sorted[a] as usize;
-                    for b in a + 1..a1 {
-                        consider(out, i, self.sorted[b] as usize, x, y, z, l, half, cut2);
+                let right = if cx + 1 == cells { 0 } else { cx + 1 };
+                let left = if cx == 0 { cells - 1 } else { cx - 1 };
+                let stencil = [
+                    span(cy * cells + right),
+                    span(up * cells + left),
+                    span(up * cells + cx),
+                    span(up * cells + right),
+                ];
+                let own = span(cy * cells + cx);
+                for a in own.clone() {
+                    let (i, xi, yi, zi) = (self.sorted[a], xs[a], ys[a], zs[a]);
+                    let mut visit = |b: usize| {
+                        let mut dx = xi - xs[b];
+                        let mut dy = yi - ys[b];
+                        let sx = if dx > half {
+                            -l
+                        } else if dx < -half {
+                            l
+                        } else {
+                            0.0
+                        };
+                        let sy = if dy > half {
+                            -l
+                        } else if dy < -half {
+                            l
+                        } else {
+                            0.0
+                        };
+                        dx += sx;
+                        dy += sy;
+                        let dz = zi - zs[b];
+                        if dx * dx + dy * dy + dz * dz < cut2 {
+                            out.i.push(i);
+                            out.j.push(self.sorted[b]);
+                            out.sx.push(sx);
+                            out.sy.push(sy);
+                        }
+                    };
+                    for b in a + 1..own.end {
+                        visit(b);
                     }
-                    for (dx, dy) in stencil {
-                        let nx = (cx as isize + dx).rem_euclid(cells as isize) as usize;
-                        let ny = (cy as isize + dy).rem_euclid(cells as isize) as usize;
-                        let d = ny * cells + nx;
-                        let (b0, b1) =
-                            (self.cell_start[d] as usize, self.cell_start[d + 1] as usize);
-                        for b in b0..b1 {
-                            consider(out, i, self.sorted[b] as usize, x, y, z, l, half, cut2);
+                    for cell in &stencil {
+                        for b in cell.clone() {
+                            visit(b);
                         }
                     }
                 }
@@ -167,46 +204,6 @@ impl NeighbourList {
 
     pub(crate) fn len(&self) -> usize {
         self.pairs.len()
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn consider(
-    out: &mut Pairs,
-    i: usize,
-    j: usize,
-    x: &[f64],
-    y: &[f64],
-    z: &[f64],
-    l: f64,
-    half: f64,
-    cut2: f64,
-) {
-    let mut dx = x[i] - x[j];
-    let mut dy = y[i] - y[j];
-    let sx = if dx > half {
-        -l
-    } else if dx < -half {
-        l
-    } else {
-        0.0
-    };
-    let sy = if dy > half {
-        -l
-    } else if dy < -half {
-        l
-    } else {
-        0.0
-    };
-    dx += sx;
-    dy += sy;
-    let dz = z[i] - z[j];
-    if dx * dx + dy * dy + dz * dz < cut2 {
-        out.i.push(i as u32);
-        out.j.push(j as u32);
-        out.sx.push(sx);
-        out.sy.push(sy);
     }
 }
 
@@ -251,7 +248,7 @@ mod tests {
         let mut parts = Pairs::default();
         for rows in [0..1, 1..3, 3..nl.rows()] {
             let mut part = Pairs::default();
-            nl.search(rows, &x, &y, &z, l, cut, &mut part);
+            nl.search(rows, l, cut, &mut part);
             parts.extend(&part);
         }
         assert_eq!(

@@ -391,7 +391,7 @@ fn rebuild(
     }
     if t == 0 {
         let sys = unsafe { &mut *shared.sys };
-        sys.nl.bin(&sys.x, &sys.y, k.l, k.cutoff);
+        sys.nl.bin(&sys.x, &sys.y, &sys.z, k.l, k.cutoff);
     }
     if !wait() {
         return Rebuilt::Stop;
@@ -401,8 +401,7 @@ fn rebuild(
         let rows = share(sys.nl.rows(), t, k.threads, 1);
         let mut found = shared.found[t].lock().unwrap_or_else(|e| e.into_inner());
         found.clear();
-        sys.nl
-            .search(rows, &sys.x, &sys.y, &sys.z, k.l, k.cutoff, &mut found);
+        sys.nl.search(rows, k.l, k.cutoff, &mut found);
     }
     if !wait() {
         return Rebuilt::Stop;
