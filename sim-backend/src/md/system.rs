@@ -22,9 +22,9 @@
 //! # Threads
 //!
 //! With one thread, pair forces are scattered straight onto both spheres in pair order. With
-//! more, a team of threads shares each step ([`threaded`]): pair forces go to a per-pair
-//! buffer, and every sphere gathers the forces of its pairs in the same increasing pair order,
-//! so the sums, and the whole trajectory, are bit-identical for any thread count.
+//! more, a team of threads shares each step ([`threaded`]): each thread adds to the spheres it
+//! owns the forces of the pairs touching them, in the same increasing pair order, so the sums,
+//! and the whole trajectory, are bit-identical for any thread count.
 
 use super::MdError;
 use super::kernels::{DriftConst, Kin, Law, add_pair, drift_chunk, new_accel, pair_accel};

@@ -194,7 +194,6 @@ struct Consts {
     start: u64,
     steps: u64,
     base: DriftConst,
-    law: Law,
     half_skin2: f64,
     l: f64,
     cutoff: f64,
@@ -222,7 +221,6 @@ impl MdSystem {
                 zt: 0.0,
                 w: 0.0,
             },
-            law: self.law,
             half_skin2: (0.5 * (self.cutoff - self.law.sigma)).powi(2),
             l: self.l,
             cutoff: self.cutoff,
@@ -298,7 +296,7 @@ impl MdSystem {
                         Rebuilt::Refused(e) => return Err(e),
                     }
                 }
-                unsafe { own_pairs(&v, &r, &touching, &k.law) };
+                unsafe { own_pairs(&v, &r, &touching, &k.base.law) };
                 if !wait() {
                     return Ok(());
                 }
