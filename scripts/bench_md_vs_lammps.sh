@@ -10,7 +10,8 @@
 #   LAMMPS_ONLY=1 scripts/bench_md_vs_lammps.sh
 #
 # Knobs (environment): BENCH_OUT (results folder), BENCH_SECONDS (target loop time of each
-# speed run, default 6), STEADY_CYCLES (averaged drive cycles, default 20000), TRANSIENT_CYCLES
+# speed run, default 6), BENCH_REPEATS (measured runs per engine and size, the fastest kept,
+# default 3), STEADY_CYCLES (averaged drive cycles, default 20000), TRANSIENT_CYCLES
 # (discarded first, default 200). LAMMPS comes from Debian's `lammps` package (installed here
 # when missing); its 2-core runs use MPI (`mpirun -np 2`), as that build has no OPENMP package.
 set -euo pipefail
@@ -20,6 +21,7 @@ OUT=${BENCH_OUT:-target/bench-md-vs-lammps}
 SECONDS_TARGET=${BENCH_SECONDS:-6}
 STEADY_CYCLES=${STEADY_CYCLES:-20000}
 TRANSIENT_CYCLES=${TRANSIENT_CYCLES:-200}
+REPEATS=${BENCH_REPEATS:-3}
 GAMMA=12.5
 NS=(1000 10000)
 CORES=(1 2)
@@ -125,6 +127,17 @@ measure() { # lammps|kovacsd n cores calibration-steps
     python3 -c "import sys; sys.exit(0 if float(sys.argv[1]) >= float(sys.argv[2]) * 5 / 6 else 1)" \
       "$secs" "$SECONDS_TARGET" && break
   done
+  # Best of REPEATS runs of that length: on a shared machine the slow runs are the ones a
+  # neighbour slowed, for either engine alike.
+  cp "$file" "$file.best"
+  for _ in $(seq 2 "$REPEATS"); do
+    "${engine}_bench" "$n" "$k" "$steps" 100
+    if python3 -c "import sys; sys.exit(0 if float(sys.argv[1]) > float(sys.argv[2]) else 1)" \
+      "$(json_field "$file" atom_steps_per_second)" "$(json_field "$file.best" atom_steps_per_second)"; then
+      cp "$file" "$file.best"
+    fi
+  done
+  mv "$file.best" "$file"
   printf '%-8s N=%-6s cores=%s: %s\n' "$engine" "$n" "$k" "$(tail -1 "$file")"
 }
 

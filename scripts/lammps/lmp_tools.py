@@ -292,6 +292,25 @@ def cmd_table(args):
             ks = ours["steps"] if ours else "—"
             out.append(f"| {n} | {k} | {fmt_rate(a)} | {ls} | {fmt_rate(b)} | {ks} | {ratio} |")
     out.append("")
+    out.append("One layer on k cores against the same engine on one (rate / rate at 1 core):")
+    out.append("")
+    out.append("| N | cores | LAMMPS | kovacsd md |")
+    out.append("|---:|---:|---:|---:|")
+    for n in args.ns:
+        for k in args.threads:
+            if k == 1:
+                continue
+            cells = []
+            for prefix in ("lammps_bench_n{n}_p{k}", "kovacsd_bench_n{n}_t{k}"):
+                one = load(os.path.join(d, prefix.format(n=n, k=1) + ".json"))
+                many = load(os.path.join(d, prefix.format(n=n, k=k) + ".json"))
+                cells.append(
+                    f"{many['atom_steps_per_second'] / one['atom_steps_per_second']:.2f}"
+                    if one and many
+                    else "—"
+                )
+            out.append(f"| {n} | {k} | {cells[0]} | {cells[1]} |")
+    out.append("")
     out.append("Head-on collisions at 0.1 m/s, no gravity, averaged over contact phases within a")
     out.append("step (relative deviation from the analytic value in brackets):")
     out.append("")

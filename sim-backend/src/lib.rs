@@ -11,6 +11,7 @@ mod math;
 pub mod md;
 mod md_world;
 pub mod ode;
+pub mod prepared;
 pub mod render;
 pub mod rig;
 pub mod scene;

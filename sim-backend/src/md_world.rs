@@ -28,6 +28,11 @@ impl MdLayer {
         Ok(MdLayer { sys })
     }
 
+    /// A layer already in a state (a branch of a steady trajectory, its clock at 0).
+    pub fn from_system(sys: MdSystem) -> MdLayer {
+        MdLayer { sys }
+    }
+
     fn step_at(&self, t: f64) -> u64 {
         (t / self.sys.dt()).round().max(0.0) as u64
     }

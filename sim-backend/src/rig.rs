@@ -5,13 +5,14 @@
 //! across an await; the clock advances the physics on the blocking pool so that a heavy engine
 //! never stalls the runtime.
 
-use crate::scene::Scene;
+use crate::prepared::SteadyBank;
+use crate::scene::{ModelKind, Scene};
 use crate::world::{Recording, Schedule, SimError, Truth, World};
 use kovacs_rig::error::Result;
 use kovacs_rig::{
     AccelReading, Accelerometer, Camera, CameraTrigger, Clip, Clock, Drive, DriverError, ErrorKind,
     Frame, Gamma, Hertz, Instrument, Oscilloscope, Rig, RigKind, RigPool, RigTime, ScopeSignal,
-    Shaker, ShakerLimits, ShakerStatus, Trace,
+    Shaker, ShakerLimits, ShakerStatus, SteadyStart, Trace,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -181,6 +182,11 @@ fn sim_failure(message: String) -> DriverError {
 /// Builds a fresh rig in its own world: the layer nearly at rest, the shaker stopped.
 pub fn build_rig(scene: Arc<Scene>, seed: u64, pace: Option<f64>) -> Result<Rig<Sim>> {
     let world = World::new(scene.clone(), seed).map_err(|e| sim_failure(e.to_string()))?;
+    rig_of(scene, world, pace)
+}
+
+/// The instruments of `world`.
+fn rig_of(scene: Arc<Scene>, world: World, pace: Option<f64>) -> Result<Rig<Sim>> {
     let shared = Shared {
         drive: Arc::new(Mutex::new(DriveCopy::of(&world))),
         interrupt: world.interrupt_flag(),
@@ -538,22 +544,40 @@ impl Camera for SimCamera {
     }
 }
 
-/// Builds an independent simulated rig for every realization.
-#[derive(Debug, Clone)]
+/// Builds an independent simulated rig for every realization; on a scene with `[branching]`,
+/// a recording's rig holds a layer branched from a steady trajectory ([`crate::prepared`]).
+#[derive(Clone)]
 pub struct SimPool {
     scene: Arc<Scene>,
     capacity: usize,
     pace: Option<f64>,
+    bank: Option<Arc<SteadyBank>>,
+}
+
+impl std::fmt::Debug for SimPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimPool")
+            .field("scene", &self.scene.name)
+            .field("capacity", &self.capacity)
+            .field("pace", &self.pace)
+            .field("branching", &self.bank.is_some())
+            .finish()
+    }
 }
 
 impl SimPool {
     /// `capacity` rigs may run at once; `pace` is simulated seconds per wall second, `None`
     /// for as fast as possible.
     pub fn new(scene: Arc<Scene>, capacity: usize, pace: Option<f64>) -> SimPool {
+        let bank = match scene.model {
+            ModelKind::Md => SteadyBank::new(&scene.md, scene.branching).map(Arc::new),
+            ModelKind::Kinetic => None,
+        };
         SimPool {
             scene,
             capacity: capacity.max(1),
             pace,
+            bank,
         }
     }
 
@@ -569,6 +593,27 @@ impl RigPool<Sim> for SimPool {
 
     async fn acquire(&self, seed: u64) -> Result<Rig<Sim>> {
         build_rig(self.scene.clone(), seed, self.pace)
+    }
+
+    async fn acquire_prepared(&self, seed: u64, start: &SteadyStart) -> Result<(Rig<Sim>, bool)> {
+        let Some(bank) = self.bank.clone() else {
+            return Ok((build_rig(self.scene.clone(), seed, self.pace)?, false));
+        };
+        let (gamma, frequency) = (start.gamma.value(), start.frequency.value());
+        let (family, index) = (start.family, start.index);
+        let layer =
+            tokio::task::spawn_blocking(move || bank.layer(gamma, frequency, family, index, seed))
+                .await
+                .map_err(|e| sim_failure(e.to_string()))?
+                .map_err(|e| {
+                    sim_failure(format!("branching a steady layer at Gamma = {gamma}: {e}"))
+                })?;
+        let Some(sys) = layer else {
+            return Ok((build_rig(self.scene.clone(), seed, self.pace)?, false));
+        };
+        let world = World::with_layer(self.scene.clone(), seed, sys, gamma, frequency)
+            .map_err(|e| sim_failure(e.to_string()))?;
+        Ok((rig_of(self.scene.clone(), world, self.pace)?, true))
     }
 
     async fn release(&self, rig: Rig<Sim>) {

@@ -6,6 +6,7 @@
 
 use crate::kinetic::{KineticParams, SolverConfig};
 use crate::md::MdParams;
+use crate::prepared::Branching;
 use crate::render::RenderConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -57,6 +58,9 @@ pub struct Scene {
     pub md: MdParams,
     #[serde(default)]
     pub initial: Initial,
+    /// Recordings' steady starts branched from long trajectories (MD scenes).
+    #[serde(default)]
+    pub branching: Branching,
     #[serde(default)]
     pub shaker: ShakerFidelity,
     #[serde(default)]
@@ -288,6 +292,15 @@ impl Scene {
                     message: e.to_string(),
                 })?;
         }
+        if let Some((field, message)) = self.branching.invalid() {
+            return Err(bad(&format!("branching.{field}"), &message));
+        }
+        if self.branching.chain > 0 && self.model != ModelKind::Md {
+            return Err(bad(
+                "branching.chain",
+                "branches a layer of spheres: set model = \"md\" or chain = 0",
+            ));
+        }
         if self.model == ModelKind::Md {
             self.md.validate().map_err(|e| SceneError::Invalid {
                 origin: origin.to_string(),
@@ -385,5 +398,25 @@ mod tests {
         let text = DEFAULT_KINETIC.replace("noise = 0.01 ", "noise = -1 ");
         let e = Scene::from_toml(&text, "t").unwrap_err().to_string();
         assert!(e.contains("accelerometer.noise"), "{e}");
+    }
+
+    #[test]
+    fn branching_is_checked_and_only_for_spheres() {
+        let md = include_str!("../scenes/md-small.toml");
+        let with = |table: &str| format!("{md}\n[branching]\n{table}\n");
+        let s = Scene::from_toml(&with("chain = 8\nspacing_factor = 2"), "t").unwrap();
+        assert_eq!((s.branching.chain, s.branching.spacing_factor), (8, 2.0));
+        for (table, field) in [
+            ("chain = 9999", "branching.chain"),
+            ("pilot_cycles = 3", "branching.pilot_cycles"),
+            ("spacing_factor = 100", "branching.spacing_factor"),
+            ("chains = 8", "chains"),
+        ] {
+            let e = Scene::from_toml(&with(table), "t").unwrap_err().to_string();
+            assert!(e.contains(field), "{table}: {e}");
+        }
+        let kinetic = format!("{DEFAULT_KINETIC}\n[branching]\nchain = 4\n");
+        let e = Scene::from_toml(&kinetic, "t").unwrap_err().to_string();
+        assert!(e.contains("branching.chain") && e.contains("model"), "{e}");
     }
 }

@@ -7,6 +7,7 @@
 //! steps across a kink; frames are taken from the engine's dense output at their exact times.
 
 use crate::kinetic::KineticEngine;
+use crate::md::MdSystem;
 use crate::md_world::MdLayer;
 use crate::render::Renderer;
 use crate::scene::{CameraOutput, ModelKind, Scene};
@@ -172,6 +173,10 @@ impl World {
                 }
             })?)),
         };
+        World::new_with(scene, seed, engine)
+    }
+
+    fn new_with(scene: Arc<Scene>, seed: u64, engine: Engine) -> Result<World, SimError> {
         let renderer = match (scene.model, scene.camera.output) {
             (ModelKind::Md, CameraOutput::Images) => Some(md_renderer(&scene)?),
             _ => None,
@@ -194,6 +199,34 @@ impl World {
             renderer,
             interrupt: Arc::new(AtomicBool::new(false)),
         })
+    }
+
+    /// A world whose MD layer is `sys` (its clock at 0), driven at `gamma` and `frequency`
+    /// since before t = 0: the shaker running, no change of level on record.
+    pub fn with_layer(
+        scene: Arc<Scene>,
+        seed: u64,
+        sys: MdSystem,
+        gamma: f64,
+        frequency: f64,
+    ) -> Result<World, SimError> {
+        let mut w = World::new_with(scene, seed, Engine::Md(Box::new(MdLayer::from_system(sys))))?;
+        w.schedule = Schedule {
+            knots: vec![(0.0, gamma)],
+            frequencies: vec![(0.0, frequency)],
+        };
+        w.running = true;
+        w.setpoint = Some(kovacs_rig::Drive {
+            gamma: kovacs_rig::Gamma::new(gamma).map_err(|e| SimError {
+                t: 0.0,
+                message: e.to_string(),
+            })?,
+            frequency: kovacs_rig::Hertz::new(frequency).map_err(|e| SimError {
+                t: 0.0,
+                message: e.to_string(),
+            })?,
+        });
+        Ok(w)
     }
 
     /// The flag that interrupts an advance in progress, from another thread.

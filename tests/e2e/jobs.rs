@@ -37,9 +37,9 @@ fn scene() -> Scene {
 /// `results.json` with the recording's path left out (it names the run's folder), and every
 /// message of the recording as (topic, log time, payload), in a fixed order: parallel rigs
 /// interleave their messages in the file, but must not change one of them.
-fn run(text: &str, jobs: usize) -> (serde_json::Value, Vec<(String, u64, Vec<u8>)>) {
+fn run(scene: &Scene, text: &str, jobs: usize) -> (serde_json::Value, Vec<(String, u64, Vec<u8>)>) {
     let protocol = AnyProtocol::from_toml(text, "jobs-test").unwrap();
-    let rig = RigSpec::Scene(Box::new(scene()));
+    let rig = RigSpec::Scene(Box::new(scene.clone()));
     let dir: PathBuf = temp_path(&format!("jobs-{}-{jobs}", protocol.name()));
     std::fs::create_dir_all(&dir).unwrap();
     let report = block_on(async {
@@ -100,11 +100,17 @@ fn run(text: &str, jobs: usize) -> (serde_json::Value, Vec<(String, u64, Vec<u8>
     (results, messages)
 }
 
-fn same_bits_for_any_jobs(text: &str, kind: &str) {
-    let (one, one_messages) = run(text, 1);
-    assert_eq!(one["kind"], kind, "{one}");
+/// Runs `text` with 1, 2 and 4 rigs at once; `kind`: the results' `kind` (a Kovacs run's
+/// results carry none). Returns the messages of the run on one rig.
+fn same_bits_for_any_jobs(
+    scene: &Scene,
+    text: &str,
+    kind: Option<&str>,
+) -> Vec<(String, u64, Vec<u8>)> {
+    let (one, one_messages) = run(scene, text, 1);
+    assert_eq!(one["kind"].as_str(), kind, "{one}");
     for jobs in [2, 4] {
-        let (other, other_messages) = run(text, jobs);
+        let (other, other_messages) = run(scene, text, jobs);
         assert!(
             one == other,
             "results.json differs between --jobs 1 and {jobs}"
@@ -115,16 +121,53 @@ fn same_bits_for_any_jobs(text: &str, kind: &str) {
             "the recordings' messages differ between --jobs 1 and {jobs}"
         );
     }
+    one_messages
 }
 
 #[test]
 fn a_step_down_gives_the_same_bits_for_any_jobs() {
-    same_bits_for_any_jobs(&step_down(), "step-down");
+    same_bits_for_any_jobs(&scene(), &step_down(), Some("step-down"));
 }
 
 #[test]
 fn a_manifold_gives_the_same_bits_for_any_jobs() {
-    same_bits_for_any_jobs(&manifold(), "manifold");
+    same_bits_for_any_jobs(&scene(), &manifold(), Some("manifold"));
+}
+
+/// Layers branched from steady trajectories (the MD scene's `[branching]`): every recording
+/// starts from the branch its index names, so any number of rigs at once gives the same bits;
+/// each recording starts at once from its prepared layer, and the steady jobs still prepare
+/// theirs from rest and detect it.
+#[test]
+fn branched_md_realizations_give_the_same_bits_for_any_jobs() {
+    let text = format!(
+        "{}\n[branching]\nchain = 2\nspacing_factor = 1.0\npilot_cycles = 64\n",
+        include_str!("../../sim-backend/scenes/md-small.toml")
+    );
+    let scene = Scene::from_toml(&text, "md-small-branched").unwrap();
+    let protocol = include_str!("md_smoke.toml").replace("realizations = 2", "realizations = 3");
+    let messages = same_bits_for_any_jobs(&scene, &protocol, None);
+    let mut events = std::collections::BTreeMap::<(String, String), usize>::new();
+    for (topic, _, data) in &messages {
+        if topic == "/protocol/events" {
+            let v: serde_json::Value = serde_json::from_slice(data).unwrap();
+            if let (Some(step), Some(event)) = (v["step"].as_str(), v["event"].as_str()) {
+                *events.entry((step.into(), event.into())).or_default() += 1;
+            }
+        }
+    }
+    let count = |step: &str, event: &str| events.get(&(step.into(), event.into())).copied();
+    // Three relaxations and three Kovacs runs from prepared layers, none detected.
+    assert_eq!(count("3-relaxation", "prepared"), Some(3), "{events:?}");
+    assert_eq!(count("5-kovacs", "prepared"), Some(3), "{events:?}");
+    assert_eq!(count("3-relaxation", "steady"), None, "{events:?}");
+    assert_eq!(count("5-kovacs", "steady"), None, "{events:?}");
+    // Steps 1 and 2 (T_0, T_s, T_s*): detected from rest.
+    assert!(
+        count("1-steady", "steady").is_some_and(|n| n >= 2),
+        "{events:?}"
+    );
+    assert!(count("2-steady-gamma_w", "steady").is_some(), "{events:?}");
 }
 
 /// Where two JSON documents first differ, as a path.

@@ -9,33 +9,7 @@ use std::sync::Arc;
 
 /// The cheapest protocol the MD scene can answer: one Gamma_w, two realizations, windows long
 /// enough that 64 spheres' temperature fluctuations do not pass for drifts.
-const MD_SMOKE: &str = r#"
-name = "md-smoke"
-frequency = 643.217
-gamma_0 = 12.5
-gamma_s = 5.0
-gamma_w = [8.5]
-realizations = 2
-camera_fps = 1000.0
-seed = 3
-
-[steady]
-window = 0.1
-rel_tol = 0.05
-z = 3.0
-consecutive = 2
-max_wait = 10.0
-average = 0.2
-level_cycles = 64
-level_tolerance = 0.05
-
-[relaxation]
-pre = 0.02
-record = 1.0
-
-[kovacs]
-record = 0.3
-"#;
+const MD_SMOKE: &str = include_str!("md_smoke.toml");
 
 /// Runs MD_SMOKE on `scene`; returns the results and the mean bias of the measured T against
 /// the exact one over the recorded clips.

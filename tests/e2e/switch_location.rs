@@ -43,6 +43,7 @@ async fn located_switches_are_within_a_frame_of_the_truth() {
             "test",
             seed as u32,
             protocol.gamma_0,
+            false,
             &[(0.0, protocol.gamma_s), (0.2, gamma_w)],
             protocol.relaxation.pre,
             0.3,

@@ -269,6 +269,7 @@ mod tests {
             _ctx: &Ctx,
             _step: &'static str,
             _index: u32,
+            _prepared: bool,
         ) -> Result<u64, RunError> {
             rig.shaker.drive();
             for _ in 0..rig.shaker.seed % 5 {

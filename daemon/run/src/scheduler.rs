@@ -16,7 +16,7 @@ use crate::error::RunError;
 use crate::measure;
 use crate::recorder::{ShakerStop, Topic};
 use crate::series::{Series, SteadyValue};
-use kovacs_drivers::{Clock, Gamma, Rig, RigKind, RigPool, Shaker};
+use kovacs_drivers::{Clock, Gamma, Rig, RigKind, RigPool, Shaker, SteadyStart};
 use std::future::Future;
 use std::sync::Arc;
 use tokio::sync::Semaphore;
@@ -25,14 +25,22 @@ use tokio::sync::Semaphore;
 pub trait Work<K: RigKind>: Send + Sync + 'static {
     type Output: Send + 'static;
 
-    /// Runs on `rig`, which the scheduler stops afterwards whatever this returns.
+    /// Runs on `rig`, which the scheduler stops afterwards whatever this returns. `prepared`:
+    /// the rig's layer is already steady at the level of [`Work::starts_steady_at`].
     fn run<'a>(
         &'a self,
         rig: &'a mut Rig<K>,
         ctx: &'a Ctx,
         step: &'static str,
         index: u32,
+        prepared: bool,
     ) -> impl Future<Output = Result<Self::Output, RunError>> + Send + 'a;
+
+    /// The level whose steady state this work prepares first, if it starts with one: the
+    /// pool is asked for a rig for it ([`RigPool::acquire_prepared`]).
+    fn starts_steady_at(&self) -> Option<Gamma> {
+        None
+    }
 }
 
 /// The measurements protocols are made of.
@@ -85,12 +93,23 @@ impl Measured {
 impl<K: RigKind> Work<K> for Realization {
     type Output = Measured;
 
+    /// Recordings start from a freshly prepared steady state; steady jobs do not ask for a
+    /// prepared layer: their ensembles measure the scatter between independent preparations,
+    /// which layers branched from one trajectory would share (docs/PROTOCOLS.md).
+    fn starts_steady_at(&self) -> Option<Gamma> {
+        match self {
+            Realization::Record { from, .. } => Some(*from),
+            Realization::Steady { .. } => None,
+        }
+    }
+
     async fn run(
         &self,
         rig: &mut Rig<K>,
         ctx: &Ctx,
         step: &'static str,
         index: u32,
+        prepared: bool,
     ) -> Result<Measured, RunError> {
         Ok(match self {
             Realization::Steady { gamma } => {
@@ -102,8 +121,10 @@ impl<K: RigKind> Work<K> for Realization {
                 pre,
                 post,
             } => Measured::Series(
-                measure::record_switches(rig, ctx, step, index, *from, switches, *pre, *post)
-                    .await?,
+                measure::record_switches(
+                    rig, ctx, step, index, *from, prepared, switches, *pre, *post,
+                )
+                .await?,
             ),
         })
     }
@@ -228,6 +249,33 @@ where
         .collect()
 }
 
+/// The job's rig: a prepared one where the job starts from a steady state, for the family of
+/// its step and curve, numbered by its index (never by the order jobs ask in).
+async fn acquire<K, P, W>(
+    pool: &Arc<P>,
+    ctx: &Ctx,
+    job: &Job<W>,
+    seed: u64,
+) -> Result<(Rig<K>, bool), kovacs_drivers::DriverError>
+where
+    K: RigKind,
+    P: RigPool<K> + 'static,
+    W: Work<K>,
+{
+    match job.work.starts_steady_at() {
+        Some(gamma) => {
+            let start = SteadyStart {
+                gamma,
+                frequency: ctx.acquisition.frequency,
+                family: seed_of(ctx.seed, job.stream, job.group, u64::MAX),
+                index: u64::from(job.index),
+            };
+            pool.acquire_prepared(seed, &start).await
+        }
+        None => Ok((pool.acquire(seed).await?, false)),
+    }
+}
+
 /// Runs one job on a rig from the pool and always stops the shaker afterwards.
 async fn realization<K, P, W>(pool: &Arc<P>, ctx: &Ctx, job: &Job<W>) -> Result<W::Output, RunError>
 where
@@ -238,10 +286,10 @@ where
     let seed = seed_of(ctx.seed, job.stream, job.group, u64::from(job.index));
     // Cancellation first, before and after the rig is ours: once one job has failed, no
     // other may command a level on a rig that is just free again.
-    let mut rig = tokio::select! {
+    let (mut rig, prepared) = tokio::select! {
         biased;
         _ = ctx.cancel.cancelled() => return Err(RunError::Cancelled),
-        r = pool.acquire(seed) => r?,
+        r = acquire(pool, ctx, job, seed) => r?,
     };
     if ctx.cancel.is_cancelled() {
         pool.release(rig).await;
@@ -250,7 +298,7 @@ where
     let result = tokio::select! {
         biased;
         _ = ctx.cancel.cancelled() => Err(RunError::Cancelled),
-        r = job.work.run(&mut rig, ctx, job.step, job.index) => r,
+        r = job.work.run(&mut rig, ctx, job.step, job.index, prepared) => r,
     };
     let stopped = rig.shaker.stop().await;
     let now = rig.clock.now();
@@ -304,6 +352,7 @@ mod tests {
             _ctx: &Ctx,
             _step: &'static str,
             index: u32,
+            _prepared: bool,
         ) -> Result<(u32, u64), RunError> {
             rig.shaker.drive();
             for _ in 0..rig.shaker.seed % 13 {

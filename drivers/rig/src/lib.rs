@@ -30,6 +30,6 @@ pub use camera::{
 pub use clock::Clock;
 pub use error::{DriverError, ErrorKind, Instrument};
 pub use oscilloscope::{Oscilloscope, ScopeSignal, Trace};
-pub use rig::{Rig, RigKind, RigPool};
+pub use rig::{Rig, RigKind, RigPool, SteadyStart};
 pub use shaker::{Drive, Shaker, ShakerLimits, ShakerStatus};
 pub use units::{G0, Gamma, Hertz, RigTime};

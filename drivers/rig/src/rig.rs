@@ -7,6 +7,7 @@ use crate::clock::Clock;
 use crate::error::Result;
 use crate::oscilloscope::Oscilloscope;
 use crate::shaker::Shaker;
+use crate::units::{Gamma, Hertz};
 use std::future::Future;
 
 /// The instrument types of one kind of rig.
@@ -42,6 +43,32 @@ pub trait RigPool<K: RigKind>: Send + Sync {
     /// seeded from `seed`; the lab rig is the same one, handed over in its safe state.
     fn acquire(&self, seed: u64) -> impl Future<Output = Result<Rig<K>>> + Send;
 
+    /// A rig for a realization that starts by preparing the steady state `start` names, and
+    /// whether it is already there. A simulation may hand over a layer steady at that level by
+    /// construction, its shaker running there (a twin branches such layers from long steady
+    /// trajectories instead of preparing each from rest), and says so: the protocol then
+    /// records from it at once. The lab, and any pool without such layers, hands over what
+    /// [`RigPool::acquire`] does, not prepared.
+    fn acquire_prepared(
+        &self,
+        seed: u64,
+        start: &SteadyStart,
+    ) -> impl Future<Output = Result<(Rig<K>, bool)>> + Send {
+        let _ = start;
+        async move { Ok((self.acquire(seed).await?, false)) }
+    }
+
     /// Hands a rig back. The caller has stopped its shaker first.
     fn release(&self, rig: Rig<K>) -> impl Future<Output = ()> + Send;
+}
+
+/// The steady state a realization starts from, and what fixes which prepared layer it gets:
+/// realizations of one `family` (a step of one run) numbered by `index`, so that a pool that
+/// branches layers hands each realization the same one whatever order they ask in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SteadyStart {
+    pub gamma: Gamma,
+    pub frequency: Hertz,
+    pub family: u64,
+    pub index: u64,
 }

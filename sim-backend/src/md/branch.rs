@@ -35,34 +35,104 @@ pub struct Branches {
 
 /// Drives `sys`, finds its steady state and decorrelation time, and returns `count` copies
 /// taken from the trajectory at decorrelated times.
-pub fn branch_states(mut sys: MdSystem, cfg: &BranchConfig) -> Result<Branches, MdError> {
-    if cfg.pilot_cycles < 64
-        || cfg.count == 0
-        || cfg.spacing_factor.is_nan()
-        || cfg.spacing_factor < 1.0
-    {
+pub fn branch_states(sys: MdSystem, cfg: &BranchConfig) -> Result<Branches, MdError> {
+    if cfg.count == 0 || cfg.spacing_factor.is_nan() || cfg.spacing_factor < 1.0 {
         return Err(MdError::Measurement(
             "branching needs pilot_cycles >= 64, count >= 1 and spacing_factor >= 1",
         ));
     }
-    let [t, _, _] = sample_cycles(&mut sys, cfg.gamma, cfg.frequency, cfg.pilot_cycles)?;
-    let d = mser(&t);
-    let tau = integrated_autocorrelation(&t[d..]);
-    let spacing = (cfg.spacing_factor * tau).ceil().max(1.0) as usize;
-    let per_cycle = 1.0 / (cfg.frequency * sys.dt());
-    let mut states = Vec::with_capacity(cfg.count);
-    let start = sys.step_count();
-    for b in 1..=cfg.count {
-        let target = start + ((b * spacing) as f64 * per_cycle).round() as u64;
-        sys.run_steps(target - sys.step_count())?;
-        states.push(sys.clone());
-    }
+    let mut chain = BranchChain::start(
+        sys,
+        cfg.gamma,
+        cfg.frequency,
+        cfg.pilot_cycles,
+        cfg.spacing_factor,
+    )?;
+    let states = (0..cfg.count)
+        .map(|_| chain.next_state())
+        .collect::<Result<_, _>>()?;
     Ok(Branches {
         states,
-        tau_cycles: tau,
-        spacing_cycles: spacing,
-        discarded_cycles: d,
+        tau_cycles: chain.tau_cycles,
+        spacing_cycles: chain.spacing_cycles,
+        discarded_cycles: chain.discarded_cycles,
     })
+}
+
+/// Pilots a chain runs at most while its layer's transient lasts (at Gamma = 2.5 the N = 1000
+/// layer cools for about 5000 cycles after its start); a layer that needs more is no source of
+/// steady states.
+const MAX_PILOTS: usize = 16;
+
+/// One long steady trajectory that hands out copies of itself one at a time, each
+/// `spacing_cycles` after the previous one: branches made as they are asked for, so that a
+/// consumer pays for the trajectory only as far as it takes branches.
+#[derive(Debug, Clone)]
+pub struct BranchChain {
+    sys: MdSystem,
+    per_cycle: f64,
+    /// Where the trajectory stood after the pilot, and how many branches it has given.
+    start: u64,
+    given: usize,
+    /// Integrated autocorrelation time of T after the pilot's transient, cycles.
+    pub tau_cycles: f64,
+    pub spacing_cycles: usize,
+    pub discarded_cycles: usize,
+}
+
+impl BranchChain {
+    /// Drives `sys` at `gamma` for `pilot_cycles` (more, a pilot at a time, while the
+    /// transient lasts beyond the first third), measures the transient (MSER) and tau of the
+    /// per-cycle T after it, and sets the spacing to ceil(`spacing_factor` tau) cycles; a
+    /// factor of 0 gives branches from one instant, which only a perturbation of each copy
+    /// ([`MdSystem::perturb_velocities`]) sets apart.
+    pub fn start(
+        mut sys: MdSystem,
+        gamma: f64,
+        frequency: f64,
+        pilot_cycles: usize,
+        spacing_factor: f64,
+    ) -> Result<BranchChain, MdError> {
+        if pilot_cycles < 64 || !(spacing_factor.is_finite() && spacing_factor >= 0.0) {
+            return Err(MdError::Measurement(
+                "a branch chain needs pilot_cycles >= 64 and a finite spacing_factor >= 0",
+            ));
+        }
+        // A pilot too short for the transient (a layer cooling slowly after its start at low
+        // Gamma) is extended, pilot by pilot, until MSER cuts within its first third.
+        let mut t = Vec::new();
+        let d = loop {
+            let [more, _, _] = sample_cycles(&mut sys, gamma, frequency, pilot_cycles)?;
+            t.extend(more);
+            let d = mser(&t);
+            if d <= t.len() / 3 {
+                break d;
+            }
+            if t.len() >= MAX_PILOTS * pilot_cycles {
+                return Err(MdError::NotSteady { cycles: t.len() });
+            }
+        };
+        let tau = integrated_autocorrelation(&t[d..]);
+        let spacing = (spacing_factor * tau).ceil().max(0.0) as usize;
+        Ok(BranchChain {
+            per_cycle: 1.0 / (frequency * sys.dt()),
+            start: sys.step_count(),
+            given: 0,
+            sys,
+            tau_cycles: tau,
+            spacing_cycles: spacing,
+            discarded_cycles: d,
+        })
+    }
+
+    /// The next branch: the trajectory `spacing_cycles` on from the last one.
+    pub fn next_state(&mut self) -> Result<MdSystem, MdError> {
+        self.given += 1;
+        let target = self.start
+            + ((self.given * self.spacing_cycles) as f64 * self.per_cycle).round() as u64;
+        self.sys.run_steps(target - self.sys.step_count())?;
+        Ok(self.sys.clone())
+    }
 }
 
 /// Runs `f` on one fresh system per seed, the replicas in parallel on the global rayon pool;

@@ -66,6 +66,8 @@ pub enum MdError {
     },
     #[error("measurement refused: {0}")]
     Measurement(&'static str),
+    #[error("the layer is not steady after {cycles} cycles: its transient outlasts the pilots")]
+    NotSteady { cycles: usize },
     #[error("cannot start {threads} worker threads: {message}")]
     Threads { threads: usize, message: String },
 }

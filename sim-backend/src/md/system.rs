@@ -506,6 +506,39 @@ impl MdSystem {
         }
     }
 
+    /// Starts the clock again at step 0 with the plates where they are, their phase carried
+    /// over: a layer branched from a long trajectory becomes a new rig's layer at that rig's
+    /// time 0 (the world's clock is the engine's step count).
+    pub fn restart_clock(&mut self) {
+        let phase = self.phase(self.step).rem_euclid(2.0 * std::f64::consts::PI);
+        self.drive.phase0 = phase;
+        self.drive.step0 = 0;
+        self.step = 0;
+    }
+
+    /// Scales every linear and angular velocity by 1 + `relative` xi, xi standard normal from
+    /// `seed`: copies of one state perturbed with different seeds part ways (the layer is
+    /// chaotic: a relative 1e-9 grows to the thermal scale within a few tens of collisions
+    /// per sphere), while the macrostate (T, Tz, K) moves by about `relative`.
+    pub fn perturb_velocities(&mut self, seed: u64, relative: f64) {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for v in [
+            &mut self.vx,
+            &mut self.vy,
+            &mut self.vz,
+            &mut self.wx,
+            &mut self.wy,
+            &mut self.wz,
+        ] {
+            for e in v.iter_mut() {
+                let xi: f64 = StandardNormal.sample(&mut rng);
+                *e *= 1.0 + relative * xi;
+            }
+        }
+    }
+
     /// Simulated time, s: the step count times dt.
     pub fn time(&self) -> f64 {
         self.step as f64 * self.dt

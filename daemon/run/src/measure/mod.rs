@@ -495,12 +495,33 @@ pub async fn record_switches<K: RigKind>(
     step: &str,
     realization: u32,
     from: Gamma,
+    prepared: bool,
     switches: &[(f64, Gamma)],
     pre: f64,
     post: f64,
 ) -> Result<Series, RunError> {
     let p = ctx.acquisition;
-    prepare_steady(rig, ctx, step, realization, from).await?;
+    if prepared {
+        // The twin's branched layer: steady at `from` by construction (crate::prepared in
+        // kovacs-sim), its shaker already there.
+        ctx.recorder
+            .json(
+                Topic::ProtocolEvents,
+                rig.clock.now(),
+                &SteadyEvent {
+                    step,
+                    event: "prepared",
+                    realization,
+                    gamma: from.value(),
+                    temperature: f64::NAN,
+                    windows: 0,
+                    detected_after: 0.0,
+                },
+            )
+            .await;
+    } else {
+        prepare_steady(rig, ctx, step, realization, from).await?;
+    }
     let total_delay: f64 = switches.iter().map(|s| s.0).sum();
     rig.scope
         .arm(Duration::from_secs_f64(
