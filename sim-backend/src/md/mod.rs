@@ -15,6 +15,7 @@ mod error;
 mod kernels;
 mod neighbour;
 pub mod params;
+mod sieve;
 pub mod steady;
 pub mod system;
 

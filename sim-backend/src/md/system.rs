@@ -30,6 +30,7 @@ use super::MdError;
 use super::kernels::{DriftConst, Kin, Law, add_pair, drift_chunk, new_accel, pair_accel};
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
+use super::sieve::Sieve;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -122,6 +123,8 @@ pub struct MdSystem {
     qwy: Vec<f64>,
     qwz: Vec<f64>,
     nl: NeighbourList,
+    /// The listed pairs that can touch yet, for the serial step.
+    sieve: Sieve,
     threads: usize,
     /// Spheres per thread from which a run of steps uses the team.
     team_from: usize,
@@ -268,6 +271,7 @@ impl MdSystem {
             qwy: zeros.clone(),
             qwz: zeros,
             nl: NeighbourList::default(),
+            sieve: Sieve::default(),
             threads: 1,
             team_from: MIN_SPHERES_PER_THREAD,
         };
@@ -305,7 +309,7 @@ impl MdSystem {
             [&mut self.bx, &mut self.by, &mut self.bz],
         );
         self.rebuild()?;
-        self.pair_forces();
+        self.pair_forces(0.0);
         Ok(())
     }
 
@@ -431,10 +435,13 @@ impl MdSystem {
         );
         self.step = next;
         let half_skin = 0.5 * (self.cutoff - self.law.sigma);
-        if maxd2 > half_skin * half_skin {
+        let displacement = if maxd2 > half_skin * half_skin {
             self.rebuild()?;
-        }
-        self.pair_forces();
+            0.0
+        } else {
+            maxd2.sqrt()
+        };
+        self.pair_forces(displacement);
         Ok(())
     }
 
@@ -480,8 +487,9 @@ impl MdSystem {
     }
 
     /// Adds the pair forces to the accelerations already holding gravity and the plates, in
-    /// pair order.
-    fn pair_forces(&mut self) {
+    /// pair order; `displacement`: the largest of any sphere since the list's build, from
+    /// which the sieve leaves out the pairs that cannot touch yet.
+    fn pair_forces(&mut self, displacement: f64) {
         let law = self.law;
         let kin = Kin {
             x: &self.x,
@@ -497,7 +505,9 @@ impl MdSystem {
         let nl = &self.nl;
         let mut acc = [&mut self.ax[..], &mut self.ay[..], &mut self.az[..]];
         let mut ang = [&mut self.bx[..], &mut self.by[..], &mut self.bz[..]];
-        for p in 0..nl.len() {
+        let half_skin = 0.5 * (self.cutoff - law.sigma);
+        for &p in self.sieve.pairs(nl, law.sigma, half_skin, displacement) {
+            let p = p as usize;
             let (i, j) = (nl.pairs.i[p] as usize, nl.pairs.j[p] as usize);
             if let Some(f) = pair_accel(&law, &kin, i, j, nl.pairs.sx[p], nl.pairs.sy[p]) {
                 add_pair(&mut acc, &mut ang, i, &f, true);
