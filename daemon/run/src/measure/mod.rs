@@ -399,6 +399,15 @@ struct SteadyEvent<'a> {
     detected_after: f64,
 }
 
+/// A recording that starts from a layer the rig handed over steady (no detection to record).
+#[derive(Serialize)]
+struct PreparedEvent<'a> {
+    step: &'a str,
+    event: &'static str,
+    realization: u32,
+    gamma: f64,
+}
+
 /// Drives at `gamma` and records test windows until the layer is statistically steady.
 /// Returns the rig seconds it took and the windows used.
 pub async fn prepare_steady<K: RigKind>(
@@ -508,14 +517,11 @@ pub async fn record_switches<K: RigKind>(
             .json(
                 Topic::ProtocolEvents,
                 rig.clock.now(),
-                &SteadyEvent {
+                &PreparedEvent {
                     step,
                     event: "prepared",
                     realization,
                     gamma: from.value(),
-                    temperature: f64::NAN,
-                    windows: 0,
-                    detected_after: 0.0,
                 },
             )
             .await;
