@@ -135,15 +135,21 @@ impl SteadyBank {
     }
 
     /// Starts the trajectory of `key` in `slot`, or marks it unsteady.
-    fn start(&self, key: &ChainKey, slot: &mut Slot) -> Result<(), MdError> {
+    fn start(
+        &self,
+        key: &ChainKey,
+        slot: &mut Slot,
+        keep_going: &dyn Fn() -> bool,
+    ) -> Result<(), MdError> {
         let (gamma, frequency) = (f64::from_bits(key.gamma), f64::from_bits(key.frequency));
         let sys = MdSystem::new(&self.params, chain_seed(key))?;
-        let started = BranchChain::start(
+        let started = BranchChain::start_watched(
             sys,
             gamma,
             frequency,
             self.cfg.pilot_cycles as usize,
             self.cfg.spacing_factor,
+            keep_going,
         );
         let settled = match started {
             Ok(chain) => {
@@ -172,7 +178,7 @@ impl SteadyBank {
     }
 
     /// Whether the first trajectory of `key`'s family settles, starting it if nobody has.
-    fn settles(&self, key: &ChainKey) -> Result<bool, MdError> {
+    fn settles(&self, key: &ChainKey, keep_going: &dyn Fn() -> bool) -> Result<bool, MdError> {
         let family = (key.gamma, key.frequency, key.family);
         let known = |bank: &Self| {
             bank.verdicts
@@ -194,7 +200,7 @@ impl SteadyBank {
         if let Some(v) = known(self) {
             return Ok(v);
         }
-        self.start(&first, &mut s)?;
+        self.start(&first, &mut s, keep_going)?;
         Ok(!s.unsteady)
     }
 
@@ -202,6 +208,10 @@ impl SteadyBank {
     /// velocities perturbed by `seed`; `None` where its trajectory does not settle within the
     /// pilots (the realization then prepares its layer from rest, as without branching).
     /// Blocks while its trajectory is driven as far as it.
+    ///
+    /// `keep_going` is asked between pilots and branches: once it says no (the realization
+    /// was cancelled), the call gives up with [`MdError::Abandoned`], leaving the trajectory
+    /// as far as it got (a pilot cut short starts again from its seed when next asked for).
     pub fn layer(
         &self,
         gamma: f64,
@@ -209,6 +219,7 @@ impl SteadyBank {
         family: u64,
         index: u64,
         seed: u64,
+        keep_going: &dyn Fn() -> bool,
     ) -> Result<Option<MdSystem>, MdError> {
         let per_chain = u64::from(self.cfg.chain);
         let key = ChainKey {
@@ -218,7 +229,7 @@ impl SteadyBank {
             chain: index / per_chain,
         };
         let branch = index % per_chain;
-        if key.chain > 0 && !self.settles(&key)? {
+        if key.chain > 0 && !self.settles(&key, keep_going)? {
             return Ok(None);
         }
         let slot = {
@@ -231,12 +242,15 @@ impl SteadyBank {
                 return Ok(None);
             }
             if s.chain.is_none() {
-                self.start(&key, &mut s)?;
+                self.start(&key, &mut s, keep_going)?;
                 if s.unsteady {
                     return Ok(None);
                 }
             }
             while s.made <= branch {
+                if !keep_going() {
+                    return Err(MdError::Abandoned);
+                }
                 let made = s.made;
                 let state = s.chain.as_mut().expect("started above").next_state()?;
                 s.waiting.insert(made, state);
@@ -288,11 +302,20 @@ mod tests {
         let (a, b) = (bank(3, 1.0), bank(3, 1.0));
         let seed = |i: u64| 1000 + i;
         let in_order: Vec<u64> = (0..6)
-            .map(|i| a.layer(12.5, F, 7, i, seed(i)).unwrap().unwrap().digest())
+            .map(|i| {
+                a.layer(12.5, F, 7, i, seed(i), &|| true)
+                    .unwrap()
+                    .unwrap()
+                    .digest()
+            })
             .collect();
         let mut shuffled = vec![0; 6];
         for i in [4, 1, 5, 0, 3, 2] {
-            shuffled[i as usize] = b.layer(12.5, F, 7, i, seed(i)).unwrap().unwrap().digest();
+            shuffled[i as usize] = b
+                .layer(12.5, F, 7, i, seed(i), &|| true)
+                .unwrap()
+                .unwrap()
+                .digest();
         }
         assert_eq!(in_order, shuffled);
         // Six different layers, from two trajectories; both handed out in full and let go.
@@ -303,17 +326,23 @@ mod tests {
         assert!(a.slots.lock().unwrap().is_empty());
         // Another family, or another level, is another trajectory.
         assert_ne!(
-            a.layer(12.5, F, 8, 0, seed(0)).unwrap().unwrap().digest(),
+            a.layer(12.5, F, 8, 0, seed(0), &|| true)
+                .unwrap()
+                .unwrap()
+                .digest(),
             in_order[0]
         );
         assert_ne!(
-            a.layer(11.5, F, 7, 0, seed(0)).unwrap().unwrap().digest(),
+            a.layer(11.5, F, 7, 0, seed(0), &|| true)
+                .unwrap()
+                .unwrap()
+                .digest(),
             in_order[0]
         );
         // A second request for a branch already handed out is refused, not a copy.
         let c = bank(3, 1.0);
-        c.layer(12.5, F, 7, 0, 1).unwrap();
-        assert!(c.layer(12.5, F, 7, 0, 1).is_err());
+        c.layer(12.5, F, 7, 0, 1, &|| true).unwrap();
+        assert!(c.layer(12.5, F, 7, 0, 1, &|| true).is_err());
     }
 
     /// A layer that never settles within the pilots gives no branches: its first trajectory
@@ -333,21 +362,43 @@ mod tests {
             perturbation: 1e-9,
         };
         let bank = SteadyBank::new(&params, cfg).unwrap();
-        assert!(bank.layer(2.5, F, 3, 5, 1).unwrap().is_none());
+        assert!(bank.layer(2.5, F, 3, 5, 1, &|| true).unwrap().is_none());
         let verdicts = bank.verdicts.lock().unwrap().clone();
         assert_eq!(verdicts.values().copied().collect::<Vec<_>>(), vec![false]);
-        assert!(bank.layer(2.5, F, 3, 0, 2).unwrap().is_none());
-        assert!(bank.layer(2.5, F, 3, 3, 3).unwrap().is_none());
+        assert!(bank.layer(2.5, F, 3, 0, 2, &|| true).unwrap().is_none());
+        assert!(bank.layer(2.5, F, 3, 3, 3, &|| true).unwrap().is_none());
         // Only the first trajectory was driven.
         let started = bank.slots.lock().unwrap().len();
         assert_eq!(started, 1);
     }
 
+    /// A realization given up on stops its trajectory's pilot, and the next to ask gets the
+    /// layer it would have had.
+    #[test]
+    fn an_abandoned_request_gives_up_and_leaves_the_layer_as_it_would_be() {
+        let (a, b) = (bank(2, 1.0), bank(2, 1.0));
+        let want = a
+            .layer(12.5, F, 4, 1, 9, &|| true)
+            .unwrap()
+            .unwrap()
+            .digest();
+        assert!(matches!(
+            b.layer(12.5, F, 4, 1, 9, &|| false),
+            Err(MdError::Abandoned)
+        ));
+        let got = b
+            .layer(12.5, F, 4, 1, 9, &|| true)
+            .unwrap()
+            .unwrap()
+            .digest();
+        assert_eq!(got, want);
+    }
+
     #[test]
     fn copies_of_one_instant_part_ways_and_start_at_time_zero() {
         let bank = bank(2, 0.0);
-        let mut a = bank.layer(12.5, F, 1, 0, 11).unwrap().unwrap();
-        let mut b = bank.layer(12.5, F, 1, 1, 12).unwrap().unwrap();
+        let mut a = bank.layer(12.5, F, 1, 0, 11, &|| true).unwrap().unwrap();
+        let mut b = bank.layer(12.5, F, 1, 1, 12, &|| true).unwrap().unwrap();
         assert_eq!((a.step_count(), a.time()), (0, 0.0));
         assert_eq!(a.drive(), (12.5, F));
         // The same positions, velocities a relative 1e-9 apart.

@@ -164,6 +164,15 @@ impl Shared {
     }
 }
 
+/// Clears a flag when dropped.
+struct ClearOnDrop(Arc<AtomicBool>);
+
+impl Drop for ClearOnDrop {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::Relaxed);
+    }
+}
+
 /// Raises the world's interrupt flag when an advance's future is dropped unfinished.
 struct InterruptOnDrop(Option<Arc<AtomicBool>>);
 
@@ -601,13 +610,17 @@ impl RigPool<Sim> for SimPool {
         };
         let (gamma, frequency) = (start.gamma.value(), start.frequency.value());
         let (family, index) = (start.family, start.index);
-        let layer =
-            tokio::task::spawn_blocking(move || bank.layer(gamma, frequency, family, index, seed))
-                .await
-                .map_err(|e| sim_failure(e.to_string()))?
-                .map_err(|e| {
-                    sim_failure(format!("branching a steady layer at Gamma = {gamma}: {e}"))
-                })?;
+        // Cleared when this future is dropped (the realization cancelled): the trajectory's
+        // pilot stops at its next pilot or branch instead of holding up the run's end.
+        let wanted = Arc::new(AtomicBool::new(true));
+        let _unwanted_on_drop = ClearOnDrop(wanted.clone());
+        let layer = tokio::task::spawn_blocking(move || {
+            let keep_going = || wanted.load(Ordering::Relaxed);
+            bank.layer(gamma, frequency, family, index, seed, &keep_going)
+        })
+        .await
+        .map_err(|e| sim_failure(e.to_string()))?
+        .map_err(|e| sim_failure(format!("branching a steady layer at Gamma = {gamma}: {e}")))?;
         let Some(sys) = layer else {
             return Ok((build_rig(self.scene.clone(), seed, self.pace)?, false));
         };

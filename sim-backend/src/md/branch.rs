@@ -87,11 +87,26 @@ impl BranchChain {
     /// factor of 0 gives branches from one instant, which only a perturbation of each copy
     /// ([`MdSystem::perturb_velocities`]) sets apart.
     pub fn start(
+        sys: MdSystem,
+        gamma: f64,
+        frequency: f64,
+        pilot_cycles: usize,
+        spacing_factor: f64,
+    ) -> Result<BranchChain, MdError> {
+        Self::start_watched(sys, gamma, frequency, pilot_cycles, spacing_factor, &|| {
+            true
+        })
+    }
+
+    /// [`Self::start`], asking `keep_going` before each pilot: a pilot run for a realization
+    /// nobody waits for any more ([`MdError::Abandoned`]) must not hold up the end of a run.
+    pub fn start_watched(
         mut sys: MdSystem,
         gamma: f64,
         frequency: f64,
         pilot_cycles: usize,
         spacing_factor: f64,
+        keep_going: &dyn Fn() -> bool,
     ) -> Result<BranchChain, MdError> {
         if pilot_cycles < 64 || !(spacing_factor.is_finite() && spacing_factor >= 0.0) {
             return Err(MdError::Measurement(
@@ -102,6 +117,9 @@ impl BranchChain {
         // Gamma) is extended, pilot by pilot, until MSER cuts within its first third.
         let mut t = Vec::new();
         let d = loop {
+            if !keep_going() {
+                return Err(MdError::Abandoned);
+            }
             let [more, _, _] = sample_cycles(&mut sys, gamma, frequency, pilot_cycles)?;
             t.extend(more);
             let d = mser(&t);

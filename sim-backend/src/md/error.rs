@@ -68,6 +68,8 @@ pub enum MdError {
     Measurement(&'static str),
     #[error("the layer is not steady after {cycles} cycles: its transient outlasts the pilots")]
     NotSteady { cycles: usize },
+    #[error("abandoned: nobody waits for the result any more")]
+    Abandoned,
     #[error("cannot start {threads} worker threads: {message}")]
     Threads { threads: usize, message: String },
 }
