@@ -101,9 +101,9 @@ fn independent(a: &Args, params: &MdParams) -> Result<Vec<Vec<f64>>, MdError> {
         .into_par_iter()
         .map(|r| {
             let mut sys = MdSystem::new(params, a.seed * 1_000_003 + r as u64)?;
-            let cycles = a.warmup as f64 / params.frequency;
+            let seconds = a.warmup as f64 / params.frequency;
             sys.set_drive(a.gamma0, params.frequency)?;
-            sys.run_steps((cycles / sys.dt()).round() as u64)?;
+            sys.run_steps((seconds / sys.dt()).round() as u64)?;
             relax(sys, a.gamma_s, a.record)
         })
         .collect()

@@ -434,6 +434,7 @@ mod tests {
         .unwrap();
         s.set_drive(12.5, F).unwrap();
         s.run_steps(1234).unwrap();
+        let mut kept = s.clone();
         let before = s.plate();
         s.restart_clock();
         let after = s.plate();
@@ -442,7 +443,14 @@ mod tests {
         // And it carries on at the same phase velocity: one more step from either matches.
         let mut t = s.clone();
         t.run_steps(1).unwrap();
+        kept.run_steps(1).unwrap();
         assert!(t.plate().0 != after.0);
+        assert!(
+            (t.plate().0 - kept.plate().0).abs() < 1e-15,
+            "{:?} {:?}",
+            t.plate(),
+            kept.plate()
+        );
     }
 
     #[test]

@@ -164,16 +164,8 @@ impl Shared {
     }
 }
 
-/// Clears a flag when dropped.
-struct ClearOnDrop(Arc<AtomicBool>);
-
-impl Drop for ClearOnDrop {
-    fn drop(&mut self) {
-        self.0.store(false, Ordering::Relaxed);
-    }
-}
-
-/// Raises the world's interrupt flag when an advance's future is dropped unfinished.
+/// Raises a flag when dropped while it still holds one: the world's interrupt flag when an
+/// advance's future is dropped unfinished, a trajectory's when its realization is cancelled.
 struct InterruptOnDrop(Option<Arc<AtomicBool>>);
 
 impl Drop for InterruptOnDrop {
@@ -610,12 +602,12 @@ impl RigPool<Sim> for SimPool {
         };
         let (gamma, frequency) = (start.gamma.value(), start.frequency.value());
         let (family, index) = (start.family, start.index);
-        // Cleared when this future is dropped (the realization cancelled): the trajectory's
+        // Raised when this future is dropped (the realization cancelled): the trajectory's
         // pilot stops at its next pilot or branch instead of holding up the run's end.
-        let wanted = Arc::new(AtomicBool::new(true));
-        let _unwanted_on_drop = ClearOnDrop(wanted.clone());
+        let abandoned = Arc::new(AtomicBool::new(false));
+        let _abandon_on_drop = InterruptOnDrop(Some(abandoned.clone()));
         let layer = tokio::task::spawn_blocking(move || {
-            let keep_going = || wanted.load(Ordering::Relaxed);
+            let keep_going = || !abandoned.load(Ordering::Relaxed);
             bank.layer(gamma, frequency, family, index, seed, &keep_going)
         })
         .await
@@ -624,7 +616,11 @@ impl RigPool<Sim> for SimPool {
         let Some(sys) = layer else {
             return Ok((build_rig(self.scene.clone(), seed, self.pace)?, false));
         };
-        let world = World::with_layer(self.scene.clone(), seed, sys, gamma, frequency)
+        let drive = Drive {
+            gamma: start.gamma,
+            frequency: start.frequency,
+        };
+        let world = World::with_layer(self.scene.clone(), seed, sys, drive)
             .map_err(|e| sim_failure(e.to_string()))?;
         Ok((rig_of(self.scene.clone(), world, self.pace)?, true))
     }

@@ -201,31 +201,21 @@ impl World {
         })
     }
 
-    /// A world whose MD layer is `sys` (its clock at 0), driven at `gamma` and `frequency`
-    /// since before t = 0: the shaker running, no change of level on record.
+    /// A world whose MD layer is `sys` (its clock at 0), driven at `drive` since before
+    /// t = 0: the shaker running, no change of level on record.
     pub fn with_layer(
         scene: Arc<Scene>,
         seed: u64,
         sys: MdSystem,
-        gamma: f64,
-        frequency: f64,
+        drive: kovacs_rig::Drive,
     ) -> Result<World, SimError> {
         let mut w = World::new_with(scene, seed, Engine::Md(Box::new(MdLayer::from_system(sys))))?;
         w.schedule = Schedule {
-            knots: vec![(0.0, gamma)],
-            frequencies: vec![(0.0, frequency)],
+            knots: vec![(0.0, drive.gamma.value())],
+            frequencies: vec![(0.0, drive.frequency.value())],
         };
         w.running = true;
-        w.setpoint = Some(kovacs_rig::Drive {
-            gamma: kovacs_rig::Gamma::new(gamma).map_err(|e| SimError {
-                t: 0.0,
-                message: e.to_string(),
-            })?,
-            frequency: kovacs_rig::Hertz::new(frequency).map_err(|e| SimError {
-                t: 0.0,
-                message: e.to_string(),
-            })?,
-        });
+        w.setpoint = Some(drive);
         Ok(w)
     }
 

@@ -131,7 +131,7 @@ impl BranchChain {
             }
         };
         let tau = integrated_autocorrelation(&t[d..]);
-        let spacing = (spacing_factor * tau).ceil().max(0.0) as usize;
+        let spacing = (spacing_factor * tau).ceil() as usize;
         Ok(BranchChain {
             per_cycle: 1.0 / (frequency * sys.dt()),
             start: sys.step_count(),

@@ -1,10 +1,10 @@
 //! Which listed pairs can touch yet, so that the serial pair loop skips the rest.
 //!
 //! A pair is listed when its spheres were closer than (1 + skin) sigma at the last rebuild, and
-//! the list is rebuilt once a sphere has moved skin/2 from where it was then. Between rebuilds
-//! no sphere has moved more than `reach`, the largest displacement since the rebuild, so a
-//! pair's distance is at least r0 - 2 reach (r0: its distance at the rebuild), and it cannot
-//! touch before reach exceeds its half gap (r0 - sigma) / 2. At the paper's density a sphere
+//! the list is rebuilt once a sphere has moved skin/2 from where it was then. When no sphere is
+//! further than D from its place at the rebuild, a pair's distance is at least r0 - 2 D (r0:
+//! its distance at the rebuild), so it cannot touch before D exceeds its half gap
+//! (r0 - sigma) / 2. At the paper's density a sphere
 //! has half a listed pair and 0.03 contacts: most listed pairs are a gap of a few per cent of
 //! sigma apart and stay out of the loop for most of a list's life.
 //!
@@ -14,13 +14,13 @@
 
 use super::neighbour::NeighbourList;
 
-/// Added to the reach before a half gap is compared with it: far above the rounding of the
+/// Added to D before a half gap is compared with it: far above the rounding of the
 /// distances (1e-16 of sigma), far below any gap that matters.
 const MARGIN_OF_SIGMA: f64 = 1e-9;
 
-/// Batches in which pairs are let in over a list's life (the reach growing to half the skin):
+/// Batches in which pairs are let in over a list's life (D growing to half the skin):
 /// pairs are binned by half gap into this many bins of half_skin / BATCHES (and one for pairs
-/// already touching), and a bin comes in whole once the reach passes its lower edge.
+/// already touching), and a bin comes in whole once D passes its lower edge.
 const BATCHES: usize = 6;
 
 #[derive(Debug, Clone, Default)]
@@ -36,7 +36,9 @@ pub(super) struct Sieve {
     stride: f64,
     /// The pairs let in, in list order.
     active: Vec<u32>,
+    /// Scratch: the merge's output, and each pair's bin at the build.
     merged: Vec<u32>,
+    bin_of_pair: Vec<u8>,
 }
 
 impl Sieve {
@@ -54,8 +56,8 @@ impl Sieve {
             self.rebuild(nl, sigma, half_skin);
         }
         let needed = displacement + MARGIN_OF_SIGMA * sigma;
-        // Bin b >= 1 holds half gaps in ((b - 1) stride, b stride]: it is needed once the
-        // reach passes (b - 1) stride. The reach only grows between builds, as bins do here.
+        // Bin b >= 1 holds half gaps in ((b - 1) stride, b stride]: it is needed once D passes
+        // (b - 1) stride. A bin let in stays in until the next build, whatever D does later.
         while self.admitted < BATCHES + 1
             && (self.admitted == 0 || (self.admitted - 1) as f64 * self.stride < needed)
         {
@@ -84,7 +86,9 @@ impl Sieve {
                 ((gap / self.stride).ceil() as usize).clamp(1, BATCHES)
             }
         };
-        let bins: Vec<u8> = (0..nl.len()).map(|k| bin_of(k) as u8).collect();
+        let mut bins = std::mem::take(&mut self.bin_of_pair);
+        bins.clear();
+        bins.extend((0..nl.len()).map(|k| bin_of(k) as u8));
         let mut counts = [0usize; BATCHES + 1];
         for &b in &bins {
             counts[b as usize] += 1;
@@ -100,6 +104,7 @@ impl Sieve {
             self.binned[next[b as usize]] = k as u32;
             next[b as usize] += 1;
         }
+        self.bin_of_pair = bins;
         self.admitted = 0;
         self.active.clear();
         self.build = Some(nl.builds);
