@@ -81,6 +81,12 @@ pub struct BenchArgs {
     pub warmup_cycles: u64,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Verlet skin in diameters (0 to 1); the paper scene's 0.15 by default.
+    #[arg(long)]
+    pub skin: Option<f64>,
+    /// The per-sphere pass at the build's baseline vectors (AVX2) even on an AVX-512 CPU.
+    #[arg(long)]
+    pub baseline_vectors: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -279,24 +285,33 @@ struct BenchReport {
     gamma: f64,
     steps: u64,
     threads: usize,
+    skin: f64,
+    /// The per-sphere pass ran at AVX-512.
+    avx512: bool,
     seconds: f64,
     atom_steps_per_second: f64,
+    /// Timed steps per neighbour-list rebuild.
+    steps_per_rebuild: f64,
 }
 
 fn bench(a: BenchArgs) -> Result<ExitCode> {
     check_threads(a.threads)?;
+    let defaults = MdParams::default();
     let p = MdParams {
         n: a.n,
-        ..MdParams::default()
+        skin_over_sigma: a.skin.unwrap_or(defaults.skin_over_sigma),
+        ..defaults
     };
     let mut sys = MdSystem::new(&p, a.seed)?;
     sys.set_threads(a.threads)?;
+    let avx512 = sys.set_wide_vectors(!a.baseline_vectors);
     sys.set_drive(a.gamma, p.frequency)?;
     let per_cycle = (1.0 / (p.frequency * sys.dt())).round() as u64;
     sys.run_steps(a.warmup_cycles * per_cycle)?;
     // Timed in a hundred chunks, which the fused half kicks make the same steps as one run.
     let mut counter = crate::progress_cli::Counter::new("md bench: steps", a.steps);
     let chunk = a.steps.div_ceil(100).max(1);
+    let builds0 = sys.neighbour_stats().1;
     let t0 = Instant::now();
     let mut done = 0;
     while done < a.steps {
@@ -306,26 +321,33 @@ fn bench(a: BenchArgs) -> Result<ExitCode> {
         counter.set(done);
     }
     let seconds = t0.elapsed().as_secs_f64();
+    let builds = sys.neighbour_stats().1 - builds0;
     drop(counter);
     let r = BenchReport {
         n: a.n,
         gamma: a.gamma,
         steps: a.steps,
         threads: sys.threads(),
+        skin: p.skin_over_sigma,
+        avx512,
         seconds,
         atom_steps_per_second: a.n as f64 * a.steps as f64 / seconds,
+        steps_per_rebuild: a.steps as f64 / builds.max(1) as f64,
     };
     if a.json {
         crate::outln!("{}", serde_json::to_string(&r)?)?;
     } else {
         crate::outln!(
-            "N = {}, Gamma = {}, {} steps on {} thread(s): {:.3} s, {:.4e} atom-steps/s",
+            "N = {}, Gamma = {}, skin {}, {} steps on {} thread(s): {:.3} s, {:.4e} atom-steps/s, \
+             {:.0} steps per rebuild",
             r.n,
             r.gamma,
+            r.skin,
             r.steps,
             r.threads,
             r.seconds,
-            r.atom_steps_per_second
+            r.atom_steps_per_second,
+            r.steps_per_rebuild
         )?;
     }
     Ok(ExitCode::SUCCESS)

@@ -155,6 +155,75 @@ pub(super) fn drift_chunk(
     max_displacement([x, y, z], origin)
 }
 
+/// Which vector width the per-sphere pass runs at: the build's baseline (x86-64-v3, four
+/// doubles), or AVX-512 (eight) where the CPU has it. The pass is element-wise, IEEE
+/// arithmetic without fused multiply-adds either way, so both give the same bits (tested).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Width {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Width {
+    /// The widest this CPU runs.
+    pub(super) fn detect() -> Width {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+        {
+            return Width::Avx512;
+        }
+        Width::Baseline
+    }
+}
+
+/// [`drift_chunk`] at `width`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(super) fn drift(
+    width: Width,
+    c: &DriftConst,
+    pos: [&mut [f64]; 3],
+    vel: [&mut [f64]; 3],
+    spin: [&mut [f64]; 3],
+    acc: [&mut [f64]; 3],
+    ang: [&mut [f64]; 3],
+    pvel: [&mut [f64]; 3],
+    pspin: [&mut [f64]; 3],
+    origin: [&[f64]; 3],
+) -> f64 {
+    match width {
+        Width::Baseline => drift_chunk(c, pos, vel, spin, acc, ang, pvel, pspin, origin),
+        // SAFETY: `Width::Avx512` is made only by `Width::detect`, on a CPU that has the
+        // features `drift_avx512` is compiled for: calling it is then defined.
+        #[cfg(target_arch = "x86_64")]
+        #[allow(unsafe_code)]
+        Width::Avx512 => unsafe { drift_avx512(c, pos, vel, spin, acc, ang, pvel, pspin, origin) },
+    }
+}
+
+/// The same pass compiled for AVX-512: eight lanes and mask registers for the plates' blends,
+/// full width on the cores that have it (about a tenth less time a step on this project's
+/// Zen 5 machine; BENCHMARKS.md).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq")]
+#[allow(clippy::too_many_arguments)]
+fn drift_avx512(
+    c: &DriftConst,
+    pos: [&mut [f64]; 3],
+    vel: [&mut [f64]; 3],
+    spin: [&mut [f64]; 3],
+    acc: [&mut [f64]; 3],
+    ang: [&mut [f64]; 3],
+    pvel: [&mut [f64]; 3],
+    pspin: [&mut [f64]; 3],
+    origin: [&[f64]; 3],
+) -> f64 {
+    drift_chunk(c, pos, vel, spin, acc, ang, pvel, pspin, origin)
+}
+
 /// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a.
 #[inline(always)]
 pub(super) fn kick(
@@ -265,35 +334,48 @@ pub(super) fn new_accel(
     }
 }
 
-/// Largest squared displacement from `origin`, in four independent lanes; infinite when a
-/// coordinate is not finite.
+/// Largest squared displacement from `origin`; infinite when a coordinate is not finite.
+///
+/// Eight independent lanes over exact chunks, so that the loop compiles to full-width vector
+/// code without bounds checks (indexing four lanes by hand left it scalar, a quarter of the
+/// per-sphere pass). A non-finite distance is caught by `d * 0`, which is NaN exactly for an
+/// infinite or NaN `d` and poisons its lane's sum; the maximum itself is order-free, so the
+/// lanes change no bit of the result.
 #[inline(always)]
 pub(super) fn max_displacement([x, y, z]: [&mut [f64]; 3], [x0, y0, z0]: [&[f64]; 3]) -> f64 {
+    const L: usize = 8;
     let n = x.len();
-    let (y, z, x0, y0, z0) = (&y[..n], &z[..n], &x0[..n], &y0[..n], &z0[..n]);
-    let mut lanes = [0.0f64; 4];
-    let mut bad = [false; 4];
-    let d2 = |i: usize| {
-        let (dx, dy, dz) = (x[i] - x0[i], y[i] - y0[i], z[i] - z0[i]);
+    let (x, y, z, x0, y0, z0) = (&x[..n], &y[..n], &z[..n], &x0[..n], &y0[..n], &z0[..n]);
+    let d2 = |x: f64, y: f64, z: f64, x0: f64, y0: f64, z0: f64| {
+        let (dx, dy, dz) = (x - x0, y - y0, z - z0);
         dx * dx + dy * dy + dz * dz
     };
-    let n4 = n / 4 * 4;
-    let mut i = 0;
-    while i < n4 {
-        for l in 0..4 {
-            let d = d2(i + l);
+    let mut lanes = [0.0f64; L];
+    let mut poison = [0.0f64; L];
+    let chunks = x
+        .chunks_exact(L)
+        .zip(y.chunks_exact(L))
+        .zip(z.chunks_exact(L))
+        .zip(
+            x0.chunks_exact(L)
+                .zip(y0.chunks_exact(L))
+                .zip(z0.chunks_exact(L)),
+        );
+    for (((x, y), z), ((x0, y0), z0)) in chunks {
+        for l in 0..L {
+            let d = d2(x[l], y[l], z[l], x0[l], y0[l], z0[l]);
             lanes[l] = if d > lanes[l] { d } else { lanes[l] };
-            bad[l] |= !d.is_finite();
+            poison[l] += d * 0.0;
         }
-        i += 4;
     }
-    for i in n4..n {
-        let d = d2(i);
+    let tail = n / L * L;
+    for i in tail..n {
+        let d = d2(x[i], y[i], z[i], x0[i], y0[i], z0[i]);
         lanes[0] = if d > lanes[0] { d } else { lanes[0] };
-        bad[0] |= !d.is_finite();
+        poison[0] += d * 0.0;
     }
-    if bad.iter().any(|&b| b) {
+    if poison.iter().any(|p| p.is_nan()) {
         return f64::INFINITY;
     }
-    lanes[0].max(lanes[1]).max(lanes[2].max(lanes[3]))
+    lanes.iter().fold(0.0f64, |m, &d| if d > m { d } else { m })
 }

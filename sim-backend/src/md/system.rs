@@ -27,7 +27,7 @@
 //! and the whole trajectory, are bit-identical for any thread count.
 
 use super::MdError;
-use super::kernels::{DriftConst, Kin, Law, add_pair, drift_chunk, new_accel, pair_accel};
+use super::kernels::{DriftConst, Kin, Law, Width, add_pair, drift, new_accel, pair_accel};
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
 use super::sieve::Sieve;
@@ -128,6 +128,8 @@ pub struct MdSystem {
     threads: usize,
     /// Spheres per thread from which a run of steps uses the team.
     team_from: usize,
+    /// Vector width of the per-sphere pass.
+    pub(super) width: Width,
 }
 
 /// FNV-1a over the bits of a few arrays.
@@ -274,6 +276,7 @@ impl MdSystem {
             sieve: Sieve::default(),
             threads: 1,
             team_from: MIN_SPHERES_PER_THREAD,
+            width: Width::detect(),
         };
         s.refresh()?;
         Ok(s)
@@ -335,6 +338,14 @@ impl MdSystem {
 
     pub fn threads(&self) -> usize {
         self.threads
+    }
+
+    /// Keeps the per-sphere pass at the build's baseline vectors even where the CPU has
+    /// AVX-512 (`false`, for the comparison of both; the trajectory is the same), or lets it
+    /// use them again (`true`). Returns whether the wide pass is now in use.
+    pub fn set_wide_vectors(&mut self, on: bool) -> bool {
+        self.width = if on { Width::detect() } else { Width::Baseline };
+        self.width != Width::Baseline
     }
 
     /// Drives both plates as z = A sin(phase) with Gamma = A omega^2 / g from the next step on.
@@ -422,7 +433,8 @@ impl MdSystem {
             zt,
             w,
         };
-        let maxd2 = drift_chunk(
+        let maxd2 = drift(
+            self.width,
             &c,
             [&mut self.x, &mut self.y, &mut self.z],
             [&mut self.vx, &mut self.vy, &mut self.vz],
@@ -491,25 +503,32 @@ impl MdSystem {
     /// which the sieve leaves out the pairs that cannot touch yet.
     fn pair_forces(&mut self, displacement: f64) {
         let law = self.law;
+        // Every array cut to one length n, so that one check of i and j against n lets the
+        // compiler drop the eighteen bounds checks of a pair (a tenth of the loop's time).
+        let n = self.x.len();
         let kin = Kin {
-            x: &self.x,
-            y: &self.y,
-            z: &self.z,
-            pvx: &self.pvx,
-            pvy: &self.pvy,
-            pvz: &self.pvz,
-            qwx: &self.qwx,
-            qwy: &self.qwy,
-            qwz: &self.qwz,
+            x: &self.x[..n],
+            y: &self.y[..n],
+            z: &self.z[..n],
+            pvx: &self.pvx[..n],
+            pvy: &self.pvy[..n],
+            pvz: &self.pvz[..n],
+            qwx: &self.qwx[..n],
+            qwy: &self.qwy[..n],
+            qwz: &self.qwz[..n],
         };
         let nl = &self.nl;
-        let mut acc = [&mut self.ax[..], &mut self.ay[..], &mut self.az[..]];
-        let mut ang = [&mut self.bx[..], &mut self.by[..], &mut self.bz[..]];
+        let mut acc = [&mut self.ax[..n], &mut self.ay[..n], &mut self.az[..n]];
+        let mut ang = [&mut self.bx[..n], &mut self.by[..n], &mut self.bz[..n]];
         let half_skin = 0.5 * (self.cutoff - law.sigma);
+        let np = nl.pairs.i.len();
+        let (pi, pj) = (&nl.pairs.i[..np], &nl.pairs.j[..np]);
+        let (psx, psy) = (&nl.pairs.sx[..np], &nl.pairs.sy[..np]);
         for &p in self.sieve.pairs(nl, law.sigma, half_skin, displacement) {
             let p = p as usize;
-            let (i, j) = (nl.pairs.i[p] as usize, nl.pairs.j[p] as usize);
-            if let Some(f) = pair_accel(&law, &kin, i, j, nl.pairs.sx[p], nl.pairs.sy[p]) {
+            let (i, j) = (pi[p] as usize, pj[p] as usize);
+            assert!(i < n && j < n, "pair {p} names a sphere beyond {n}");
+            if let Some(f) = pair_accel(&law, &kin, i, j, psx[p], psy[p]) {
                 add_pair(&mut acc, &mut ang, i, &f, true);
                 add_pair(&mut acc, &mut ang, j, &f, false);
             }

@@ -254,6 +254,32 @@ fn same_seed_same_digest_and_thread_count_does_not_matter() {
     assert!(s.set_threads(0).is_err() && s.set_threads(65).is_err());
 }
 
+/// The per-sphere pass at AVX-512 and at the baseline vectors gives the same bits, on one
+/// thread and on the team (where the CPU has no AVX-512 both runs are the baseline's, and the
+/// test says so rather than passing silently).
+#[test]
+fn vector_width_does_not_change_the_trajectory() {
+    let p = small(700);
+    let run = |threads: usize, wide: bool| {
+        let mut s = MdSystem::new(&p, 21).unwrap();
+        s.set_threads(threads).unwrap();
+        s.always_team();
+        let used = s.set_wide_vectors(wide);
+        s.set_drive(GAMMA, p.frequency).unwrap();
+        s.run_steps(600).unwrap();
+        (s.digest(), used)
+    };
+    let (base, used) = run(1, false);
+    assert!(!used);
+    let (wide, has_avx512) = run(1, true);
+    if !has_avx512 {
+        eprintln!("no AVX-512 on this CPU: only the baseline width ran");
+    }
+    assert_eq!(base, wide);
+    assert_eq!(base, run(2, true).0);
+    assert_eq!(base, run(2, false).0);
+}
+
 /// A sphere thrown too fast is refused at the same step, naming the same sphere, on any
 /// thread count, and the team's threads all stop.
 #[test]

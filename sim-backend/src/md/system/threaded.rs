@@ -29,7 +29,7 @@
 
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
-use crate::md::kernels::{DriftConst, Kin, Law, add_pair, drift_chunk, pair_accel};
+use crate::md::kernels::{DriftConst, Kin, Law, Width, add_pair, drift, pair_accel};
 use crate::md::neighbour::Pairs;
 use std::cell::UnsafeCell;
 use std::ops::Range;
@@ -199,6 +199,7 @@ struct Consts {
     cutoff: f64,
     h: f64,
     vmax2: f64,
+    width: Width,
 }
 
 impl MdSystem {
@@ -226,6 +227,7 @@ impl MdSystem {
             cutoff: self.cutoff,
             h: self.h,
             vmax2: (0.1 * self.law.sigma / dt).powi(2),
+            width: self.width,
         };
         let drive = self.drive;
         let view = View::of(self);
@@ -261,7 +263,8 @@ impl MdSystem {
                 };
                 let d = unsafe {
                     let [x0, y0, z0] = v.origin3(&r);
-                    drift_chunk(
+                    drift(
+                        k.width,
                         &c,
                         v.own3(X, &r),
                         v.own3(VX, &r),
