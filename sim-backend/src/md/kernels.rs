@@ -336,46 +336,59 @@ pub(super) fn new_accel(
 
 /// Largest squared displacement from `origin`; infinite when a coordinate is not finite.
 ///
-/// Eight independent lanes over exact chunks, so that the loop compiles to full-width vector
-/// code without bounds checks (indexing four lanes by hand left it scalar, a quarter of the
-/// per-sphere pass). A non-finite distance is caught by `d * 0`, which is NaN exactly for an
-/// infinite or NaN `d` and poisons its lane's sum; the maximum itself is order-free, so the
-/// lanes change no bit of the result.
+/// The maximum is taken over the distances' bit patterns as unsigned integers: for the
+/// non-negative doubles a sum of squares gives, that order is the numbers' order, an infinite
+/// distance lies above every finite one and a NaN (of either sign) above that, so one integer
+/// maximum, which compiles to full-width vector code, finds both the largest distance (the same
+/// bits as a float maximum) and a non-finite state. (Float maxima with a separate finiteness
+/// flag left the loop partly scalar: a fifth of the per-sphere pass.)
 #[inline(always)]
 pub(super) fn max_displacement([x, y, z]: [&mut [f64]; 3], [x0, y0, z0]: [&[f64]; 3]) -> f64 {
-    const L: usize = 8;
     let n = x.len();
     let (x, y, z, x0, y0, z0) = (&x[..n], &y[..n], &z[..n], &x0[..n], &y0[..n], &z0[..n]);
-    let d2 = |x: f64, y: f64, z: f64, x0: f64, y0: f64, z0: f64| {
-        let (dx, dy, dz) = (x - x0, y - y0, z - z0);
-        dx * dx + dy * dy + dz * dz
-    };
-    let mut lanes = [0.0f64; L];
-    let mut poison = [0.0f64; L];
-    let chunks = x
-        .chunks_exact(L)
-        .zip(y.chunks_exact(L))
-        .zip(z.chunks_exact(L))
-        .zip(
-            x0.chunks_exact(L)
-                .zip(y0.chunks_exact(L))
-                .zip(z0.chunks_exact(L)),
-        );
-    for (((x, y), z), ((x0, y0), z0)) in chunks {
-        for l in 0..L {
-            let d = d2(x[l], y[l], z[l], x0[l], y0[l], z0[l]);
-            lanes[l] = if d > lanes[l] { d } else { lanes[l] };
-            poison[l] += d * 0.0;
+    let mut top = 0u64;
+    for i in 0..n {
+        let (dx, dy, dz) = (x[i] - x0[i], y[i] - y0[i], z[i] - z0[i]);
+        top = top.max((dx * dx + dy * dy + dz * dz).to_bits());
+    }
+    if top >= f64::INFINITY.to_bits() {
+        f64::INFINITY
+    } else {
+        f64::from_bits(top)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::max_displacement;
+
+    fn run(x: &[f64], y: &[f64], z: &[f64]) -> f64 {
+        let zero = vec![0.0; x.len()];
+        let (mut x, mut y, mut z) = (x.to_vec(), y.to_vec(), z.to_vec());
+        max_displacement([&mut x, &mut y, &mut z], [&zero, &zero, &zero])
+    }
+
+    /// The integer maximum over bit patterns is the float maximum, over any length (the
+    /// vector body and its scalar tail), and any non-finite coordinate, anywhere, reads as
+    /// infinite.
+    #[test]
+    fn largest_displacement_and_non_finite_states() {
+        for n in [1, 7, 8, 9, 33] {
+            let x: Vec<f64> = (0..n).map(|i| ((i * 37) % 11) as f64 * 1e-3).collect();
+            let y: Vec<f64> = (0..n).map(|i| -(((i * 13) % 5) as f64) * 2e-3).collect();
+            let z = vec![1e-4; n];
+            let expect = (0..n)
+                .map(|i| x[i] * x[i] + y[i] * y[i] + z[i] * z[i])
+                .fold(0.0, f64::max);
+            assert_eq!(run(&x, &y, &z), expect, "n = {n}");
+            for bad in [f64::NAN, -f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e200] {
+                for at in [0, n / 2, n - 1] {
+                    let mut x = x.clone();
+                    x[at] = bad;
+                    assert_eq!(run(&x, &y, &z), f64::INFINITY, "n = {n}, {bad} at {at}");
+                }
+            }
         }
+        assert_eq!(run(&[], &[], &[]), 0.0);
     }
-    let tail = n / L * L;
-    for i in tail..n {
-        let d = d2(x[i], y[i], z[i], x0[i], y0[i], z0[i]);
-        lanes[0] = if d > lanes[0] { d } else { lanes[0] };
-        poison[0] += d * 0.0;
-    }
-    if poison.iter().any(|p| p.is_nan()) {
-        return f64::INFINITY;
-    }
-    lanes.iter().fold(0.0f64, |m, &d| if d > m { d } else { m })
 }

@@ -146,6 +146,12 @@ impl NeighbourList {
         for cy in rows {
             let up = if cy + 1 == cells { 0 } else { cy + 1 };
             for cx in 0..cells {
+                // Most cells hold no sphere (0.57 on average at the paper's density): skip
+                // them before the stencil's spans are looked up.
+                let own = span(cy * cells + cx);
+                if own.is_empty() {
+                    continue;
+                }
                 let right = if cx + 1 == cells { 0 } else { cx + 1 };
                 let left = if cx == 0 { cells - 1 } else { cx - 1 };
                 let stencil = [
@@ -154,7 +160,6 @@ impl NeighbourList {
                     span(up * cells + cx),
                     span(up * cells + right),
                 ];
-                let own = span(cy * cells + cx);
                 for a in own.clone() {
                     let (i, xi, yi, zi) = (self.sorted[a], xs[a], ys[a], zs[a]);
                     let mut visit = |b: usize| {
