@@ -9,7 +9,7 @@ use kovacs_sim::Scene;
 use kovacs_sim::md::collide::{CollisionKind, binary_collision};
 use kovacs_sim::md::steady::{Estimate, MIN_SPAN_TAU, measure_ensemble, measure_steady_observed};
 use kovacs_sim::md::system::MAX_THREADS;
-use kovacs_sim::md::{MdParams, MdSystem};
+use kovacs_sim::md::{MdParams, MdSystem, Storage};
 use kovacs_sim::scene::ModelKind;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -35,6 +35,24 @@ pub enum MdCommand {
     Collide(CollideArgs),
 }
 
+/// [`Storage`] on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StorageArg {
+    F64,
+    F32Positions,
+    F32State,
+}
+
+impl From<StorageArg> for Storage {
+    fn from(s: StorageArg) -> Storage {
+        match s {
+            StorageArg::F64 => Storage::F64,
+            StorageArg::F32Positions => Storage::F32Positions,
+            StorageArg::F32State => Storage::F32State,
+        }
+    }
+}
+
 #[derive(Args)]
 pub struct SteadyArgs {
     /// MD scene file; the embedded paper scene (N = 1000) by default.
@@ -51,6 +69,11 @@ pub struct SteadyArgs {
     pub frequency: Option<f64>,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Precision of the state between steps: `f64`, or rounded to f32 after every step
+    /// (`f32-positions`, `f32-state`) to measure what a single-precision engine would give
+    /// (one seed only; on one thread).
+    #[arg(long, value_enum, default_value_t = StorageArg::F64)]
+    pub storage: StorageArg,
     /// Independently prepared states, seeds `seed` to `seed + seeds - 1` (1 to 1000): their
     /// ensemble value carries the scatter between preparations, which one run cannot show.
     #[arg(long, default_value_t = 1)]
@@ -87,6 +110,9 @@ pub struct BenchArgs {
     /// The per-sphere pass at the build's baseline vectors (AVX2) even on an AVX-512 CPU.
     #[arg(long)]
     pub baseline_vectors: bool,
+    /// Precision of the state between steps (see `md steady --storage`).
+    #[arg(long, value_enum, default_value_t = StorageArg::F64)]
+    pub storage: StorageArg,
     #[arg(long)]
     pub json: bool,
 }
@@ -142,12 +168,16 @@ fn steady(a: SteadyArgs) -> Result<ExitCode> {
     }
     check_threads(a.threads)?;
     if a.seeds > 1 {
+        if a.storage != StorageArg::F64 {
+            bail!("--storage other than f64 takes one seed (--seeds 1)");
+        }
         return steady_ensemble(a);
     }
     let p = md_params(a.scene.as_ref())?;
     let frequency = a.frequency.unwrap_or(p.frequency);
     let mut sys = MdSystem::new(&p, a.seed)?;
     sys.set_threads(a.threads)?;
+    sys.set_storage(a.storage.into());
     let mut counter = crate::progress_cli::Counter::new("md steady: cycles", a.cycles as u64);
     let r = measure_steady_observed(&mut sys, a.gamma, frequency, a.cycles, &mut |c| {
         counter.set(c as u64)
@@ -305,6 +335,7 @@ fn bench(a: BenchArgs) -> Result<ExitCode> {
     let mut sys = MdSystem::new(&p, a.seed)?;
     sys.set_threads(a.threads)?;
     let avx512 = sys.set_wide_vectors(!a.baseline_vectors);
+    sys.set_storage(a.storage.into());
     sys.set_drive(a.gamma, p.frequency)?;
     let per_cycle = (1.0 / (p.frequency * sys.dt())).round() as u64;
     sys.run_steps(a.warmup_cycles * per_cycle)?;

@@ -21,7 +21,7 @@ pub mod system;
 
 pub use error::MdError;
 pub use params::{ContactConstants, GRAVITY, MdParams};
-pub use system::{Energy, MdSystem, Observables};
+pub use system::{Energy, MdSystem, Observables, Storage};
 
 #[cfg(test)]
 mod tests;

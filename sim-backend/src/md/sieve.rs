@@ -10,9 +10,39 @@
 //!
 //! The pairs let in are walked in list order, and a pair left out is one whose force would
 //! have been none: the sums are the same additions in the same order as a walk over the whole
-//! list, so the bits are those of the team of threads, which walks every pair.
+//! list. The team of threads sieves each thread's own pairs (those touching its spheres) the
+//! same way, so every thread count gives the bits of the full walk.
 
 use super::neighbour::NeighbourList;
+
+/// What the sieve reads of a list: its pairs and the positions at its build, `build` naming
+/// the build (a sieve bins its pairs again when it changes).
+#[derive(Clone, Copy)]
+pub(super) struct ListView<'a> {
+    pub(super) build: u64,
+    pub(super) i: &'a [u32],
+    pub(super) j: &'a [u32],
+    pub(super) sx: &'a [f64],
+    pub(super) sy: &'a [f64],
+    pub(super) x0: &'a [f64],
+    pub(super) y0: &'a [f64],
+    pub(super) z0: &'a [f64],
+}
+
+impl NeighbourList {
+    pub(super) fn view(&self) -> ListView<'_> {
+        ListView {
+            build: self.builds,
+            i: &self.pairs.i,
+            j: &self.pairs.j,
+            sx: &self.pairs.sx,
+            sy: &self.pairs.sy,
+            x0: &self.x0,
+            y0: &self.y0,
+            z0: &self.z0,
+        }
+    }
+}
 
 /// Added to D before a half gap is compared with it: far above the rounding of the
 /// distances (1e-16 of sigma), far below any gap that matters.
@@ -42,18 +72,20 @@ pub(super) struct Sieve {
 }
 
 impl Sieve {
-    /// The listed pairs that can touch when no sphere is more than `displacement` from its
-    /// place at the list's build (at most `half_skin`, when the list is rebuilt), in list
-    /// order: those, and some of the pairs that cannot yet.
+    /// The listed pairs (of `among`, ascending pair numbers, when given) that can touch when
+    /// no sphere is more than `displacement` from its place at the list's build (at most
+    /// `half_skin`, when the list is rebuilt), in list order: those, and some of the pairs
+    /// that cannot yet. `among` must be the same for one build.
     pub(super) fn pairs(
         &mut self,
-        nl: &NeighbourList,
+        list: &ListView,
+        among: Option<&[u32]>,
         sigma: f64,
         half_skin: f64,
         displacement: f64,
     ) -> &[u32] {
-        if self.build != Some(nl.builds) {
-            self.rebuild(nl, sigma, half_skin);
+        if self.build != Some(list.build) {
+            self.rebuild(list, among, sigma, half_skin);
         }
         let needed = displacement + MARGIN_OF_SIGMA * sigma;
         // Bin b >= 1 holds half gaps in ((b - 1) stride, b stride]: it is needed once D passes
@@ -69,14 +101,13 @@ impl Sieve {
         &self.active
     }
 
-    fn rebuild(&mut self, nl: &NeighbourList, sigma: f64, half_skin: f64) {
-        let p = &nl.pairs;
+    fn rebuild(&mut self, p: &ListView, among: Option<&[u32]>, sigma: f64, half_skin: f64) {
         self.stride = half_skin / BATCHES as f64;
         let bin_of = |k: usize| {
             let (i, j) = (p.i[k] as usize, p.j[k] as usize);
-            let dx = nl.x0[i] - nl.x0[j] + p.sx[k];
-            let dy = nl.y0[i] - nl.y0[j] + p.sy[k];
-            let dz = nl.z0[i] - nl.z0[j];
+            let dx = p.x0[i] - p.x0[j] + p.sx[k];
+            let dy = p.y0[i] - p.y0[j] + p.sy[k];
+            let dz = p.z0[i] - p.z0[j];
             let gap = 0.5 * ((dx * dx + dy * dy + dz * dz).sqrt() - sigma);
             // A listed pair's half gap is at most half the skin; rounding may put one a hair
             // above, into the last bin still.
@@ -88,7 +119,9 @@ impl Sieve {
         };
         let mut bins = std::mem::take(&mut self.bin_of_pair);
         bins.clear();
-        bins.extend((0..nl.len()).map(|k| bin_of(k) as u8));
+        let pairs = among.map_or(p.i.len(), <[u32]>::len);
+        let pair = |n: usize| among.map_or(n, |a| a[n] as usize);
+        bins.extend((0..pairs).map(|n| bin_of(pair(n)) as u8));
         let mut counts = [0usize; BATCHES + 1];
         for &b in &bins {
             counts[b as usize] += 1;
@@ -99,15 +132,15 @@ impl Sieve {
         }
         let mut next = self.starts;
         self.binned.clear();
-        self.binned.resize(nl.len(), 0);
-        for (k, &b) in bins.iter().enumerate() {
-            self.binned[next[b as usize]] = k as u32;
+        self.binned.resize(pairs, 0);
+        for (n, &b) in bins.iter().enumerate() {
+            self.binned[next[b as usize]] = pair(n) as u32;
             next[b as usize] += 1;
         }
         self.bin_of_pair = bins;
         self.admitted = 0;
         self.active.clear();
-        self.build = Some(nl.builds);
+        self.build = Some(p.build);
     }
 }
 

@@ -86,6 +86,20 @@ struct Drive {
     step0: u64,
 }
 
+/// Precision the state is kept at between steps. The engine computes in f64 throughout;
+/// [`Storage::F32Positions`] and [`Storage::F32State`] round the positions (and velocities and
+/// spins) to the nearest f32 after every step, which is what storing them as f32 would do, so
+/// that the error of a single-precision engine can be measured before one is written
+/// (docs/MD.md, "Single precision"). Those two modes run on the calling thread only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Storage {
+    #[default]
+    F64,
+    F32Positions,
+    F32State,
+}
+
 /// A vibrated layer: spheres, plates, neighbour list and step counter.
 #[derive(Debug, Clone)]
 pub struct MdSystem {
@@ -130,6 +144,7 @@ pub struct MdSystem {
     team_from: usize,
     /// Vector width of the per-sphere pass.
     pub(super) width: Width,
+    storage: Storage,
 }
 
 /// FNV-1a over the bits of a few arrays.
@@ -277,6 +292,7 @@ impl MdSystem {
             threads: 1,
             team_from: MIN_SPHERES_PER_THREAD,
             width: Width::detect(),
+            storage: Storage::F64,
         };
         s.refresh()?;
         Ok(s)
@@ -404,7 +420,10 @@ impl MdSystem {
     /// Advances `n` steps. Stops with the step and sphere at the first non-finite state, a
     /// sphere through a plate, or one moving more than sigma/10 per step.
     pub fn run_steps(&mut self, n: u64) -> Result<(), MdError> {
-        if self.threads > 1 && self.n() >= self.team_from * self.threads {
+        if self.threads > 1
+            && self.n() >= self.team_from * self.threads
+            && self.storage == Storage::F64
+        {
             return self.run_steps_threaded(n);
         }
         for s in 0..n {
@@ -446,6 +465,9 @@ impl MdSystem {
             [&self.nl.x0, &self.nl.y0, &self.nl.z0],
         );
         self.step = next;
+        if self.storage != Storage::F64 {
+            self.round_state();
+        }
         let half_skin = 0.5 * (self.cutoff - self.law.sigma);
         let displacement = if maxd2 > half_skin * half_skin {
             self.rebuild()?;
@@ -455,6 +477,39 @@ impl MdSystem {
         };
         self.pair_forces(displacement);
         Ok(())
+    }
+
+    /// Rounds what [`Storage`] says is kept in f32: positions, then also the half-step
+    /// velocities and spins and the predicted ones the forces use.
+    fn round_state(&mut self) {
+        let round = |a: &mut [f64]| a.iter_mut().for_each(|v| *v = *v as f32 as f64);
+        for a in [&mut self.x, &mut self.y, &mut self.z] {
+            round(a);
+        }
+        if self.storage == Storage::F32State {
+            for a in [
+                &mut self.vx,
+                &mut self.vy,
+                &mut self.vz,
+                &mut self.wx,
+                &mut self.wy,
+                &mut self.wz,
+                &mut self.pvx,
+                &mut self.pvy,
+                &mut self.pvz,
+                &mut self.qwx,
+                &mut self.qwy,
+                &mut self.qwz,
+            ] {
+                round(a);
+            }
+        }
+    }
+
+    /// Keeps the state at `storage`'s precision between steps from now on (an experiment:
+    /// see [`Storage`]).
+    pub fn set_storage(&mut self, storage: Storage) {
+        self.storage = storage;
     }
 
     fn final_kick(&mut self) {
@@ -524,7 +579,10 @@ impl MdSystem {
         let np = nl.pairs.i.len();
         let (pi, pj) = (&nl.pairs.i[..np], &nl.pairs.j[..np]);
         let (psx, psy) = (&nl.pairs.sx[..np], &nl.pairs.sy[..np]);
-        for &p in self.sieve.pairs(nl, law.sigma, half_skin, displacement) {
+        for &p in self
+            .sieve
+            .pairs(&nl.view(), None, law.sigma, half_skin, displacement)
+        {
             let p = p as usize;
             let (i, j) = (pi[p] as usize, pj[p] as usize);
             assert!(i < n && j < n, "pair {p} names a sphere beyond {n}");

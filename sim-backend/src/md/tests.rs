@@ -280,6 +280,36 @@ fn vector_width_does_not_change_the_trajectory() {
     assert_eq!(base, run(2, false).0);
 }
 
+/// The f32 storage modes keep the positions exactly representable in f32 after every run,
+/// leave the velocities of `F32Positions` in f64, part from the f64 trajectory, and refuse the team (the rounding
+/// runs on the calling thread).
+#[test]
+fn f32_storage_rounds_what_it_names() {
+    use super::Storage;
+    let p = small(700);
+    let run = |storage: Storage, threads: usize| {
+        let mut s = MdSystem::new(&p, 3).unwrap();
+        s.set_threads(threads).unwrap();
+        s.always_team();
+        s.set_storage(storage);
+        s.set_drive(GAMMA, p.frequency).unwrap();
+        s.run_steps(300).unwrap();
+        s
+    };
+    let in_f32 = |a: &[f64]| a.iter().all(|&v| v as f32 as f64 == v);
+    let exact = run(Storage::F64, 1);
+    let pos = run(Storage::F32Positions, 1);
+    let state = run(Storage::F32State, 1);
+    let (x, y, z) = pos.positions();
+    assert!(in_f32(x) && in_f32(y) && in_f32(z));
+    assert!(!in_f32(pos.velocities().0), "velocities stay f64");
+    // (Velocities end a run with the final half kick, in f64 like the accelerations.)
+    assert!(in_f32(state.positions().0));
+    assert_ne!(exact.digest(), pos.digest());
+    assert_ne!(pos.digest(), state.digest());
+    assert_eq!(pos.digest(), run(Storage::F32Positions, 2).digest());
+}
+
 /// A sphere thrown too fast is refused at the same step, naming the same sphere, on any
 /// thread count, and the team's threads all stop.
 #[test]

@@ -5,8 +5,9 @@
 //!
 //! - spheres: the kicks, the drift, gravity and the plates for the spheres it owns, and their
 //!   largest displacement since the last rebuild;
-//! - pairs: it walks, in list order, the pairs that touch a sphere it owns, computes each
-//!   force from any sphere's state, and adds it to its own spheres only.
+//! - pairs: it walks, in list order, the pairs that touch a sphere it owns and can touch yet
+//!   (its own sieve, `md::sieve`), computes each force from any sphere's state, and adds it
+//!   to its own spheres only.
 //!
 //! A pair between two threads' spheres is computed by both (the same bits), which costs less
 //! than a per-pair buffer and a second pass to gather it; each sphere still receives its pair
@@ -31,6 +32,7 @@ use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
 use crate::md::kernels::{DriftConst, Kin, Law, Width, add_pair, drift, pair_accel};
 use crate::md::neighbour::Pairs;
+use crate::md::sieve::{ListView, Sieve};
 use std::cell::UnsafeCell;
 use std::ops::Range;
 use std::sync::Mutex;
@@ -132,6 +134,28 @@ impl View {
         unsafe { std::slice::from_raw_parts(self.sphere[k], self.n) }
     }
 
+    /// The list and its origin, for the sieve; `build` names the list.
+    ///
+    /// # Safety
+    /// Nobody may write the list or the origin while the view lives.
+    unsafe fn list(&self, build: u64) -> ListView<'_> {
+        let [x0, y0, z0] = self
+            .origin
+            .map(|p| unsafe { std::slice::from_raw_parts(p as *const f64, self.n) });
+        unsafe {
+            ListView {
+                build,
+                i: std::slice::from_raw_parts(self.pair_i, self.pairs),
+                j: std::slice::from_raw_parts(self.pair_j, self.pairs),
+                sx: std::slice::from_raw_parts(self.shift_x, self.pairs),
+                sy: std::slice::from_raw_parts(self.shift_y, self.pairs),
+                x0,
+                y0,
+                z0,
+            }
+        }
+    }
+
     /// The listed pairs whose first or second sphere is in `r`, in list order.
     ///
     /// # Safety
@@ -195,6 +219,7 @@ struct Consts {
     steps: u64,
     base: DriftConst,
     half_skin2: f64,
+    half_skin: f64,
     l: f64,
     cutoff: f64,
     h: f64,
@@ -223,6 +248,7 @@ impl MdSystem {
                 w: 0.0,
             },
             half_skin2: (0.5 * (self.cutoff - self.law.sigma)).powi(2),
+            half_skin: 0.5 * (self.cutoff - self.law.sigma),
             l: self.l,
             cutoff: self.cutoff,
             h: self.h,
@@ -251,6 +277,10 @@ impl MdSystem {
             let r = share(v.n, t, k.threads, 8);
             let mut touching = Vec::new();
             unsafe { v.touching(&r, &mut touching) };
+            // This thread's pairs that can touch yet (as the serial step's sieve, over its
+            // own pairs); `build` counts the team's rebuilds in this run.
+            let mut sieve = Sieve::default();
+            let mut build = 0u64;
             for s in 0..k.steps {
                 let step = k.start + s + 1;
                 let (zb, zt, w) = plates_at(&drive, k.h, k.base.dt, step);
@@ -285,6 +315,7 @@ impl MdSystem {
                     .iter()
                     .map(|a| f64::from_bits(a.load(Ordering::Relaxed)))
                     .fold(0.0, f64::max);
+                let mut displacement = m.sqrt();
                 if m > k.half_skin2 {
                     let check = StateCheck {
                         step,
@@ -298,8 +329,20 @@ impl MdSystem {
                         Rebuilt::Stop => return Ok(()),
                         Rebuilt::Refused(e) => return Err(e),
                     }
+                    build += 1;
+                    displacement = 0.0;
                 }
-                unsafe { own_pairs(&v, &r, &touching, &k.base.law) };
+                unsafe {
+                    let list = v.list(build);
+                    let walk = sieve.pairs(
+                        &list,
+                        Some(&touching),
+                        k.base.law.sigma,
+                        k.half_skin,
+                        displacement,
+                    );
+                    own_pairs(&v, &r, walk, &k.base.law)
+                };
                 if !wait() {
                     return Ok(());
                 }
@@ -426,7 +469,8 @@ fn rebuild(
     Rebuilt::Yes
 }
 
-/// Adds to spheres `r` the forces of the pairs `touching` them, in list order.
+/// Adds to spheres `r` the forces of the pairs `touching` them (those that can touch yet),
+/// in list order.
 ///
 /// # Safety
 /// The caller owns spheres `r` of the accelerations; nobody writes positions, predicted
