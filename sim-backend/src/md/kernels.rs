@@ -112,32 +112,38 @@ pub(super) struct DriftConst {
     pub(super) w: f64,
 }
 
+/// One run of spheres' arrays for the per-sphere pass, x y z each: positions, velocities,
+/// spins, accelerations, angular accelerations, predicted velocities and spins, and the
+/// positions at the list's last build.
+pub(super) struct Spheres<'a> {
+    pub(super) pos: [&'a mut [f64]; 3],
+    pub(super) vel: [&'a mut [f64]; 3],
+    pub(super) spin: [&'a mut [f64]; 3],
+    pub(super) acc: [&'a mut [f64]; 3],
+    pub(super) ang: [&'a mut [f64]; 3],
+    pub(super) pvel: [&'a mut [f64]; 3],
+    pub(super) pspin: [&'a mut [f64]; 3],
+    pub(super) origin: [&'a [f64]; 3],
+}
+
 /// Half kick(s), drift, predicted velocities, and the new accelerations started with gravity
 /// and the plates, for one run of spheres. Returns the largest squared displacement since the
 /// last rebuild, infinite if any coordinate is not finite.
 ///
 /// Written as short element-wise passes over a few arrays each, free of branches, so that they
 /// vectorise; each element sees the same operations in the same order whatever the chunking.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub(super) fn drift_chunk(
-    c: &DriftConst,
-    pos: [&mut [f64]; 3],
-    vel: [&mut [f64]; 3],
-    spin: [&mut [f64]; 3],
-    acc: [&mut [f64]; 3],
-    ang: [&mut [f64]; 3],
-    pvel: [&mut [f64]; 3],
-    pspin: [&mut [f64]; 3],
-    origin: [&[f64]; 3],
-) -> f64 {
-    let [x, y, z] = pos;
-    let [vx, vy, vz] = vel;
-    let [wx, wy, wz] = spin;
-    let [ax, ay, az] = acc;
-    let [bx, by, bz] = ang;
-    let [pvx, pvy, pvz] = pvel;
-    let [qwx, qwy, qwz] = pspin;
+pub(super) fn drift_chunk(c: &DriftConst, arrays: Spheres) -> f64 {
+    let Spheres {
+        pos: [x, y, z],
+        vel: [vx, vy, vz],
+        spin: [wx, wy, wz],
+        acc: [ax, ay, az],
+        ang: [bx, by, bz],
+        pvel: [pvx, pvy, pvz],
+        pspin: [qwx, qwy, qwz],
+        origin,
+    } = arrays;
     kick(c, vx, ax, pvx, Some(&mut *x));
     kick(c, vy, ay, pvy, Some(&mut *y));
     kick(c, vz, az, pvz, Some(&mut *z));
@@ -180,48 +186,24 @@ impl Width {
 }
 
 /// [`drift_chunk`] at `width`.
-#[allow(clippy::too_many_arguments)]
 #[inline]
-pub(super) fn drift(
-    width: Width,
-    c: &DriftConst,
-    pos: [&mut [f64]; 3],
-    vel: [&mut [f64]; 3],
-    spin: [&mut [f64]; 3],
-    acc: [&mut [f64]; 3],
-    ang: [&mut [f64]; 3],
-    pvel: [&mut [f64]; 3],
-    pspin: [&mut [f64]; 3],
-    origin: [&[f64]; 3],
-) -> f64 {
+pub(super) fn drift(width: Width, c: &DriftConst, arrays: Spheres) -> f64 {
     match width {
-        Width::Baseline => drift_chunk(c, pos, vel, spin, acc, ang, pvel, pspin, origin),
+        Width::Baseline => drift_chunk(c, arrays),
         // SAFETY: `Width::Avx512` is made only by `Width::detect`, on a CPU that has the
         // features `drift_avx512` is compiled for: calling it is then defined.
         #[cfg(target_arch = "x86_64")]
         #[allow(unsafe_code)]
-        Width::Avx512 => unsafe { drift_avx512(c, pos, vel, spin, acc, ang, pvel, pspin, origin) },
+        Width::Avx512 => unsafe { drift_avx512(c, arrays) },
     }
 }
 
-/// The same pass compiled for AVX-512: eight lanes and mask registers for the plates' blends,
-/// full width on the cores that have it (about a tenth less time a step on this project's
-/// Zen 5 machine; BENCHMARKS.md).
+/// The same pass compiled for AVX-512: eight lanes and mask registers for the plates' selects,
+/// full width on the cores that have it (docs/MD.md, "Performance notes").
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq")]
-#[allow(clippy::too_many_arguments)]
-fn drift_avx512(
-    c: &DriftConst,
-    pos: [&mut [f64]; 3],
-    vel: [&mut [f64]; 3],
-    spin: [&mut [f64]; 3],
-    acc: [&mut [f64]; 3],
-    ang: [&mut [f64]; 3],
-    pvel: [&mut [f64]; 3],
-    pspin: [&mut [f64]; 3],
-    origin: [&[f64]; 3],
-) -> f64 {
-    drift_chunk(c, pos, vel, spin, acc, ang, pvel, pspin, origin)
+fn drift_avx512(c: &DriftConst, arrays: Spheres) -> f64 {
+    drift_chunk(c, arrays)
 }
 
 /// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a.

@@ -27,7 +27,9 @@
 //! and the whole trajectory, are bit-identical for any thread count.
 
 use super::MdError;
-use super::kernels::{DriftConst, Kin, Law, Width, add_pair, drift, new_accel, pair_accel};
+use super::kernels::{
+    DriftConst, Kin, Law, Spheres, Width, add_pair, drift, new_accel, pair_accel,
+};
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
 use super::sieve::Sieve;
@@ -455,14 +457,16 @@ impl MdSystem {
         let maxd2 = drift(
             self.width,
             &c,
-            [&mut self.x, &mut self.y, &mut self.z],
-            [&mut self.vx, &mut self.vy, &mut self.vz],
-            [&mut self.wx, &mut self.wy, &mut self.wz],
-            [&mut self.ax, &mut self.ay, &mut self.az],
-            [&mut self.bx, &mut self.by, &mut self.bz],
-            [&mut self.pvx, &mut self.pvy, &mut self.pvz],
-            [&mut self.qwx, &mut self.qwy, &mut self.qwz],
-            [&self.nl.x0, &self.nl.y0, &self.nl.z0],
+            Spheres {
+                pos: [&mut self.x, &mut self.y, &mut self.z],
+                vel: [&mut self.vx, &mut self.vy, &mut self.vz],
+                spin: [&mut self.wx, &mut self.wy, &mut self.wz],
+                acc: [&mut self.ax, &mut self.ay, &mut self.az],
+                ang: [&mut self.bx, &mut self.by, &mut self.bz],
+                pvel: [&mut self.pvx, &mut self.pvy, &mut self.pvz],
+                pspin: [&mut self.qwx, &mut self.qwy, &mut self.qwz],
+                origin: [&self.nl.x0, &self.nl.y0, &self.nl.z0],
+            },
         );
         self.step = next;
         if self.storage != Storage::F64 {
@@ -487,13 +491,10 @@ impl MdSystem {
             round(a);
         }
         if self.storage == Storage::F32State {
+            for a in self.motion() {
+                round(a);
+            }
             for a in [
-                &mut self.vx,
-                &mut self.vy,
-                &mut self.vz,
-                &mut self.wx,
-                &mut self.wy,
-                &mut self.wz,
                 &mut self.pvx,
                 &mut self.pvy,
                 &mut self.pvz,
@@ -504,6 +505,18 @@ impl MdSystem {
                 round(a);
             }
         }
+    }
+
+    /// The linear and angular velocities, x y z each.
+    fn motion(&mut self) -> [&mut Vec<f64>; 6] {
+        [
+            &mut self.vx,
+            &mut self.vy,
+            &mut self.vz,
+            &mut self.wx,
+            &mut self.wy,
+            &mut self.wz,
+        ]
     }
 
     /// Keeps the state at `storage`'s precision between steps from now on (an experiment:
@@ -611,14 +624,7 @@ impl MdSystem {
         use rand::SeedableRng;
         use rand_distr::{Distribution, StandardNormal};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        for v in [
-            &mut self.vx,
-            &mut self.vy,
-            &mut self.vz,
-            &mut self.wx,
-            &mut self.wy,
-            &mut self.wz,
-        ] {
+        for v in self.motion() {
             for e in v.iter_mut() {
                 let xi: f64 = StandardNormal.sample(&mut rng);
                 *e *= 1.0 + relative * xi;

@@ -30,7 +30,7 @@
 
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
-use crate::md::kernels::{DriftConst, Kin, Law, Width, add_pair, drift, pair_accel};
+use crate::md::kernels::{DriftConst, Kin, Law, Spheres, Width, add_pair, drift, pair_accel};
 use crate::md::neighbour::Pairs;
 use crate::md::sieve::{ListView, Sieve};
 use std::cell::UnsafeCell;
@@ -292,18 +292,19 @@ impl MdSystem {
                     ..k.base
                 };
                 let d = unsafe {
-                    let [x0, y0, z0] = v.origin3(&r);
                     drift(
                         k.width,
                         &c,
-                        v.own3(X, &r),
-                        v.own3(VX, &r),
-                        v.own3(WX, &r),
-                        v.own3(AX, &r),
-                        v.own3(BX, &r),
-                        v.own3(PVX, &r),
-                        v.own3(QWX, &r),
-                        [x0, y0, z0],
+                        Spheres {
+                            pos: v.own3(X, &r),
+                            vel: v.own3(VX, &r),
+                            spin: v.own3(WX, &r),
+                            acc: v.own3(AX, &r),
+                            ang: v.own3(BX, &r),
+                            pvel: v.own3(PVX, &r),
+                            pspin: v.own3(QWX, &r),
+                            origin: v.origin3(&r).map(|a| &*a),
+                        },
                     )
                 };
                 shared.maxd2[t].store(d.to_bits(), Ordering::Relaxed);
