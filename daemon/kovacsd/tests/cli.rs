@@ -611,3 +611,66 @@ fn md_steady_reports_an_ensemble_of_seeds() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--seeds"));
 }
+
+/// `md bench` reports the settings it ran with (skin, vector width, steps per rebuild) and the
+/// f32 storage experiment runs; a skin out of range, and f32 storage over several seeds of
+/// `md steady`, are refused by name before anything runs.
+#[test]
+fn md_bench_reports_its_settings_and_refuses_bad_ones() {
+    let bench = |extra: &[&str]| {
+        Command::new(KOVACSD)
+            .args([
+                "md",
+                "bench",
+                "--n",
+                "600",
+                "--steps",
+                "400",
+                "--warmup-cycles",
+                "1",
+            ])
+            .args(["-q", "--json"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = bench(&[
+        "--skin",
+        "0.2",
+        "--baseline-vectors",
+        "--storage",
+        "f32-positions",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["skin"].as_f64(), Some(0.2));
+    assert_eq!(v["avx512"].as_bool(), Some(false));
+    let per_rebuild = v["steps_per_rebuild"].as_f64().unwrap();
+    assert!((1.0..=400.0).contains(&per_rebuild), "{per_rebuild}");
+    assert!(v["atom_steps_per_second"].as_f64().unwrap() > 0.0);
+
+    let out = bench(&["--skin", "1.5"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("skin_over_sigma"));
+
+    let out = Command::new(KOVACSD)
+        .args([
+            "md",
+            "steady",
+            "--gamma",
+            "5",
+            "--seeds",
+            "2",
+            "--storage",
+            "f32-state",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--storage"));
+}
