@@ -272,6 +272,12 @@ def fmt_rel(measured, analytic):
     return f"{measured:.6f} ({(measured - analytic) / analytic:+.1e})"
 
 
+def bench_run(d, engine, n, k):
+    """One speed figure's JSON (None when that run is missing): `engine` is lammps or kovacsd."""
+    name = f"lammps_bench_n{n}_p{k}" if engine == "lammps" else f"kovacsd_bench_n{n}_t{k}"
+    return load(os.path.join(d, name + ".json"))
+
+
 def cmd_table(args):
     d = args.dir
     p = params()
@@ -283,8 +289,8 @@ def cmd_table(args):
     out.append("|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.ns:
         for k in args.threads:
-            lmp = load(os.path.join(d, f"lammps_bench_n{n}_p{k}.json"))
-            ours = load(os.path.join(d, f"kovacsd_bench_n{n}_t{k}.json"))
+            lmp = bench_run(d, "lammps", n, k)
+            ours = bench_run(d, "kovacsd", n, k)
             a = lmp["atom_steps_per_second"] if lmp else None
             b = ours["atom_steps_per_second"] if ours else None
             ratio = f"{b / a:.2f}" if a and b else "—"
@@ -301,9 +307,9 @@ def cmd_table(args):
             if k == 1:
                 continue
             cells = []
-            for prefix in ("lammps_bench_n{n}_p{k}", "kovacsd_bench_n{n}_t{k}"):
-                one = load(os.path.join(d, prefix.format(n=n, k=1) + ".json"))
-                many = load(os.path.join(d, prefix.format(n=n, k=k) + ".json"))
+            for engine in ("lammps", "kovacsd"):
+                one = bench_run(d, engine, n, 1)
+                many = bench_run(d, engine, n, k)
                 cells.append(
                     f"{many['atom_steps_per_second'] / one['atom_steps_per_second']:.2f}"
                     if one and many

@@ -93,8 +93,7 @@ struct Drive {
 /// spins) to the nearest f32 after every step, which is what storing them as f32 would do, so
 /// that the error of a single-precision engine can be measured before one is written
 /// (docs/MD.md, "Single precision"). Those two modes run on the calling thread only.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Storage {
     #[default]
     F64,
@@ -145,7 +144,7 @@ pub struct MdSystem {
     /// Spheres per thread from which a run of steps uses the team.
     team_from: usize,
     /// Vector width of the per-sphere pass.
-    pub(super) width: Width,
+    width: Width,
     storage: Storage,
 }
 
@@ -572,7 +571,7 @@ impl MdSystem {
     fn pair_forces(&mut self, displacement: f64) {
         let law = self.law;
         // Every array cut to one length n, so that one check of i and j against n lets the
-        // compiler drop the eighteen bounds checks of a pair (a tenth of the loop's time).
+        // compiler drop the eighteen bounds checks of a pair.
         let n = self.x.len();
         let kin = Kin {
             x: &self.x[..n],
