@@ -110,6 +110,32 @@ pub(super) struct DriftConst {
     pub(super) zb: f64,
     pub(super) zt: f64,
     pub(super) w: f64,
+    /// Half the skin: a run of spheres whose [`Travel`] bound stays below it needs no exact
+    /// displacement check.
+    pub(super) half_skin: f64,
+    /// Added to a step's reach for the rounding of x += dt v: a few units in the last place
+    /// of the largest coordinate.
+    pub(super) slack: f64,
+}
+
+/// How far a run of spheres may have moved since the list's build, as an upper bound kept
+/// between exact checks: each step adds dt times a bound on the fastest speed (from the
+/// largest |v| per component, which the kicks find in passing), and only when the sum passes
+/// half the skin are the positions compared with the build's. The exact check reads six
+/// arrays (a fifth of the pass); the bound is a few vector maxima in loops already running.
+/// Rebuilds happen at the same steps: a bound below half the skin proves no rebuild is due,
+/// and any figure above it is exact.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Travel {
+    /// `None`: unknown (a fresh run, or after a non-finite state); the next step checks.
+    bound: Option<f64>,
+}
+
+impl Travel {
+    /// Every sphere at its place at the build (right after one).
+    pub(super) fn at_origin() -> Travel {
+        Travel { bound: Some(0.0) }
+    }
 }
 
 /// One run of spheres' arrays for the per-sphere pass, x y z each: positions, velocities,
@@ -127,13 +153,15 @@ pub(super) struct Spheres<'a> {
 }
 
 /// Half kick(s), drift, predicted velocities, and the new accelerations started with gravity
-/// and the plates, for one run of spheres. Returns the largest squared displacement since the
-/// last rebuild, infinite if any coordinate is not finite.
+/// and the plates, for one run of spheres. Returns the square of a bound on the largest
+/// displacement since the last rebuild (the bound kept in `travel`, or the exact largest
+/// when that bound passes half the skin: any figure above half the skin is exact), infinite
+/// if any coordinate is not finite.
 ///
 /// Written as short element-wise passes over a few arrays each, free of branches, so that they
 /// vectorise; each element sees the same operations in the same order whatever the chunking.
 #[inline(always)]
-pub(super) fn drift_chunk(c: &DriftConst, arrays: Spheres) -> f64 {
+pub(super) fn drift_chunk(c: &DriftConst, arrays: Spheres, travel: &mut Travel) -> f64 {
     let Spheres {
         pos: [x, y, z],
         vel: [vx, vy, vz],
@@ -144,9 +172,11 @@ pub(super) fn drift_chunk(c: &DriftConst, arrays: Spheres) -> f64 {
         pspin: [qwx, qwy, qwz],
         origin,
     } = arrays;
-    kick(c, vx, ax, pvx, Some(&mut *x));
-    kick(c, vy, ay, pvy, Some(&mut *y));
-    kick(c, vz, az, pvz, Some(&mut *z));
+    let speed = [
+        kick(c, vx, ax, pvx, Some(&mut *x)),
+        kick(c, vy, ay, pvy, Some(&mut *y)),
+        kick(c, vz, az, pvz, Some(&mut *z)),
+    ];
     kick(c, wx, bx, qwx, None);
     kick(c, wy, by, qwy, None);
     kick(c, wz, bz, qwz, None);
@@ -158,7 +188,22 @@ pub(super) fn drift_chunk(c: &DriftConst, arrays: Spheres) -> f64 {
         [ax, ay, az],
         [bx, by, bz],
     );
-    max_displacement([x, y, z], origin)
+    // |v| <= sqrt(sum of the components' largest squares); a NaN fails the comparison below.
+    let vmax = speed
+        .iter()
+        .map(|&m| f64::from_bits(m as u64).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    if let Some(b) = travel.bound {
+        let reach = b + c.dt * vmax * (1.0 + 1e-9) + c.slack;
+        if reach <= c.half_skin {
+            travel.bound = Some(reach);
+            return reach * reach;
+        }
+    }
+    let d2 = max_displacement([x, y, z], origin);
+    travel.bound = d2.is_finite().then(|| d2.sqrt() * (1.0 + 1e-15));
+    d2
 }
 
 /// Which vector width the per-sphere pass runs at: the build's baseline (x86-64-v3, four
@@ -187,14 +232,14 @@ impl Width {
 
 /// [`drift_chunk`] at `width`.
 #[inline]
-pub(super) fn drift(width: Width, c: &DriftConst, arrays: Spheres) -> f64 {
+pub(super) fn drift(width: Width, c: &DriftConst, arrays: Spheres, travel: &mut Travel) -> f64 {
     match width {
-        Width::Baseline => drift_chunk(c, arrays),
+        Width::Baseline => drift_chunk(c, arrays, travel),
         // SAFETY: `Width::Avx512` is made only by `Width::detect`, on a CPU that has the
         // features `drift_avx512` is compiled for: calling it is then defined.
         #[cfg(target_arch = "x86_64")]
         #[allow(unsafe_code)]
-        Width::Avx512 => unsafe { drift_avx512(c, arrays) },
+        Width::Avx512 => unsafe { drift_avx512(c, arrays, travel) },
     }
 }
 
@@ -202,11 +247,13 @@ pub(super) fn drift(width: Width, c: &DriftConst, arrays: Spheres) -> f64 {
 /// full width on the cores that have it (docs/MD.md, "Performance notes").
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq")]
-fn drift_avx512(c: &DriftConst, arrays: Spheres) -> f64 {
-    drift_chunk(c, arrays)
+fn drift_avx512(c: &DriftConst, arrays: Spheres, travel: &mut Travel) -> f64 {
+    drift_chunk(c, arrays, travel)
 }
 
-/// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a.
+/// v += dt/2 a (twice when fused), x += dt v, predicted v~ = v + dt/2 a. With `x`, returns
+/// the largest |v| moved with, as bits (an integer maximum, which vectorises; a NaN lies above
+/// every number); without, 0.
 #[inline(always)]
 pub(super) fn kick(
     c: &DriftConst,
@@ -214,7 +261,7 @@ pub(super) fn kick(
     a: &[f64],
     pred: &mut [f64],
     x: Option<&mut [f64]>,
-) {
+) -> i64 {
     let n = v.len();
     let (a, pred) = (&a[..n], &mut pred[..n]);
     let (hdt, dt) = (c.hdt, c.dt);
@@ -223,21 +270,27 @@ pub(super) fn kick(
     match (x, c.fused) {
         (Some(x), true) => {
             let x = &mut x[..n];
+            let mut top = 0i64;
             for i in 0..n {
                 let vi = (v[i] + hdt * a[i]) + hdt * a[i];
                 v[i] = vi;
                 pred[i] = vi + hdt * a[i];
                 x[i] += dt * vi;
+                top = top.max(vi.abs().to_bits() as i64);
             }
+            top
         }
         (Some(x), false) => {
             let x = &mut x[..n];
+            let mut top = 0i64;
             for i in 0..n {
                 let vi = v[i] + hdt * a[i];
                 v[i] = vi;
                 pred[i] = vi + hdt * a[i];
                 x[i] += dt * vi;
+                top = top.max(vi.abs().to_bits() as i64);
             }
+            top
         }
         (None, true) => {
             for i in 0..n {
@@ -245,6 +298,7 @@ pub(super) fn kick(
                 v[i] = vi;
                 pred[i] = vi + hdt * a[i];
             }
+            0
         }
         (None, false) => {
             for i in 0..n {
@@ -252,6 +306,7 @@ pub(super) fn kick(
                 v[i] = vi;
                 pred[i] = vi + hdt * a[i];
             }
+            0
         }
     }
 }
@@ -342,7 +397,7 @@ pub(super) fn max_displacement([x, y, z]: [&mut [f64]; 3], [x0, y0, z0]: [&[f64]
 
 #[cfg(test)]
 mod tests {
-    use super::max_displacement;
+    use super::*;
 
     fn run(x: &[f64], y: &[f64], z: &[f64]) -> f64 {
         let zero = vec![0.0; x.len()];
@@ -372,5 +427,102 @@ mod tests {
             }
         }
         assert_eq!(run(&[], &[], &[]), 0.0);
+    }
+
+    /// A run of spheres' arrays, owned: x y z of each of [`Spheres`]' eight.
+    struct Owned([Vec<f64>; 24]);
+
+    impl Owned {
+        fn view(&mut self) -> Spheres<'_> {
+            let mut it = self.0.iter_mut().map(|v| v.as_mut_slice());
+            let mut three = || [(); 3].map(|_| it.next().expect("24 arrays"));
+            let (pos, vel, spin, acc, ang, pvel, pspin) = (
+                three(),
+                three(),
+                three(),
+                three(),
+                three(),
+                three(),
+                three(),
+            );
+            let origin = three().map(|a| &*a);
+            Spheres {
+                pos,
+                vel,
+                spin,
+                acc,
+                ang,
+                pvel,
+                pspin,
+                origin,
+            }
+        }
+
+        fn exact(&mut self) -> f64 {
+            let Spheres { pos, origin, .. } = self.view();
+            max_displacement(pos, origin)
+        }
+    }
+
+    /// The travel bound is never below the exact largest displacement, is exact whenever it
+    /// says half the skin is passed (so rebuilds fall on the same steps), spares most exact
+    /// checks, and reads a NaN velocity as infinite travel.
+    #[test]
+    fn travel_bound_covers_the_displacement_and_is_exact_past_half_the_skin() {
+        let n = 37;
+        let law = Law {
+            sigma: 1e-3,
+            sigma2: 1e-6,
+            radius: 5e-4,
+            y: 1e8,
+            gn: 1e3,
+            gs: 1e2,
+            spin: 1e5,
+        };
+        let c = DriftConst {
+            law,
+            walls: false,
+            g: 9.81,
+            dt: 1e-5,
+            hdt: 5e-6,
+            fused: true,
+            zb: 0.0,
+            zt: 1.6e-3,
+            w: 0.0,
+            half_skin: 7.5e-5,
+            slack: 1e-18,
+        };
+        let mut s = Owned(std::array::from_fn(|k| {
+            (0..n)
+                .map(|i| match k {
+                    // Velocities of either sign up to 0.2 m/s, the positions at the origin.
+                    3..=5 => 0.2 * (((i * 7 + k * 13) % 17) as f64 / 8.0 - 1.0),
+                    _ => 0.0,
+                })
+                .collect()
+        }));
+        let mut travel = Travel::at_origin();
+        let (mut passed, mut checked) = (0, 0);
+        for step in 0..400 {
+            let said = drift_chunk(&c, s.view(), &mut travel);
+            let exact = s.exact();
+            assert!(said >= exact, "step {step}: {said} < {exact}");
+            if said > c.half_skin * c.half_skin {
+                assert_eq!(said, exact, "step {step}");
+                passed += 1;
+                // As after a rebuild: the origin moves to the positions.
+                for k in 0..3 {
+                    s.0[21 + k] = s.0[k].clone();
+                }
+                travel = Travel::at_origin();
+            }
+            if said == exact {
+                checked += 1;
+            }
+        }
+        assert!(passed >= 5, "half the skin passed {passed} times");
+        assert!(checked < 200, "{checked} exact checks in 400 steps");
+        s.0[4][3] = f64::NAN;
+        assert_eq!(drift_chunk(&c, s.view(), &mut travel), f64::INFINITY);
     }
 }

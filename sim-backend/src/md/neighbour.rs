@@ -131,6 +131,10 @@ impl NeighbourList {
     /// Appends to `out` the pairs whose first sphere lies in cell rows `rows`, in list order:
     /// cell by cell in row-major order, and in each cell sphere by sphere, the later spheres
     /// of its own cell, then those of the four forward cells (right, up-left, up, up-right).
+    ///
+    /// A stencil cell's periodic shift follows from whether it lies across a seam, once per
+    /// cell and not per candidate: with cells at least the list radius wide and three or more
+    /// a side, a pair within the radius has one nearest image, the one its cells name.
     pub(crate) fn search(
         &self,
         rows: std::ops::Range<usize>,
@@ -140,11 +144,21 @@ impl NeighbourList {
     ) {
         let cells = self.cells;
         let cut2 = cutoff * cutoff;
-        let half = 0.5 * l;
-        let (xs, ys, zs) = (&self.xs, &self.ys, &self.zs);
-        let span = |c: usize| self.cell_start[c] as usize..self.cell_start[c + 1] as usize;
+        let n = self.sorted.len();
+        let (xs, ys, zs, sorted) = (
+            &self.xs[..n],
+            &self.ys[..n],
+            &self.zs[..n],
+            &self.sorted[..n],
+        );
+        let starts = &self.cell_start[..cells * cells + 1];
+        let span = |c: usize| starts[c] as usize..starts[c + 1] as usize;
         for cy in rows {
-            let up = if cy + 1 == cells { 0 } else { cy + 1 };
+            let (up, sy_up) = if cy + 1 == cells {
+                (0, -l)
+            } else {
+                (cy + 1, 0.0)
+            };
             for cx in 0..cells {
                 // Most cells hold no sphere (0.57 on average at the paper's density): skip
                 // them before the stencil's spans are looked up.
@@ -152,50 +166,53 @@ impl NeighbourList {
                 if own.is_empty() {
                     continue;
                 }
-                let right = if cx + 1 == cells { 0 } else { cx + 1 };
-                let left = if cx == 0 { cells - 1 } else { cx - 1 };
-                let stencil = [
-                    span(cy * cells + right),
-                    span(up * cells + left),
-                    span(up * cells + cx),
-                    span(up * cells + right),
-                ];
+                let (right, sx_right) = if cx + 1 == cells {
+                    (0, -l)
+                } else {
+                    (cx + 1, 0.0)
+                };
+                let (left, sx_left) = if cx == 0 {
+                    (cells - 1, l)
+                } else {
+                    (cx - 1, 0.0)
+                };
+                // Off the seams a cell and its right neighbour, and the three cells above, are
+                // each one run of the cell-sorted spheres with one shift: two loops a sphere
+                // instead of five, whose exits the branch predictor cannot learn.
+                let inner = cx != 0 && cx + 1 != cells;
+                let row = span(up * cells + left).start..span(up * cells + right).end;
+                let after = if cx + 1 != cells {
+                    span(cy * cells + right).end
+                } else {
+                    own.end
+                };
                 for a in own.clone() {
-                    let (i, xi, yi, zi) = (self.sorted[a], xs[a], ys[a], zs[a]);
-                    let mut visit = |b: usize| {
-                        let mut dx = xi - xs[b];
-                        let mut dy = yi - ys[b];
-                        let sx = if dx > half {
-                            -l
-                        } else if dx < -half {
-                            l
-                        } else {
-                            0.0
-                        };
-                        let sy = if dy > half {
-                            -l
-                        } else if dy < -half {
-                            l
-                        } else {
-                            0.0
-                        };
-                        dx += sx;
-                        dy += sy;
-                        let dz = zi - zs[b];
-                        if dx * dx + dy * dy + dz * dz < cut2 {
-                            out.i.push(i);
-                            out.j.push(self.sorted[b]);
-                            out.sx.push(sx);
-                            out.sy.push(sy);
+                    let (i, xi, yi, zi) = (sorted[a], xs[a], ys[a], zs[a]);
+                    let mut visit = |b: std::ops::Range<usize>, sx: f64, sy: f64| {
+                        let (xb, yb, zb, jb) =
+                            (&xs[b.clone()], &ys[b.clone()], &zs[b.clone()], &sorted[b]);
+                        for k in 0..jb.len() {
+                            let dx = (xi - xb[k]) + sx;
+                            let dy = (yi - yb[k]) + sy;
+                            let dz = zi - zb[k];
+                            if dx * dx + dy * dy + dz * dz < cut2 {
+                                out.i.push(i);
+                                out.j.push(jb[k]);
+                                out.sx.push(sx);
+                                out.sy.push(sy);
+                            }
                         }
                     };
-                    for b in a + 1..own.end {
-                        visit(b);
+                    visit(a + 1..after, 0.0, 0.0);
+                    if cx + 1 == cells {
+                        visit(span(cy * cells + right), sx_right, 0.0);
                     }
-                    for cell in &stencil {
-                        for b in cell.clone() {
-                            visit(b);
-                        }
+                    if inner {
+                        visit(row.clone(), 0.0, sy_up);
+                    } else {
+                        visit(span(up * cells + left), sx_left, sy_up);
+                        visit(span(up * cells + cx), 0.0, sy_up);
+                        visit(span(up * cells + right), sx_right, sy_up);
                     }
                 }
             }
@@ -235,6 +252,13 @@ mod tests {
             .map(|(&i, &j)| ((i as usize).min(j as usize), (i as usize).max(j as usize)))
             .collect();
         listed.sort();
+        // Each pair's shift is the one to its nearest image.
+        for p in 0..nl.len() {
+            let (i, j) = (nl.pairs.i[p] as usize, nl.pairs.j[p] as usize);
+            let (dx, dy) = (x[i] - x[j], y[i] - y[j]);
+            assert_eq!(nl.pairs.sx[p], -l * (dx / l).round(), "pair {i} {j}");
+            assert_eq!(nl.pairs.sy[p], -l * (dy / l).round(), "pair {i} {j}");
+        }
         let mut brute = Vec::new();
         for i in 0..n {
             for j in i + 1..n {

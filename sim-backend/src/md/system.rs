@@ -28,7 +28,7 @@
 
 use super::MdError;
 use super::kernels::{
-    DriftConst, Kin, Law, Spheres, Width, add_pair, drift, new_accel, pair_accel,
+    DriftConst, Kin, Law, Spheres, Travel, Width, add_pair, drift, new_accel, pair_accel,
 };
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
@@ -146,6 +146,8 @@ pub struct MdSystem {
     /// Vector width of the per-sphere pass.
     width: Width,
     storage: Storage,
+    /// The serial step's bound on how far any sphere has moved since the list's build.
+    travel: Travel,
 }
 
 /// FNV-1a over the bits of a few arrays.
@@ -294,6 +296,7 @@ impl MdSystem {
             team_from: MIN_SPHERES_PER_THREAD,
             width: Width::detect(),
             storage: Storage::F64,
+            travel: Travel::default(),
         };
         s.refresh()?;
         Ok(s)
@@ -319,6 +322,8 @@ impl MdSystem {
             zb,
             zt,
             w,
+            half_skin: self.half_skin(),
+            slack: self.slack(),
         };
         new_accel(
             &c,
@@ -427,6 +432,8 @@ impl MdSystem {
         {
             return self.run_steps_threaded(n);
         }
+        // Whatever happened to the state between runs, the first step checks exactly.
+        self.travel = Travel::default();
         for s in 0..n {
             self.step_once(s > 0)?;
         }
@@ -452,6 +459,8 @@ impl MdSystem {
             zb,
             zt,
             w,
+            half_skin: self.half_skin(),
+            slack: self.slack(),
         };
         let maxd2 = drift(
             self.width,
@@ -466,20 +475,33 @@ impl MdSystem {
                 pspin: [&mut self.qwx, &mut self.qwy, &mut self.qwz],
                 origin: [&self.nl.x0, &self.nl.y0, &self.nl.z0],
             },
+            &mut self.travel,
         );
         self.step = next;
         if self.storage != Storage::F64 {
             self.round_state();
         }
-        let half_skin = 0.5 * (self.cutoff - self.law.sigma);
+        let half_skin = self.half_skin();
         let displacement = if maxd2 > half_skin * half_skin {
             self.rebuild()?;
+            self.travel = Travel::at_origin();
             0.0
         } else {
             maxd2.sqrt()
         };
         self.pair_forces(displacement);
         Ok(())
+    }
+
+    /// How far a sphere may move from its place at the list's build before the list is rebuilt.
+    fn half_skin(&self) -> f64 {
+        0.5 * (self.cutoff - self.law.sigma)
+    }
+
+    /// The rounding of x += dt v a step, bounded: four units in the last place of the largest
+    /// coordinate a sphere can have between wraps (the box side plus the skin, or the height).
+    fn slack(&self) -> f64 {
+        4.0 * f64::EPSILON * (self.l + self.h + self.cutoff)
     }
 
     /// Rounds what [`Storage`] says is kept in f32: positions, then also the half-step

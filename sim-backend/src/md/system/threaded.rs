@@ -30,7 +30,9 @@
 
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
-use crate::md::kernels::{DriftConst, Kin, Law, Spheres, Width, add_pair, drift, pair_accel};
+use crate::md::kernels::{
+    DriftConst, Kin, Law, Spheres, Travel, Width, add_pair, drift, pair_accel,
+};
 use crate::md::neighbour::Pairs;
 use crate::md::sieve::{ListView, Sieve};
 use std::cell::UnsafeCell;
@@ -246,6 +248,8 @@ impl MdSystem {
                 zb: 0.0,
                 zt: 0.0,
                 w: 0.0,
+                half_skin: self.half_skin(),
+                slack: self.slack(),
             },
             half_skin2: (0.5 * (self.cutoff - self.law.sigma)).powi(2),
             half_skin: 0.5 * (self.cutoff - self.law.sigma),
@@ -281,6 +285,10 @@ impl MdSystem {
             // own pairs); `build` counts the team's rebuilds in this run.
             let mut sieve = Sieve::default();
             let mut build = 0u64;
+            // This thread's bound on how far its spheres have moved since the build: any
+            // figure over half the skin is exact, so the rebuilds fall where the serial
+            // step's do.
+            let mut travel = Travel::default();
             for s in 0..k.steps {
                 let step = k.start + s + 1;
                 let (zb, zt, w) = plates_at(&drive, k.h, k.base.dt, step);
@@ -305,6 +313,7 @@ impl MdSystem {
                             pspin: v.own3(QWX, &r),
                             origin: v.origin3(&r).map(|a| &*a),
                         },
+                        &mut travel,
                     )
                 };
                 shared.maxd2[t].store(d.to_bits(), Ordering::Relaxed);
@@ -332,6 +341,7 @@ impl MdSystem {
                     }
                     build += 1;
                     displacement = 0.0;
+                    travel = Travel::at_origin();
                 }
                 unsafe {
                     let list = v.list(build);
