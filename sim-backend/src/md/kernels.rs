@@ -74,6 +74,45 @@ pub(super) fn pair_accel(
     ])
 }
 
+/// What the distance test of listed pairs reads: sphere numbers and shifts by pair number,
+/// and the positions.
+pub(super) struct PairGeometry<'a> {
+    pub(super) i: &'a [u32],
+    pub(super) j: &'a [u32],
+    pub(super) sx: &'a [f64],
+    pub(super) sy: &'a [f64],
+    pub(super) x: &'a [f64],
+    pub(super) y: &'a [f64],
+    pub(super) z: &'a [f64],
+}
+
+/// Appends to `out` the pairs of `walk` (pair numbers, in order) that touch: the test of
+/// [`pair_accel`] on the same bits, so that the law then runs only for these.
+///
+/// A function of its own so that its few pointers stay in registers: inside the force loop,
+/// with the law's eighteen arrays live, they were reloaded from the stack for every pair.
+/// (Slower, measured: vector gathers of the distances, eight pairs at a time, 0.86 times the
+/// step; a branch-free append, 0.98.)
+#[inline(never)]
+pub(super) fn touching_pairs(g: &PairGeometry, sigma2: f64, walk: &[u32], out: &mut Vec<u32>) {
+    let n = g.x.len().min(g.y.len()).min(g.z.len());
+    let np = g.i.len().min(g.j.len()).min(g.sx.len()).min(g.sy.len());
+    let (x, y, z) = (&g.x[..n], &g.y[..n], &g.z[..n]);
+    let (pi, pj, sx, sy) = (&g.i[..np], &g.j[..np], &g.sx[..np], &g.sy[..np]);
+    out.clear();
+    out.reserve(walk.len());
+    for &p in walk {
+        let k = p as usize;
+        let (i, j) = (pi[k] as usize, pj[k] as usize);
+        let dx = x[i] - x[j] + sx[k];
+        let dy = y[i] - y[j] + sy[k];
+        let dz = z[i] - z[j];
+        if dx * dx + dy * dy + dz * dz < sigma2 {
+            out.push(p);
+        }
+    }
+}
+
 /// Adds a pair's force `f` (from [`pair_accel`]) to sphere `k`: the linear part with its sign
 /// for the pair's `first` sphere, its negative for the second; the angular part to both.
 #[inline(always)]

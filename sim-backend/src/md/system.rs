@@ -28,7 +28,8 @@
 
 use super::MdError;
 use super::kernels::{
-    DriftConst, Kin, Law, Spheres, Travel, Width, add_pair, drift, new_accel, pair_accel,
+    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift, new_accel,
+    pair_accel, touching_pairs,
 };
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
@@ -148,6 +149,8 @@ pub struct MdSystem {
     storage: Storage,
     /// The serial step's bound on how far any sphere has moved since the list's build.
     travel: Travel,
+    /// Scratch: the walked pairs that touch, of the serial step.
+    touching: Vec<u32>,
 }
 
 /// FNV-1a over the bits of a few arrays.
@@ -297,6 +300,7 @@ impl MdSystem {
             width: Width::detect(),
             storage: Storage::F64,
             travel: Travel::default(),
+            touching: Vec::new(),
         };
         s.refresh()?;
         Ok(s)
@@ -613,10 +617,26 @@ impl MdSystem {
         let np = nl.pairs.i.len();
         let (pi, pj) = (&nl.pairs.i[..np], &nl.pairs.j[..np]);
         let (psx, psy) = (&nl.pairs.sx[..np], &nl.pairs.sy[..np]);
-        for &p in self
+        let walk = self
             .sieve
-            .pairs(&nl.view(), None, law.sigma, half_skin, displacement)
-        {
+            .pairs(&nl.view(), None, law.sigma, half_skin, displacement);
+        // The pairs that touch first, by distance alone; then the law for those few.
+        let touching = &mut self.touching;
+        touching_pairs(
+            &PairGeometry {
+                i: pi,
+                j: pj,
+                sx: psx,
+                sy: psy,
+                x: kin.x,
+                y: kin.y,
+                z: kin.z,
+            },
+            law.sigma2,
+            walk,
+            touching,
+        );
+        for &p in touching.iter() {
             let p = p as usize;
             let (i, j) = (pi[p] as usize, pj[p] as usize);
             assert!(i < n && j < n, "pair {p} names a sphere beyond {n}");

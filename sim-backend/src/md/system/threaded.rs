@@ -31,7 +31,8 @@
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
 use crate::md::kernels::{
-    DriftConst, Kin, Law, Spheres, Travel, Width, add_pair, drift, pair_accel,
+    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift, pair_accel,
+    touching_pairs,
 };
 use crate::md::neighbour::Pairs;
 use crate::md::sieve::{ListView, Sieve};
@@ -289,6 +290,7 @@ impl MdSystem {
             // figure over half the skin is exact, so the rebuilds fall where the serial
             // step's do.
             let mut travel = Travel::default();
+            let mut contacts = Vec::new();
             for s in 0..k.steps {
                 let step = k.start + s + 1;
                 let (zb, zt, w) = plates_at(&drive, k.h, k.base.dt, step);
@@ -352,7 +354,7 @@ impl MdSystem {
                         k.half_skin,
                         displacement,
                     );
-                    own_pairs(&v, &r, walk, &k.base.law)
+                    own_pairs(&v, &r, walk, &k.base.law, &mut contacts)
                 };
                 if !wait() {
                     return Ok(());
@@ -480,13 +482,13 @@ fn rebuild(
     Rebuilt::Yes
 }
 
-/// Adds to spheres `r` the forces of the pairs `touching` them (those that can touch yet),
-/// in list order.
+/// Adds to spheres `r` the forces of the pairs `walk` (those of theirs that can touch yet),
+/// in list order; `contacts` is scratch for the ones that touch.
 ///
 /// # Safety
 /// The caller owns spheres `r` of the accelerations; nobody writes positions, predicted
 /// velocities or the list.
-unsafe fn own_pairs(v: &View, r: &Range<usize>, touching: &[u32], law: &Law) {
+unsafe fn own_pairs(v: &View, r: &Range<usize>, walk: &[u32], law: &Law, contacts: &mut Vec<u32>) {
     let kin = unsafe {
         Kin {
             x: v.all(X),
@@ -508,10 +510,25 @@ unsafe fn own_pairs(v: &View, r: &Range<usize>, touching: &[u32], law: &Law) {
             std::slice::from_raw_parts(v.shift_y, v.pairs),
         )
     };
+    // As the serial step: the pairs that touch by distance first, then their law.
+    touching_pairs(
+        &PairGeometry {
+            i: pi,
+            j: pj,
+            sx,
+            sy,
+            x: kin.x,
+            y: kin.y,
+            z: kin.z,
+        },
+        law.sigma2,
+        walk,
+        contacts,
+    );
     let mut acc = unsafe { v.own3(AX, r) };
     let mut ang = unsafe { v.own3(BX, r) };
     let own = |s: usize| r.contains(&s).then(|| s - r.start);
-    for &p in touching {
+    for &p in contacts.iter() {
         let p = p as usize;
         let (i, j) = (pi[p] as usize, pj[p] as usize);
         if let Some(f) = pair_accel(law, &kin, i, j, sx[p], sy[p]) {
