@@ -9,6 +9,39 @@
 //! rebuild. The list stays valid until some sphere has moved skin/2 (then no unlisted pair can
 //! have come within sigma).
 
+/// One sphere of a search, by value: held in registers while its candidates are tested (a
+/// closure capturing them by reference reloaded them for every candidate, as the pushes to
+/// the list might have changed them).
+#[derive(Clone, Copy)]
+struct Probe {
+    i: u32,
+    x: f64,
+    y: f64,
+    z: f64,
+    cut2: f64,
+}
+
+impl Probe {
+    /// Lists this sphere with each of the run `j` (positions `[x, y, z]`) within the radius,
+    /// at the shift `[sx, sy]`, in order.
+    #[inline(always)]
+    fn visit(self, [x, y, z]: [&[f64]; 3], j: &[u32], [sx, sy]: [f64; 2], out: &mut Pairs) {
+        let n = j.len();
+        let (x, y, z) = (&x[..n], &y[..n], &z[..n]);
+        for k in 0..n {
+            let dx = (self.x - x[k]) + sx;
+            let dy = (self.y - y[k]) + sy;
+            let dz = self.z - z[k];
+            if dx * dx + dy * dy + dz * dz < self.cut2 {
+                out.i.push(self.i);
+                out.j.push(j[k]);
+                out.sx.push(sx);
+                out.sy.push(sy);
+            }
+        }
+    }
+}
+
 /// Listed pairs, in list order, with their periodic shifts.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Pairs {
@@ -56,6 +89,8 @@ pub(crate) struct NeighbourList {
     cell_start: Vec<u32>,
     cell_of: Vec<u32>,
     sorted: Vec<u32>,
+    /// Each sorted sphere's cell column and row.
+    place: Vec<[u32; 2]>,
     /// Coordinates in `sorted` order, so that the search reads a cell's spheres contiguously.
     xs: Vec<f64>,
     ys: Vec<f64>,
@@ -117,9 +152,13 @@ impl NeighbourList {
         self.fill.clear();
         self.fill
             .extend_from_slice(&self.cell_start[..cells * cells]);
+        self.place.clear();
+        self.place.resize(n, [0, 0]);
         for i in 0..n {
             let c = self.cell_of[i] as usize;
-            self.sorted[self.fill[c] as usize] = i as u32;
+            let at = self.fill[c] as usize;
+            self.sorted[at] = i as u32;
+            self.place[at] = [(c % cells) as u32, (c / cells) as u32];
             self.fill[c] += 1;
         }
         for (out, from) in [(&mut self.xs, x), (&mut self.ys, y), (&mut self.zs, z)] {
@@ -152,69 +191,69 @@ impl NeighbourList {
             &self.sorted[..n],
         );
         let starts = &self.cell_start[..cells * cells + 1];
+        let place = &self.place[..n];
         let span = |c: usize| starts[c] as usize..starts[c + 1] as usize;
-        for cy in rows {
+        // Sphere by sphere in cell order (the cells' row-major order), not cell by cell: most
+        // cells are empty, and a branch on that per cell was mispredicted about once a sphere.
+        let first = starts[(rows.start * cells).min(cells * cells)] as usize;
+        let last = starts[(rows.end * cells).min(cells * cells)] as usize;
+        for a in first..last {
+            let [cx, cy] = place[a].map(|c| c as usize);
             let (up, sy_up) = if cy + 1 == cells {
                 (0, -l)
             } else {
                 (cy + 1, 0.0)
             };
-            for cx in 0..cells {
-                // Most cells hold no sphere (0.57 on average at the paper's density): skip
-                // them before the stencil's spans are looked up.
-                let own = span(cy * cells + cx);
-                if own.is_empty() {
-                    continue;
-                }
-                let (right, sx_right) = if cx + 1 == cells {
-                    (0, -l)
-                } else {
-                    (cx + 1, 0.0)
-                };
-                let (left, sx_left) = if cx == 0 {
-                    (cells - 1, l)
-                } else {
-                    (cx - 1, 0.0)
-                };
-                // Off the seams a cell and its right neighbour, and the three cells above, are
-                // each one run of the cell-sorted spheres with one shift: two loops a sphere
-                // instead of five, whose exits the branch predictor cannot learn.
-                let inner = cx != 0 && cx + 1 != cells;
-                let row = span(up * cells + left).start..span(up * cells + right).end;
-                let after = if cx + 1 != cells {
-                    span(cy * cells + right).end
-                } else {
-                    own.end
-                };
-                for a in own.clone() {
-                    let (i, xi, yi, zi) = (sorted[a], xs[a], ys[a], zs[a]);
-                    let mut visit = |b: std::ops::Range<usize>, sx: f64, sy: f64| {
-                        let (xb, yb, zb, jb) =
-                            (&xs[b.clone()], &ys[b.clone()], &zs[b.clone()], &sorted[b]);
-                        for k in 0..jb.len() {
-                            let dx = (xi - xb[k]) + sx;
-                            let dy = (yi - yb[k]) + sy;
-                            let dz = zi - zb[k];
-                            if dx * dx + dy * dy + dz * dz < cut2 {
-                                out.i.push(i);
-                                out.j.push(jb[k]);
-                                out.sx.push(sx);
-                                out.sy.push(sy);
-                            }
-                        }
-                    };
-                    visit(a + 1..after, 0.0, 0.0);
-                    if cx + 1 == cells {
-                        visit(span(cy * cells + right), sx_right, 0.0);
-                    }
-                    if inner {
-                        visit(row.clone(), 0.0, sy_up);
-                    } else {
-                        visit(span(up * cells + left), sx_left, sy_up);
-                        visit(span(up * cells + cx), 0.0, sy_up);
-                        visit(span(up * cells + right), sx_right, sy_up);
-                    }
-                }
+            let (right, sx_right) = if cx + 1 == cells {
+                (0, -l)
+            } else {
+                (cx + 1, 0.0)
+            };
+            let (left, sx_left) = if cx == 0 {
+                (cells - 1, l)
+            } else {
+                (cx - 1, 0.0)
+            };
+            let me = Probe {
+                i: sorted[a],
+                x: xs[a],
+                y: ys[a],
+                z: zs[a],
+                cut2,
+            };
+            // Off the seams a cell and its right neighbour, and the three cells above, are
+            // each one run of the sorted spheres with one shift: two runs a sphere, five at a
+            // seam, visited from one place so that the candidate loop is inlined once.
+            let mut runs = [(0, 0, [0.0, 0.0]); 5];
+            let mut count = 0;
+            let mut add = |b: std::ops::Range<usize>, shift: [f64; 2]| {
+                runs[count] = (b.start, b.end, shift);
+                count += 1;
+            };
+            if cx + 1 != cells {
+                add(a + 1..span(cy * cells + right).end, [0.0, 0.0]);
+            } else {
+                add(a + 1..span(cy * cells + cx).end, [0.0, 0.0]);
+                add(span(cy * cells + right), [sx_right, 0.0]);
+            }
+            if cx != 0 && cx + 1 != cells {
+                add(
+                    span(up * cells + left).start..span(up * cells + right).end,
+                    [0.0, sy_up],
+                );
+            } else {
+                add(span(up * cells + left), [sx_left, sy_up]);
+                add(span(up * cells + cx), [0.0, sy_up]);
+                add(span(up * cells + right), [sx_right, sy_up]);
+            }
+            for &(from, to, shift) in &runs[..count] {
+                let b = from..to;
+                me.visit(
+                    [&xs[b.clone()], &ys[b.clone()], &zs[b.clone()]],
+                    &sorted[b],
+                    shift,
+                    out,
+                );
             }
         }
     }
