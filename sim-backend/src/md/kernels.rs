@@ -245,6 +245,84 @@ pub(super) fn drift_chunk(c: &DriftConst, arrays: Spheres, travel: &mut Travel) 
     d2
 }
 
+impl<'a> Spheres<'a> {
+    fn len(&self) -> usize {
+        self.pos[0].len()
+    }
+
+    /// The first `mid` spheres and the rest.
+    fn split_at(self, mid: usize) -> (Spheres<'a>, Spheres<'a>) {
+        fn three(a: [&mut [f64]; 3], mid: usize) -> ([&mut [f64]; 3], [&mut [f64]; 3]) {
+            let [(a0, b0), (a1, b1), (a2, b2)] = a.map(|v| v.split_at_mut(mid));
+            ([a0, a1, a2], [b0, b1, b2])
+        }
+        let (pos, pos_) = three(self.pos, mid);
+        let (vel, vel_) = three(self.vel, mid);
+        let (spin, spin_) = three(self.spin, mid);
+        let (acc, acc_) = three(self.acc, mid);
+        let (ang, ang_) = three(self.ang, mid);
+        let (pvel, pvel_) = three(self.pvel, mid);
+        let (pspin, pspin_) = three(self.pspin, mid);
+        let [(o0, p0), (o1, p1), (o2, p2)] = self.origin.map(|v| v.split_at(mid));
+        (
+            Spheres {
+                pos,
+                vel,
+                spin,
+                acc,
+                ang,
+                pvel,
+                pspin,
+                origin: [o0, o1, o2],
+            },
+            Spheres {
+                pos: pos_,
+                vel: vel_,
+                spin: spin_,
+                acc: acc_,
+                ang: ang_,
+                pvel: pvel_,
+                pspin: pspin_,
+                origin: [p0, p1, p2],
+            },
+        )
+    }
+}
+
+/// Spheres per block of the per-sphere pass: a block's 24 arrays (192 kB) stay in the second
+/// level cache from the pass's first loop to its last, where a whole layer of 10^4 spheres
+/// (1.9 MB) would stream from the third level once per loop (1.04-1.07 times the step at
+/// N = 10^4; the same at N = 1000, one block).
+pub(super) const BLOCK: usize = 1024;
+
+/// [`drift`] over `arrays` block by block ([`BLOCK`]), `travel` holding a bound for each
+/// block (set to unknown if the block count changed). Returns the largest of the blocks'
+/// figures: any figure above half the skin is exact, as [`drift_chunk`]'s.
+pub(super) fn drift_blocks(
+    width: Width,
+    c: &DriftConst,
+    mut arrays: Spheres,
+    travel: &mut Vec<Travel>,
+) -> f64 {
+    let blocks = arrays.len().div_ceil(BLOCK).max(1);
+    if travel.len() != blocks {
+        travel.clear();
+        travel.resize(blocks, Travel::default());
+    }
+    let mut top = 0.0f64;
+    for t in travel.iter_mut() {
+        let mid = BLOCK.min(arrays.len());
+        let (block, rest) = arrays.split_at(mid);
+        arrays = rest;
+        let d = drift(width, c, block, t);
+        // A NaN (never returned: non-finite states read as infinite) would win too.
+        if d > top || d.is_nan() {
+            top = d;
+        }
+    }
+    top
+}
+
 /// Which vector width the per-sphere pass runs at: the build's baseline (x86-64-v3, four
 /// doubles), or AVX-512 (eight) where the CPU has it. The pass is element-wise, IEEE
 /// arithmetic without fused multiply-adds either way, so both give the same bits (tested).

@@ -28,7 +28,7 @@
 
 use super::MdError;
 use super::kernels::{
-    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift, new_accel,
+    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift_blocks, new_accel,
     pair_accel, touching_pairs,
 };
 use super::neighbour::NeighbourList;
@@ -147,8 +147,9 @@ pub struct MdSystem {
     /// Vector width of the per-sphere pass.
     width: Width,
     storage: Storage,
-    /// The serial step's bound on how far any sphere has moved since the list's build.
-    travel: Travel,
+    /// The serial step's bounds on how far the spheres of each block of the per-sphere pass
+    /// have moved since the list's build.
+    travel: Vec<Travel>,
     /// Scratch: the walked pairs that touch, of the serial step.
     touching: Vec<u32>,
 }
@@ -299,7 +300,7 @@ impl MdSystem {
             team_from: MIN_SPHERES_PER_THREAD,
             width: Width::detect(),
             storage: Storage::F64,
-            travel: Travel::default(),
+            travel: Vec::new(),
             touching: Vec::new(),
         };
         s.refresh()?;
@@ -437,7 +438,7 @@ impl MdSystem {
             return self.run_steps_threaded(n);
         }
         // Whatever happened to the state between runs, the first step checks exactly.
-        self.travel = Travel::default();
+        self.travel.clear();
         for s in 0..n {
             self.step_once(s > 0)?;
         }
@@ -466,7 +467,7 @@ impl MdSystem {
             half_skin: self.half_skin(),
             slack: self.slack(),
         };
-        let maxd2 = drift(
+        let maxd2 = drift_blocks(
             self.width,
             &c,
             Spheres {
@@ -488,7 +489,7 @@ impl MdSystem {
         let half_skin = self.half_skin();
         let displacement = if maxd2 > half_skin * half_skin {
             self.rebuild()?;
-            self.travel = Travel::at_origin();
+            self.travel.fill(Travel::at_origin());
             0.0
         } else {
             maxd2.sqrt()

@@ -254,6 +254,32 @@ fn same_seed_same_digest_and_thread_count_does_not_matter() {
     assert!(s.set_threads(0).is_err() && s.set_threads(65).is_err());
 }
 
+/// The per-sphere pass in blocks (`kernels::BLOCK` spheres, each with its own travel bound)
+/// gives the bits of any other cut: three blocks on one thread, two on each of two threads,
+/// one on each of three, and a run of single steps (a fresh bound, checked exactly, each).
+#[test]
+fn blocks_of_the_per_sphere_pass_do_not_change_the_trajectory() {
+    let p = small(2500);
+    let run = |threads: usize, chunk: u64| {
+        let mut s = MdSystem::new(&p, 5).unwrap();
+        s.set_threads(threads).unwrap();
+        s.always_team();
+        s.set_drive(GAMMA, p.frequency).unwrap();
+        for _ in 0..900 / chunk {
+            s.run_steps(chunk).unwrap();
+        }
+        (s.digest(), s.neighbour_stats().1)
+    };
+    let (one, builds) = run(1, 900);
+    assert!(
+        builds >= 5,
+        "{builds} rebuilds: the bounds were not tested against one"
+    );
+    assert_eq!(one, run(2, 900).0);
+    assert_eq!(one, run(3, 900).0);
+    assert_eq!(one, run(1, 1).0);
+}
+
 /// The per-sphere pass at AVX-512 and at the baseline vectors gives the same bits, on one
 /// thread and on the team (where the CPU has no AVX-512 both runs are the baseline's, and the
 /// test says so rather than passing silently).

@@ -31,7 +31,7 @@
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
 use crate::md::kernels::{
-    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift, pair_accel,
+    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift_blocks, pair_accel,
     touching_pairs,
 };
 use crate::md::neighbour::Pairs;
@@ -286,10 +286,10 @@ impl MdSystem {
             // own pairs); `build` counts the team's rebuilds in this run.
             let mut sieve = Sieve::default();
             let mut build = 0u64;
-            // This thread's bound on how far its spheres have moved since the build: any
-            // figure over half the skin is exact, so the rebuilds fall where the serial
-            // step's do.
-            let mut travel = Travel::default();
+            // This thread's bounds (a block each) on how far its spheres have moved since the
+            // build: any figure over half the skin is exact, so the rebuilds fall where the
+            // serial step's do.
+            let mut travel = Vec::new();
             let mut contacts = Vec::new();
             for s in 0..k.steps {
                 let step = k.start + s + 1;
@@ -302,7 +302,7 @@ impl MdSystem {
                     ..k.base
                 };
                 let d = unsafe {
-                    drift(
+                    drift_blocks(
                         k.width,
                         &c,
                         Spheres {
@@ -343,7 +343,7 @@ impl MdSystem {
                     }
                     build += 1;
                     displacement = 0.0;
-                    travel = Travel::at_origin();
+                    travel.fill(Travel::at_origin());
                 }
                 unsafe {
                     let list = v.list(build);
