@@ -2,6 +2,8 @@
 //! apart from the bookkeeping in [`super::system`]. Every function here is element-wise or per
 //! pair, so that serial and threaded steps share it and give identical bits.
 
+use super::sieve::ListView;
+
 /// Contact-law constants per unit mass, hoisted out of the loops.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Law {
@@ -74,31 +76,31 @@ pub(super) fn pair_accel(
     ])
 }
 
-/// What the distance test of listed pairs reads: sphere numbers and shifts by pair number,
-/// and the positions.
-pub(super) struct PairGeometry<'a> {
-    pub(super) i: &'a [u32],
-    pub(super) j: &'a [u32],
-    pub(super) sx: &'a [f64],
-    pub(super) sy: &'a [f64],
-    pub(super) x: &'a [f64],
-    pub(super) y: &'a [f64],
-    pub(super) z: &'a [f64],
-}
-
-/// Appends to `out` the pairs of `walk` (pair numbers, in order) that touch: the test of
-/// [`pair_accel`] on the same bits, so that the law then runs only for these.
+/// Appends to `out` the pairs of `walk` (pair numbers of `list`, in order) that touch at
+/// positions `[x, y, z]`: the test of [`pair_accel`] on the same bits, so that the law then
+/// runs only for these.
 ///
 /// A function of its own so that its few pointers stay in registers: inside the force loop,
 /// with the law's eighteen arrays live, they were reloaded from the stack for every pair.
 /// (Slower, measured: vector gathers of the distances, eight pairs at a time, 0.86 times the
 /// step; a branch-free append, 0.98.)
 #[inline(never)]
-pub(super) fn touching_pairs(g: &PairGeometry, sigma2: f64, walk: &[u32], out: &mut Vec<u32>) {
-    let n = g.x.len().min(g.y.len()).min(g.z.len());
-    let np = g.i.len().min(g.j.len()).min(g.sx.len()).min(g.sy.len());
-    let (x, y, z) = (&g.x[..n], &g.y[..n], &g.z[..n]);
-    let (pi, pj, sx, sy) = (&g.i[..np], &g.j[..np], &g.sx[..np], &g.sy[..np]);
+pub(super) fn touching_pairs(
+    list: &ListView,
+    [x, y, z]: [&[f64]; 3],
+    sigma2: f64,
+    walk: &[u32],
+    out: &mut Vec<u32>,
+) {
+    let n = x.len().min(y.len()).min(z.len());
+    let np = list
+        .i
+        .len()
+        .min(list.j.len())
+        .min(list.sx.len())
+        .min(list.sy.len());
+    let (x, y, z) = (&x[..n], &y[..n], &z[..n]);
+    let (pi, pj, sx, sy) = (&list.i[..np], &list.j[..np], &list.sx[..np], &list.sy[..np]);
     out.clear();
     out.reserve(walk.len());
     for &p in walk {

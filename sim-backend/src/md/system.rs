@@ -28,8 +28,8 @@
 
 use super::MdError;
 use super::kernels::{
-    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift_blocks, new_accel,
-    pair_accel, touching_pairs,
+    DriftConst, Kin, Law, Spheres, Travel, Width, add_pair, drift_blocks, new_accel, pair_accel,
+    touching_pairs,
 };
 use super::neighbour::NeighbourList;
 use super::params::{GRAVITY, MdParams};
@@ -597,6 +597,7 @@ impl MdSystem {
     /// which the sieve leaves out the pairs that cannot touch yet.
     fn pair_forces(&mut self, displacement: f64) {
         let law = self.law;
+        let half_skin = self.half_skin();
         // Every array cut to one length n, so that one check of i and j against n lets the
         // compiler drop the eighteen bounds checks of a pair.
         let n = self.x.len();
@@ -614,29 +615,16 @@ impl MdSystem {
         let nl = &self.nl;
         let mut acc = [&mut self.ax[..n], &mut self.ay[..n], &mut self.az[..n]];
         let mut ang = [&mut self.bx[..n], &mut self.by[..n], &mut self.bz[..n]];
-        let half_skin = 0.5 * (self.cutoff - law.sigma);
         let np = nl.pairs.i.len();
         let (pi, pj) = (&nl.pairs.i[..np], &nl.pairs.j[..np]);
         let (psx, psy) = (&nl.pairs.sx[..np], &nl.pairs.sy[..np]);
+        let list = nl.view();
         let walk = self
             .sieve
-            .pairs(&nl.view(), None, law.sigma, half_skin, displacement);
+            .pairs(&list, None, law.sigma, half_skin, displacement);
         // The pairs that touch first, by distance alone; then the law for those few.
         let touching = &mut self.touching;
-        touching_pairs(
-            &PairGeometry {
-                i: pi,
-                j: pj,
-                sx: psx,
-                sy: psy,
-                x: kin.x,
-                y: kin.y,
-                z: kin.z,
-            },
-            law.sigma2,
-            walk,
-            touching,
-        );
+        touching_pairs(&list, [kin.x, kin.y, kin.z], law.sigma2, walk, touching);
         for &p in touching.iter() {
             let p = p as usize;
             let (i, j) = (pi[p] as usize, pj[p] as usize);

@@ -31,7 +31,7 @@
 use super::{MdError, MdSystem, StateCheck, plates_at, wrap};
 use crate::md::barrier::{AbortOnPanic, Barrier};
 use crate::md::kernels::{
-    DriftConst, Kin, Law, PairGeometry, Spheres, Travel, Width, add_pair, drift_blocks, pair_accel,
+    DriftConst, Kin, Law, Spheres, Travel, Width, add_pair, drift_blocks, pair_accel,
     touching_pairs,
 };
 use crate::md::neighbour::Pairs;
@@ -222,7 +222,6 @@ struct Consts {
     steps: u64,
     base: DriftConst,
     half_skin2: f64,
-    half_skin: f64,
     l: f64,
     cutoff: f64,
     h: f64,
@@ -252,8 +251,7 @@ impl MdSystem {
                 half_skin: self.half_skin(),
                 slack: self.slack(),
             },
-            half_skin2: (0.5 * (self.cutoff - self.law.sigma)).powi(2),
-            half_skin: 0.5 * (self.cutoff - self.law.sigma),
+            half_skin2: self.half_skin().powi(2),
             l: self.l,
             cutoff: self.cutoff,
             h: self.h,
@@ -351,10 +349,10 @@ impl MdSystem {
                         &list,
                         Some(&touching),
                         k.base.law.sigma,
-                        k.half_skin,
+                        k.base.half_skin,
                         displacement,
                     );
-                    own_pairs(&v, &r, walk, &k.base.law, &mut contacts)
+                    own_pairs(&v, &r, &list, walk, &k.base.law, &mut contacts)
                 };
                 if !wait() {
                     return Ok(());
@@ -482,13 +480,20 @@ fn rebuild(
     Rebuilt::Yes
 }
 
-/// Adds to spheres `r` the forces of the pairs `walk` (those of theirs that can touch yet),
-/// in list order; `contacts` is scratch for the ones that touch.
+/// Adds to spheres `r` the forces of the pairs `walk` of `list` (those of theirs that can
+/// touch yet), in list order; `contacts` is scratch for the ones that touch.
 ///
 /// # Safety
 /// The caller owns spheres `r` of the accelerations; nobody writes positions, predicted
 /// velocities or the list.
-unsafe fn own_pairs(v: &View, r: &Range<usize>, walk: &[u32], law: &Law, contacts: &mut Vec<u32>) {
+unsafe fn own_pairs(
+    v: &View,
+    r: &Range<usize>,
+    list: &ListView,
+    walk: &[u32],
+    law: &Law,
+    contacts: &mut Vec<u32>,
+) {
     let kin = unsafe {
         Kin {
             x: v.all(X),
@@ -502,29 +507,9 @@ unsafe fn own_pairs(v: &View, r: &Range<usize>, walk: &[u32], law: &Law, contact
             qwz: v.all(QWX + 2),
         }
     };
-    let (pi, pj, sx, sy) = unsafe {
-        (
-            std::slice::from_raw_parts(v.pair_i, v.pairs),
-            std::slice::from_raw_parts(v.pair_j, v.pairs),
-            std::slice::from_raw_parts(v.shift_x, v.pairs),
-            std::slice::from_raw_parts(v.shift_y, v.pairs),
-        )
-    };
+    let (pi, pj, sx, sy) = (list.i, list.j, list.sx, list.sy);
     // As the serial step: the pairs that touch by distance first, then their law.
-    touching_pairs(
-        &PairGeometry {
-            i: pi,
-            j: pj,
-            sx,
-            sy,
-            x: kin.x,
-            y: kin.y,
-            z: kin.z,
-        },
-        law.sigma2,
-        walk,
-        contacts,
-    );
+    touching_pairs(list, [kin.x, kin.y, kin.z], law.sigma2, walk, contacts);
     let mut acc = unsafe { v.own3(AX, r) };
     let mut ang = unsafe { v.own3(BX, r) };
     let own = |s: usize| r.contains(&s).then(|| s - r.start);
